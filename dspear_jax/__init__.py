@@ -1,0 +1,1 @@
+"""dspear-jax: D-SPEAR and its baselines in JAX."""

@@ -1,0 +1,1 @@
+"""Experiment entry points (CLI, sweeps, reports)."""
