@@ -1,0 +1,351 @@
+"""Dual-stream prioritised replay (D-SPEAR, paper Section III) as pure functions over an explicit state.
+
+One shared buffer of transitions plus a stored |δ| per slot. ``sample`` returns two index batches of the same static
+size N: the critic batch B_C = anchor ∪ critic stream and the actor batch B_A = anchor ∪ actor stream, where the
+first ``n_anchor = ⌊λN⌋`` positions of both are the same uniformly drawn anchor slots and λ adapts to the
+coefficient of variation of the stored |δ| (SPEC.md, "D-SPEAR, step by step"). The uniform-only (SAC/TD3/DDPG) and
+PER-only samplers and the ablations are modes of this module (``critic_stream``, ``actor_stream``, ``anchor``),
+not copies.
+
+Usage::
+
+    cfg = ReplayConfig(capacity=250_000)
+    state = init(cfg, example_transition)      # one transition, no batch axis
+    state = add(state, transitions)            # leading batch axis
+    out = sample(state, key)                   # jittable; vmap over a batch of states for several seeds
+    state = set_priorities(state, out.critic_idx, td_abs)
+
+Everything is jittable and vmappable; sizes (capacity, batch, candidate count) are static.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from dspear_jax import sumtree
+
+CRITIC_STREAMS = ("priority", "uniform")
+ACTOR_STREAMS = ("inverse", "uniform", "shared")
+ANCHOR_MODES = ("adaptive", "fixed", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Replay settings; defaults are the paper's (Table II) with N = 256.
+
+    Attributes:
+      capacity: slots in the buffer (oldest overwritten when full; the paper's protocol never overwrites).
+      batch_size: N, the size of both the critic and the actor batch.
+      candidates: the paper's candidate sampling ratio: the streams are drawn from ``candidates * N`` slots drawn
+        uniformly from the buffer. 0 draws them from the whole buffer through two sum-trees instead.
+      alpha_critic: α_c, critic stream P_C(i) ∝ |δ_i|^α_c.
+      beta_actor: β_a, actor stream P_A(i) ∝ (|δ_i| + ε)^-β_a.
+      lambda_min: minimum anchor ratio; λ = 1 - clip(CV, 0, 1 - λ_min).
+      n_cv: number of stored |δ| drawn uniformly to estimate the CV at each sample.
+      eps: ε in the CV denominator and the actor priority.
+      critic_stream: "priority" (P_C) or "uniform".
+      actor_stream: "inverse" (P_A), "uniform", or "shared" (the actor batch is the critic batch).
+      anchor: "adaptive" (λ from the CV), "fixed" (λ = λ_min) or "none" (λ = 0: no anchor).
+      importance_weights: if True, ``critic_weight``/``actor_weight`` carry importance-sampling weights
+        1 / (n·P(i)) normalised by their batch maximum (anchor and uniform rows have P = 1/n); the paper uses
+        none, so the default is all ones.
+      initial_priority: |δ| given to the first slots, before any priority was written.
+    """
+
+    capacity: int
+    batch_size: int = 256
+    candidates: int = 4
+    alpha_critic: float = 1.0
+    beta_actor: float = 1.0
+    lambda_min: float = 0.5
+    n_cv: int = 1000
+    eps: float = 1e-6
+    critic_stream: str = "priority"
+    actor_stream: str = "inverse"
+    anchor: str = "adaptive"
+    importance_weights: bool = False
+    initial_priority: float = 1.0
+
+    def __post_init__(self):
+        def need(ok: bool, message: str):
+            if not ok:
+                raise ValueError(f"ReplayConfig: {message}")
+
+        for name in ("capacity", "batch_size", "candidates", "n_cv"):
+            value = getattr(self, name)
+            need(isinstance(value, int) and not isinstance(value, bool), f"{name} must be an int, got {value!r}")
+        need(self.capacity >= 1, f"capacity must be >= 1, got {self.capacity}")
+        need(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
+        need(self.batch_size <= self.capacity,
+             f"batch_size ({self.batch_size}) cannot exceed capacity ({self.capacity}); raise capacity")
+        need(self.candidates >= 0, f"candidates must be >= 0 (0 = whole buffer via sum-trees), got {self.candidates}")
+        need(self.n_cv >= 2, f"n_cv must be >= 2 to estimate a standard deviation, got {self.n_cv}")
+        need(0.0 <= self.lambda_min <= 1.0, f"lambda_min must lie in [0, 1], got {self.lambda_min}")
+        need(self.alpha_critic >= 0.0, f"alpha_critic must be >= 0 (0 = uniform), got {self.alpha_critic}")
+        need(self.beta_actor >= 0.0, f"beta_actor must be >= 0 (0 = uniform), got {self.beta_actor}")
+        need(self.eps > 0.0, f"eps must be > 0 (it keeps (|δ| + eps)^-beta finite), got {self.eps}")
+        need(self.initial_priority > 0.0, f"initial_priority must be > 0, got {self.initial_priority}")
+        need(self.critic_stream in CRITIC_STREAMS,
+             f"critic_stream must be one of {CRITIC_STREAMS}, got {self.critic_stream!r}")
+        need(self.actor_stream in ACTOR_STREAMS,
+             f"actor_stream must be one of {ACTOR_STREAMS}, got {self.actor_stream!r}")
+        need(self.anchor in ANCHOR_MODES, f"anchor must be one of {ANCHOR_MODES}, got {self.anchor!r}")
+
+    @property
+    def uses_trees(self) -> bool:
+        """Whether the streams are drawn from the whole buffer (sum-trees) rather than a candidate set."""
+        return self.candidates == 0
+
+
+@struct.dataclass
+class ReplayParams:
+    """The numeric settings as arrays, so a sweep over them is one vmapped program (not one per value)."""
+
+    alpha_critic: jax.Array
+    beta_actor: jax.Array
+    lambda_min: jax.Array
+    eps: jax.Array
+
+
+@struct.dataclass
+class ReplayState:
+    """The buffer. Array fields are pytree leaves (vmappable); the config is static.
+
+    Fields:
+      data: the stored transitions, the example pytree with a leading ``capacity`` axis.
+      td_abs: float32[capacity], stored |δ| per slot (the source of every priority).
+      insert_pos: int32, next slot to write.
+      size: int32, number of filled slots.
+      max_td: float32, largest |δ| seen so far: the priority of new slots.
+      params: numeric settings (see ReplayParams).
+      critic_tree, actor_tree: sum-trees over |δ|^α_c and (|δ|+ε)^-β_a of the filled slots (global mode only).
+    """
+
+    data: Any
+    td_abs: jax.Array
+    insert_pos: jax.Array
+    size: jax.Array
+    max_td: jax.Array
+    params: ReplayParams
+    critic_tree: sumtree.SumTree | None
+    actor_tree: sumtree.SumTree | None
+    config: ReplayConfig = struct.field(pytree_node=False)
+
+
+@struct.dataclass
+class SampleBatch:
+    """What ``sample`` returns. Positions ``< n_anchor`` of both index arrays are the shared anchor slots."""
+
+    critic_idx: jax.Array  # int32[N]
+    actor_idx: jax.Array  # int32[N]
+    n_anchor: jax.Array  # int32
+    lam: jax.Array  # float32, anchor ratio λ
+    cv: jax.Array  # float32, CV estimate of the stored |δ|
+    critic: Any  # transitions at critic_idx
+    actor: Any  # transitions at actor_idx
+    critic_weight: jax.Array  # float32[N]
+    actor_weight: jax.Array  # float32[N]
+
+
+def critic_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
+    return td_abs**params.alpha_critic
+
+
+def actor_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
+    return (td_abs + params.eps) ** (-params.beta_actor)
+
+
+def init(config: ReplayConfig, example: Any) -> ReplayState:
+    """An empty buffer for transitions shaped like ``example`` (one transition, no batch axis)."""
+    leaves = jax.tree_util.tree_leaves(example)
+    if not leaves:
+        raise ValueError("replay.init: the example transition has no arrays")
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.zeros((config.capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example)
+    params = ReplayParams(
+        alpha_critic=jnp.float32(config.alpha_critic),
+        beta_actor=jnp.float32(config.beta_actor),
+        lambda_min=jnp.float32(config.lambda_min),
+        eps=jnp.float32(config.eps),
+    )
+    tree = sumtree.init(config.capacity) if config.uses_trees else None
+    return ReplayState(
+        data=data,
+        td_abs=jnp.zeros((config.capacity,), jnp.float32),
+        insert_pos=jnp.int32(0),
+        size=jnp.int32(0),
+        max_td=jnp.float32(config.initial_priority),
+        params=params,
+        critic_tree=tree,
+        actor_tree=tree,
+        config=config,
+    )
+
+
+def _write_trees(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> ReplayState:
+    if not state.config.uses_trees:
+        return state
+    return state.replace(
+        critic_tree=sumtree.update(state.critic_tree, idx, critic_priority(state.params, td_abs)),
+        actor_tree=sumtree.update(state.actor_tree, idx, actor_priority(state.params, td_abs)),
+    )
+
+
+def add(state: ReplayState, transitions: Any) -> ReplayState:
+    """Write a batch of transitions (leading axis K, static) at the insertion point, with priority ``max_td``."""
+    stored_struct = jax.tree_util.tree_structure(state.data)
+    if jax.tree_util.tree_structure(transitions) != stored_struct:
+        raise ValueError(f"replay.add: transitions have structure {jax.tree_util.tree_structure(transitions)}, "
+                         f"the buffer stores {stored_struct}")
+    batch_sizes = set()
+    for stored, new in zip(jax.tree_util.tree_leaves(state.data), jax.tree_util.tree_leaves(transitions)):
+        if jnp.ndim(new) != jnp.ndim(stored) or jnp.shape(new)[1:] != stored.shape[1:]:
+            raise ValueError(f"replay.add: got a leaf of shape {jnp.shape(new)}; expected (K,) + {stored.shape[1:]} "
+                             "(add takes a batch of transitions with a leading axis)")
+        batch_sizes.add(jnp.shape(new)[0])
+    if len(batch_sizes) != 1:
+        raise ValueError(f"replay.add: leaves disagree on the batch size: {sorted(batch_sizes)}")
+    (k,) = batch_sizes
+    if k > state.config.capacity:
+        raise ValueError(f"replay.add: batch of {k} exceeds capacity {state.config.capacity}")
+
+    pos = (state.insert_pos + jnp.arange(k, dtype=jnp.int32)) % state.config.capacity
+    data = jax.tree_util.tree_map(lambda buf, x: buf.at[pos].set(jnp.asarray(x, buf.dtype)), state.data, transitions)
+    new_td = jnp.full((k,), state.max_td, jnp.float32)
+    state = state.replace(
+        data=data,
+        td_abs=state.td_abs.at[pos].set(new_td),
+        insert_pos=(state.insert_pos + k) % state.config.capacity,
+        size=jnp.minimum(state.size + k, state.config.capacity).astype(jnp.int32),
+    )
+    return _write_trees(state, pos, new_td)
+
+
+def set_priorities(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> ReplayState:
+    """Store new |δ| for slots ``idx``. A slot named twice keeps its last value (as a sequential loop would)."""
+    idx = jnp.asarray(idx)
+    td_abs = jnp.asarray(td_abs)
+    if idx.ndim != 1 or td_abs.shape != idx.shape:
+        raise ValueError(f"replay.set_priorities: idx and td_abs must be 1-D of equal length, "
+                         f"got {idx.shape} and {td_abs.shape}")
+    if not jnp.issubdtype(idx.dtype, jnp.integer):
+        raise ValueError(f"replay.set_priorities: idx must be integer, got {idx.dtype}")
+    idx = idx.astype(jnp.int32)
+    td_abs = jnp.abs(td_abs).astype(jnp.float32)
+    keep = sumtree.last_writer_mask(idx)
+    stored = state.td_abs.at[jnp.where(keep, idx, state.config.capacity)].set(td_abs, mode="drop")
+    state = state.replace(td_abs=stored, max_td=jnp.maximum(state.max_td, jnp.max(td_abs)))
+    return _write_trees(state, idx, td_abs)
+
+
+def _check_can_sample(state: ReplayState) -> None:
+    # Under jit the size is traced and cannot be checked; the training program guarantees it (warm-up >= N).
+    if isinstance(state.size, jax.core.Tracer):
+        return
+    size = int(jnp.min(state.size))
+    if size < state.config.batch_size:
+        raise ValueError(f"replay.sample: the buffer holds {size} transitions, fewer than batch_size "
+                         f"{state.config.batch_size}; add more before sampling")
+
+
+def _draw_from_candidates(key, candidates, weights, n):
+    """``n`` i.i.d. draws from ``candidates`` with P ∝ ``weights`` by inverse CDF; uniform if all weights are 0.
+
+    Returns (indices, probability of each draw among the candidates).
+    """
+    total = jnp.sum(weights)
+    weights = jnp.where(total > 0, weights, jnp.ones_like(weights))
+    cdf = jnp.cumsum(weights)
+    u = jax.random.uniform(key, (n,), jnp.float32) * cdf[-1]
+    # side="right": the first position whose cdf exceeds u, so a zero-weight candidate (flat cdf) is never chosen.
+    pos = jnp.minimum(jnp.searchsorted(cdf, u, side="right"), candidates.shape[0] - 1)
+    return candidates[pos], weights[pos] / cdf[-1]
+
+
+def _draw_from_tree(key, tree, size, n):
+    """``n`` i.i.d. draws from the whole buffer with P ∝ leaf priority; uniform if every priority is 0."""
+    k_tree, k_uniform = jax.random.split(key)
+    positive = tree.total > 0
+    idx = jnp.where(positive, sumtree.sample(tree, k_tree, n), jax.random.randint(k_uniform, (n,), 0, size))
+    prob = jnp.where(positive, tree.nodes[tree.n_leaves + idx] / tree.total, 1.0 / size)
+    return idx, prob
+
+
+def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
+    """Draw the critic and actor batches (SPEC.md steps 1–5). Needs ``size >= batch_size`` (checked when eager)."""
+    _check_can_sample(state)
+    cfg, params = state.config, state.params
+    n = cfg.batch_size
+    k_cv, k_anchor, k_cand, k_critic, k_actor = jax.random.split(key, 5)
+    size = state.size
+
+    # 1. CV of the stored |δ| from n_cv uniform slots; λ from it.
+    td_cv = state.td_abs[jax.random.randint(k_cv, (cfg.n_cv,), 0, size)]
+    cv = jnp.std(td_cv) / (jnp.mean(td_cv) + params.eps)
+    if cfg.anchor == "adaptive":
+        lam = 1.0 - jnp.clip(cv, 0.0, 1.0 - params.lambda_min)
+    elif cfg.anchor == "fixed":
+        lam = params.lambda_min
+    else:
+        lam = jnp.float32(0.0)
+    # 2. ⌊λN⌋ anchor slots; N are always drawn and selected by position so shapes stay static.
+    n_anchor = jnp.floor(lam * n).astype(jnp.int32)
+    anchor_idx = jax.random.randint(k_anchor, (n,), 0, size)
+
+    # 3–5. The streams, from a uniform candidate set of candidates·N slots or from the whole buffer.
+    if cfg.uses_trees:
+        def prioritised(k, tree, _priority_fn):
+            return _draw_from_tree(k, tree, size, n)
+    else:
+        cand_idx = jax.random.randint(k_cand, (cfg.candidates * n,), 0, size)
+        cand_td = state.td_abs[cand_idx]
+
+        def prioritised(k, _tree, priority_fn):
+            idx, prob_in_candidates = _draw_from_candidates(k, cand_idx, priority_fn(params, cand_td), n)
+            # P(i) ≈ prob_in_candidates · (candidates·N / size): the candidate set is a uniform subsample.
+            return idx, prob_in_candidates * (cand_idx.shape[0] / size)
+
+    uniform_prob = jnp.full((n,), 1.0, jnp.float32) / size
+    if cfg.critic_stream == "priority":
+        critic_stream_idx, critic_prob = prioritised(k_critic, state.critic_tree, critic_priority)
+    else:
+        critic_stream_idx, critic_prob = jax.random.randint(k_critic, (n,), 0, size), uniform_prob
+
+    in_anchor = jnp.arange(n) < n_anchor
+    critic_idx = jnp.where(in_anchor, anchor_idx, critic_stream_idx)
+    critic_prob = jnp.where(in_anchor, uniform_prob, critic_prob)
+
+    if cfg.actor_stream == "shared":
+        actor_idx, actor_prob = critic_idx, critic_prob
+    else:
+        if cfg.actor_stream == "inverse":
+            actor_stream_idx, actor_prob = prioritised(k_actor, state.actor_tree, actor_priority)
+        else:
+            actor_stream_idx, actor_prob = jax.random.randint(k_actor, (n,), 0, size), uniform_prob
+        actor_idx = jnp.where(in_anchor, anchor_idx, actor_stream_idx)
+        actor_prob = jnp.where(in_anchor, uniform_prob, actor_prob)
+
+    def weights(prob):
+        if not cfg.importance_weights:
+            return jnp.ones((n,), jnp.float32)
+        w = 1.0 / (size * prob)
+        return (w / jnp.max(w)).astype(jnp.float32)
+
+    def gather(idx):
+        return jax.tree_util.tree_map(lambda x: x[idx], state.data)
+
+    return SampleBatch(
+        critic_idx=critic_idx.astype(jnp.int32),
+        actor_idx=actor_idx.astype(jnp.int32),
+        n_anchor=n_anchor,
+        lam=jnp.asarray(lam, jnp.float32),
+        cv=cv.astype(jnp.float32),
+        critic=gather(critic_idx),
+        actor=gather(actor_idx),
+        critic_weight=weights(critic_prob),
+        actor_weight=weights(actor_prob),
+    )

@@ -1,0 +1,213 @@
+"""robosuite's task MJCF -> a compiled MuJoCo model that MJX can step fast (the collision diet).
+
+The scene is taken from the installed robosuite package at run time (``robosuite.make(...)``,
+``model.get_xml()``), parsed with ``mujoco.MjSpec`` and transformed by a table of edits
+(``LIFT_DIET``/``DOOR_DIET``) plus ``build_model``. Every change is listed in docs/scene_diet.md.
+The joint, actuator and site layout is untouched, so qpos/qvel/ctrl are interchangeable with robosuite's.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import mujoco
+import numpy as np
+
+# Contact bitmasks. MuJoCo tests (contype_a & conaffinity_b) | (contype_b & conaffinity_a), so with
+# these bits the only candidate pairs are gripper-object, gripper-table, object-table and latch-frame.
+GRIPPER = dict(contype=2, conaffinity=0)
+OBJECT = dict(contype=1, conaffinity=2)      # a free object (the cube): touches gripper and table
+FIXTURE = dict(contype=0, conaffinity=2)     # door parts: touched by the gripper only
+LATCH = dict(contype=0, conaffinity=2 | 4)   # latch parts: gripper, and the frame post that locks them
+FRAME = dict(contype=4, conaffinity=0)
+TABLE = dict(contype=0, conaffinity=1 | 2)
+
+HAND_CAPSULE = (0.04, 0.06)  # radius, half-length (m): the Panda hand mesh as one capsule (SPEC.md)
+LATCH_TIP_BOX = (0.025, 0.025, 0.0125)  # the latch-tip cylinder (r 0.025, half-height 0.0125) as a box
+
+
+@dataclasses.dataclass(frozen=True)
+class GeomEdit:
+    """One kept collision geom. Geoms not named in a diet are deleted (visual ones included).
+
+    Fields:
+      name: geom name in robosuite's compiled scene.
+      bits: contype/conaffinity dict (one of the constants above).
+      shape: ``None`` keeps the geom's type and size; ``("capsule", (radius, half_length))`` or
+        ``("box", (hx, hy, hz))`` replaces it (MJX cannot collide cylinders with boxes and is slow on
+        meshes). A mesh becomes a shape centred on the mesh's bounding box with its z axis along the
+        box's longest side; a cylinder keeps its pose (its axis stays the shape's z axis).
+    """
+
+    name: str
+    bits: dict[str, int]
+    shape: tuple[str, tuple[float, ...]] | None = None
+
+
+_GRIPPER_GEOMS = (
+    GeomEdit("gripper0_right_hand_collision", GRIPPER, shape=("capsule", HAND_CAPSULE)),
+    GeomEdit("gripper0_right_finger1_pad_collision", GRIPPER),
+    GeomEdit("gripper0_right_finger2_pad_collision", GRIPPER),
+    GeomEdit("table_collision", TABLE),
+)
+LIFT_DIET = _GRIPPER_GEOMS + (GeomEdit("cube_g0", OBJECT),)
+DOOR_DIET = _GRIPPER_GEOMS + (
+    GeomEdit("Door_panel", FIXTURE),
+    GeomEdit("Door_handle", FIXTURE),
+    GeomEdit("Door_handle_base", FIXTURE, shape=("capsule", (0.025, 0.09375))),
+    GeomEdit("Door_latch", LATCH),
+    GeomEdit("Door_latch_tip", LATCH, shape=("box", LATCH_TIP_BOX)),
+    GeomEdit("Door_l_frame", FRAME, shape=("capsule", (0.03, 0.3))),
+)
+DIETS = {"Lift": LIFT_DIET, "Door": DOOR_DIET}
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation settings of the MJX scene (the speed levers; defaults validated for parity in SPEC.md).
+
+    Fields:
+      timestep: physics step in seconds (robosuite: 0.002).
+      substeps: physics steps per control step (robosuite at 20 Hz: 25).
+      solver: "newton", "cg" or "pgs" (MJX JAX supports newton and cg).
+      iterations: constraint solver iterations (robosuite: 100; 10 keeps parity, SPEC.md).
+      ls_iterations: line-search iterations per solver iteration (robosuite: 50).
+      tolerance: solver early-exit tolerance (robosuite: 1e-8).
+      cone: friction cone, "elliptic" (robosuite) or "pyramidal".
+      cube_half_size: Lift cube half-size in m. robosuite re-samples it from U[0.020, 0.022] at every hard
+        reset; MJX needs one model, so the midpoint is used (mass and inertia follow at density 1000).
+    """
+
+    timestep: float = 0.002
+    substeps: int = 25
+    solver: str = "newton"
+    iterations: int = 10
+    ls_iterations: int = 50
+    tolerance: float = 1e-8
+    cone: str = "elliptic"
+    cube_half_size: float = 0.021
+
+
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+
+
+@functools.lru_cache(maxsize=None)
+def robosuite_task(task: str) -> Any:
+    """robosuite's own Lift or Door (Panda, default controller), built once per process.
+
+    Used for its MJCF and for the placement sampler and initial joints it is configured with; the
+    controller config does not change the scene.
+    """
+    import robosuite  # heavy and chatty: imported only when a scene is built
+
+    if task not in DIETS:
+        raise ValueError(f"unknown task {task!r}; choose one of {sorted(DIETS)}")
+    return robosuite.make(task, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
+                          use_camera_obs=False, reward_shaping=True, control_freq=20, horizon=500)
+
+
+def _mat(quat: np.ndarray) -> np.ndarray:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=np.float64))
+    return out.reshape(3, 3)
+
+
+def _quat_z_to(axis: np.ndarray) -> np.ndarray:
+    """Quaternion rotating the local z axis onto ``axis``."""
+    quat = np.zeros(4)
+    mujoco.mju_quatZ2Vec(quat, np.asarray(axis, dtype=np.float64))
+    return quat
+
+
+def _mesh_shape_pose(model: mujoco.MjModel, geom_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and orientation (body frame) of a shape whose z axis follows a mesh geom's longest bounding-box side."""
+    mesh = model.geom_dataid[geom_id]
+    start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+    vert = model.mesh_vert[start:start + count] @ _mat(model.geom_quat[geom_id]).T + model.geom_pos[geom_id]
+    lo, hi = vert.min(0), vert.max(0)
+    axis = np.eye(3)[np.argmax(hi - lo)]
+    return (lo + hi) / 2, _quat_z_to(axis)
+
+
+def _apply(spec: mujoco.MjSpec, original: mujoco.MjModel, edit: GeomEdit) -> None:
+    geom = spec.geom(edit.name)
+    if geom is None:
+        raise ValueError(f"robosuite's scene has no geom {edit.name!r}: the diet table in envs/scene.py "
+                         "no longer matches the installed robosuite; update it")
+    geom.contype, geom.conaffinity = edit.bits["contype"], edit.bits["conaffinity"]
+    geom.material = ""
+    if edit.shape is None:
+        return
+    kind, size = edit.shape
+    gid = mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_GEOM, edit.name)
+    if original.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
+        geom.pos, geom.quat = _mesh_shape_pose(original, gid)
+        geom.meshname = ""
+    elif original.geom_type[gid] == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        geom.pos, geom.quat = original.geom_pos[gid], original.geom_quat[gid]
+        geom.fromto = np.full(6, np.nan)  # pose now given by pos/quat
+    else:
+        raise ValueError(f"geom {edit.name!r} is neither a mesh nor a cylinder; a shape edit is not meant for it")
+    geom.type = {"capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "box": mujoco.mjtGeom.mjGEOM_BOX}[kind]
+    geom.size = [*size, 0.0][:3]
+
+
+def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.MjModel:
+    """Compile robosuite's ``task`` scene with the collision diet and ``physics`` settings applied."""
+    xml = robosuite_task(task).model.get_xml()
+    original = mujoco.MjSpec.from_string(xml).compile()
+    spec = mujoco.MjSpec.from_string(xml)
+
+    # Freeze every body's inertia at robosuite's values, so deleting or reshaping geoms changes no dynamics.
+    for body in spec.bodies[1:]:
+        bid = mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_BODY, body.name)
+        body.explicitinertial = True
+        body.mass, body.ipos, body.iquat = original.body_mass[bid], original.body_ipos[bid], original.body_iquat[bid]
+        body.inertia = original.body_inertia[bid]
+
+    diet = {edit.name: edit for edit in DIETS[task]}
+    for geom in list(spec.geoms):
+        if geom.name in diet:
+            _apply(spec, original, diet[geom.name])
+        else:
+            spec.delete(geom)
+    for element in [*spec.sensors, *spec.meshes, *spec.materials, *spec.textures]:
+        spec.delete(element)  # sensors are unused; meshes and textures only served deleted geoms
+
+    if task == "Lift":
+        _set_cube(spec, physics.cube_half_size)
+
+    opt = spec.option
+    opt.timestep = physics.timestep
+    opt.density, opt.viscosity = 0.0, 0.0  # robosuite's air (1.2, 2e-5): negligible here, costly in MJX
+    if physics.solver not in _SOLVERS or physics.cone not in _CONES:
+        raise ValueError(f"solver must be one of {sorted(_SOLVERS)} and cone one of {sorted(_CONES)}")
+    opt.solver, opt.cone = _SOLVERS[physics.solver], _CONES[physics.cone]
+    opt.iterations, opt.ls_iterations, opt.tolerance = physics.iterations, physics.ls_iterations, physics.tolerance
+    opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    model = spec.compile()
+    _check_layout(original, model)
+    return model
+
+
+def _set_cube(spec: mujoco.MjSpec, half: float) -> None:
+    """A cube of half-size ``half`` at robosuite's density 1000 (BoxObject's default)."""
+    spec.geom("cube_g0").size = [half] * 3
+    body = spec.body("cube_main")
+    body.mass = 1000.0 * (2 * half) ** 3
+    body.inertia = [body.mass * (2 * half) ** 2 / 6] * 3
+    body.ipos, body.iquat = [0, 0, 0], [1, 0, 0, 0]
+
+
+def _check_layout(original: mujoco.MjModel, model: mujoco.MjModel) -> None:
+    """The diet must leave robosuite's state and control layout intact."""
+    for field in ("nq", "nv", "nu", "njnt", "nbody", "nsite"):
+        if getattr(original, field) != getattr(model, field):
+            raise AssertionError(f"the collision diet changed {field}: the scene no longer matches robosuite's layout")
+    names = lambda m, obj, n: [mujoco.mj_id2name(m, obj, i) for i in range(n)]
+    for obj, n in ((mujoco.mjtObj.mjOBJ_JOINT, model.njnt), (mujoco.mjtObj.mjOBJ_ACTUATOR, model.nu),
+                   (mujoco.mjtObj.mjOBJ_SITE, model.nsite), (mujoco.mjtObj.mjOBJ_BODY, model.nbody)):
+        if names(original, obj, n) != names(model, obj, n):
+            raise AssertionError(f"the collision diet reordered {obj.name}: ids no longer match robosuite's")
