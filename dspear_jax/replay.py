@@ -252,6 +252,16 @@ def _check_can_sample(state: ReplayState) -> None:
                          f"{state.config.batch_size}; add more before sampling")
 
 
+def uniform_slots(key: jax.Array, n: int, size: jax.Array) -> jax.Array:
+    """``n`` slots uniform on [0, size) from one 32-bit draw each.
+
+    ``bits % size`` has a relative bias below size / 2^32 (< 1e-4 for a 250k buffer), far under what any test or
+    run can see, and costs half of ``jax.random.randint``, which spends two draws per number to remove it.
+    """
+    bits = jax.random.bits(key, (n,), jnp.uint32)
+    return (bits % jnp.maximum(size, 1).astype(jnp.uint32)).astype(jnp.int32)
+
+
 def _draw_from_candidates(key, candidates, weights, n):
     """``n`` i.i.d. draws from ``candidates`` with P ∝ ``weights`` by inverse CDF; uniform if all weights are 0.
 
@@ -270,7 +280,7 @@ def _draw_from_tree(key, tree, size, n):
     """``n`` i.i.d. draws from the whole buffer with P ∝ leaf priority; uniform if every priority is 0."""
     k_tree, k_uniform = jax.random.split(key)
     positive = tree.total > 0
-    idx = jnp.where(positive, sumtree.sample(tree, k_tree, n), jax.random.randint(k_uniform, (n,), 0, size))
+    idx = jnp.where(positive, sumtree.sample(tree, k_tree, n), uniform_slots(k_uniform, n, size))
     prob = jnp.where(positive, tree.nodes[tree.n_leaves + idx] / tree.total, 1.0 / size)
     return idx, prob
 
@@ -284,7 +294,7 @@ def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
     size = state.size
 
     # 1. CV of the stored |δ| from n_cv uniform slots; λ from it.
-    td_cv = state.td_abs[jax.random.randint(k_cv, (cfg.n_cv,), 0, size)]
+    td_cv = state.td_abs[uniform_slots(k_cv, cfg.n_cv, size)]
     cv = jnp.std(td_cv) / (jnp.mean(td_cv) + params.eps)
     if cfg.anchor == "adaptive":
         lam = 1.0 - jnp.clip(cv, 0.0, 1.0 - params.lambda_min)
@@ -294,14 +304,14 @@ def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
         lam = jnp.float32(0.0)
     # 2. ⌊λN⌋ anchor slots; N are always drawn and selected by position so shapes stay static.
     n_anchor = jnp.floor(lam * n).astype(jnp.int32)
-    anchor_idx = jax.random.randint(k_anchor, (n,), 0, size)
+    anchor_idx = uniform_slots(k_anchor, n, size)
 
     # 3–5. The streams, from a uniform candidate set of candidates·N slots or from the whole buffer.
     if cfg.uses_trees:
         def prioritised(k, tree, _priority_fn):
             return _draw_from_tree(k, tree, size, n)
     else:
-        cand_idx = jax.random.randint(k_cand, (cfg.candidates * n,), 0, size)
+        cand_idx = uniform_slots(k_cand, cfg.candidates * n, size)
         cand_td = state.td_abs[cand_idx]
 
         def prioritised(k, _tree, priority_fn):
@@ -313,7 +323,7 @@ def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
     if cfg.critic_stream == "priority":
         critic_stream_idx, critic_prob = prioritised(k_critic, state.critic_tree, critic_priority)
     else:
-        critic_stream_idx, critic_prob = jax.random.randint(k_critic, (n,), 0, size), uniform_prob
+        critic_stream_idx, critic_prob = uniform_slots(k_critic, n, size), uniform_prob
 
     in_anchor = jnp.arange(n) < n_anchor
     critic_idx = jnp.where(in_anchor, anchor_idx, critic_stream_idx)
@@ -325,7 +335,7 @@ def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
         if cfg.actor_stream == "inverse":
             actor_stream_idx, actor_prob = prioritised(k_actor, state.actor_tree, actor_priority)
         else:
-            actor_stream_idx, actor_prob = jax.random.randint(k_actor, (n,), 0, size), uniform_prob
+            actor_stream_idx, actor_prob = uniform_slots(k_actor, n, size), uniform_prob
         actor_idx = jnp.where(in_anchor, anchor_idx, actor_stream_idx)
         actor_prob = jnp.where(in_anchor, uniform_prob, actor_prob)
 
