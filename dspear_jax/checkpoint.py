@@ -1,0 +1,72 @@
+"""Save and restore a whole training state (any pytree) between chunks, with orbax.
+
+The pytree is stored as its flat list of leaves; restoring needs a template of the same structure (the state a
+fresh ``init`` builds), which also restores what orbax cannot store: zero-size arrays (MJX data has several) and
+typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON. A checkpoint is written to a
+temporary name and renamed when complete, so a run killed mid-save keeps its last good checkpoint.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+STATE_DIR = "state"
+HOST_FILE = "host.json"
+
+
+def _is_key(x) -> bool:
+    return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _storable(leaves):
+    return {str(i): (jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves) if np.size(x) > 0}
+
+
+def save(directory: str, state: Any, host: dict) -> None:
+    """Write ``state`` (pytree of arrays) and ``host`` (JSON-able dict) to ``directory``, replacing what was there."""
+    directory = os.path.abspath(directory)
+    tmp = directory + ".saving"
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    checkpointer = ocp.StandardCheckpointer()
+    checkpointer.save(os.path.join(tmp, STATE_DIR), _storable(jax.tree.leaves(state)))
+    checkpointer.wait_until_finished()
+    with open(os.path.join(tmp, HOST_FILE), "w") as f:
+        json.dump(host, f)
+    old = directory + ".old"
+    shutil.rmtree(old, ignore_errors=True)
+    if os.path.exists(directory):
+        os.rename(directory, old)
+    os.rename(tmp, directory)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def exists(directory: str) -> bool:
+    return os.path.exists(os.path.join(directory, HOST_FILE))
+
+
+def restore(directory: str, template: Any) -> tuple[Any, dict]:
+    """(state, host) from ``directory``; ``template`` is a state of the same structure, shapes and dtypes."""
+    if not exists(directory):
+        raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
+    leaves, treedef = jax.tree.flatten(template)
+    target = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype) for k, v in _storable(leaves).items()}
+    stored = ocp.StandardCheckpointer().restore(os.path.join(os.path.abspath(directory), STATE_DIR), target)
+    restored = []
+    for i, x in enumerate(leaves):
+        if np.size(x) == 0:
+            restored.append(x)
+        elif _is_key(x):
+            restored.append(jax.random.wrap_key_data(stored[str(i)], impl=jax.random.key_impl(x)))
+        else:
+            restored.append(stored[str(i)])
+    with open(os.path.join(directory, HOST_FILE)) as f:
+        host = json.load(f)
+    return jax.tree.unflatten(treedef, restored), host

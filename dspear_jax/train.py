@@ -1,0 +1,242 @@
+"""The training program: warm-up, one update per environment step, periodic evaluation, in compiled chunks.
+
+``make_train(learner_config, train_config, env)`` returns a ``Trainer`` of pure functions for ONE run (seed):
+
+    trainer.init(key)                     -> RunState
+    trainer.chunk(run_state, start_step)  -> (RunState, ChunkLog)   # eval_every env steps, then an evaluation
+
+Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are
+``jax.vmap(trainer.chunk, in_axes=(0, None))``; ``start_step`` is shared and unbatched, so the warm-up test stays a
+real branch (``lax.cond``) under vmap instead of a select that would run the updates anyway. Host work (logging,
+checkpoints, progress) happens only between chunks (``experiments/`` drives them).
+
+With ``envs_per_seed`` K > 1 an iteration steps K environments, stores K transitions and does K updates: the
+update-to-data ratio stays 1 and the step budget is unchanged.
+
+The environment is any object with ``reset(key)``, ``step(state, action)``, ``observation_size``,
+``action_size`` and ``horizon`` whose states carry ``obs``, ``reward``, ``done``, ``truncated`` and
+``info["final_obs"]`` (the observation that ended the step, before an auto-reset replaced ``obs``); see ``Env``.
+``dspear_jax`` imports no environment package.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Protocol
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from dspear_jax import learners, replay
+from dspear_jax.transition import Transition
+
+
+class EnvState(Protocol):
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    info: dict[str, Any]
+
+
+class Env(Protocol):
+    """A pure-JAX environment with auto-reset inside ``step`` (MJX Lift/Door, or any jittable task)."""
+
+    observation_size: int
+    action_size: int
+    horizon: int
+
+    def reset(self, key: jax.Array) -> EnvState: ...
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The protocol of one run (defaults: the paper's).
+
+    Attributes:
+      total_steps: environment steps per run (seed).
+      warmup_steps: first steps taken with uniform-random actions and no updates.
+      envs_per_seed: K environments stepped per iteration, each followed by one update (UTD ratio 1).
+      eval_every: environment steps between evaluations; also the length of one compiled chunk.
+      eval_episodes: deterministic evaluation episodes per evaluation, run as a batch of parallel envs.
+      capacity: replay slots; None means ``total_steps`` (no overwrite, as in the paper).
+    """
+
+    total_steps: int = 250_000
+    warmup_steps: int = 5_000
+    envs_per_seed: int = 1
+    eval_every: int = 5_000
+    eval_episodes: int = 10
+    capacity: int | None = None
+
+    def __post_init__(self):
+        def need(ok, message):
+            if not ok:
+                raise ValueError(f"TrainConfig: {message}")
+
+        for name in ("total_steps", "warmup_steps", "envs_per_seed", "eval_every", "eval_episodes"):
+            value = getattr(self, name)
+            need(isinstance(value, int) and value >= (0 if name == "warmup_steps" else 1),
+                 f"{name} must be a positive int, got {value!r}")
+        need(self.eval_every % self.envs_per_seed == 0,
+             f"eval_every ({self.eval_every}) must be a multiple of envs_per_seed ({self.envs_per_seed})")
+        need(self.total_steps % self.eval_every == 0,
+             f"total_steps ({self.total_steps}) must be a multiple of eval_every ({self.eval_every})")
+        need(self.warmup_steps < self.total_steps,
+             f"warmup_steps ({self.warmup_steps}) must be below total_steps ({self.total_steps})")
+        need(self.capacity is None or self.capacity >= self.envs_per_seed,
+             f"capacity must hold at least one iteration's {self.envs_per_seed} transitions")
+
+    @property
+    def n_chunks(self) -> int:
+        return self.total_steps // self.eval_every
+
+    @property
+    def buffer_capacity(self) -> int:
+        return self.total_steps if self.capacity is None else self.capacity
+
+
+@struct.dataclass
+class RunState:
+    """Everything one run needs to continue: learner, replay, its K environments, RNG, step, episode sums."""
+
+    learner: learners.TrainState
+    buffer: replay.ReplayState
+    env_state: Any  # K environment states (leading axis K)
+    key: jax.Array
+    step: jax.Array  # int32, environment steps taken
+    episode_return: jax.Array  # float32[K], return of each env's current training episode
+
+
+@struct.dataclass
+class ChunkLog:
+    """What a chunk reports to the host. ``metrics`` are learner metrics averaged over the chunk's updates."""
+
+    step: jax.Array  # int32, environment steps at the end of the chunk
+    eval_returns: jax.Array  # float32[eval_episodes]
+    eval_metrics: dict[str, jax.Array]  # per-episode mean of each env metric (e.g. success), [eval_episodes]
+    train_return: jax.Array  # float32, mean return of training episodes finished in the chunk (NaN if none)
+    metrics: dict[str, jax.Array]
+    finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The compiled-program pieces of one run; see the module docstring."""
+
+    learner_config: learners.LearnerConfig
+    train_config: TrainConfig
+    init: Callable[[jax.Array], RunState]
+    chunk: Callable[[RunState, jax.Array], tuple[RunState, ChunkLog]]
+    evaluate: Callable[[learners.TrainState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
+    act: Callable[..., jax.Array]
+
+
+def _check_env(env) -> None:
+    missing = [name for name in ("reset", "step", "observation_size", "action_size", "horizon")
+               if not hasattr(env, name)]
+    if missing:
+        raise TypeError(f"make_train: the environment lacks {missing}; it needs reset(key), step(state, action), "
+                        "observation_size, action_size and horizon (see dspear_jax.train.Env)")
+
+
+def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig, env: Env) -> Trainer:
+    """Build one run's training program for ``env`` (jit and vmap its functions at the call site)."""
+    _check_env(env)
+    cfg = train_config
+    if cfg.warmup_steps < learner_config.replay.batch_size:
+        raise ValueError(f"warmup_steps ({cfg.warmup_steps}) must be at least the batch size "
+                         f"({learner_config.replay.batch_size}): the first update samples a full batch")
+    learner_config = dataclasses.replace(
+        learner_config, replay=dataclasses.replace(learner_config.replay, capacity=cfg.buffer_capacity))
+    k_envs = cfg.envs_per_seed
+    update = learners.make_update(learner_config)
+    act = learners.make_policy(learner_config)
+    obs_size, action_size = env.observation_size, env.action_size
+    reset_many, step_many = jax.vmap(env.reset), jax.vmap(env.step)
+
+    def init(key: jax.Array) -> RunState:
+        k_learner, k_env, k_run = jax.random.split(key, 3)
+        ts = learners.init_train_state(learner_config, obs_size, action_size, k_learner)
+        example = Transition(obs=jnp.zeros(obs_size), action=jnp.zeros(action_size), reward=jnp.float32(0),
+                             next_obs=jnp.zeros(obs_size), terminal=jnp.float32(0), truncated=jnp.float32(0))
+        return RunState(learner=ts, buffer=replay.init(learner_config.replay, example),
+                        env_state=reset_many(jax.random.split(k_env, k_envs)), key=k_run, step=jnp.int32(0),
+                        episode_return=jnp.zeros(k_envs))
+
+    def learn(ts, rs, key):
+        """K updates (one per environment step of this iteration); metrics averaged over them."""
+        def one(carry, k):
+            ts, rs = carry
+            ts, rs, metrics = update(ts, rs, k)
+            return (ts, rs), metrics
+
+        (ts, rs), metrics = jax.lax.scan(one, (ts, rs), jax.random.split(key, k_envs))
+        return ts, rs, jax.tree.map(jnp.mean, metrics)
+
+    # Shapes of the metrics, for the warm-up branch that does no update.
+    metric_shapes = jax.eval_shape(lambda run, key: learn(run.learner, run.buffer, key)[2],
+                                   jax.eval_shape(init, jax.random.key(0)), jax.random.key(0))
+
+    def iteration(run: RunState, step: jax.Array):
+        k_act, k_random, k_learn, k_next = jax.random.split(run.key, 4)
+        obs = run.env_state.obs
+        warm = step < cfg.warmup_steps
+        policy_action = act(run.learner, obs, k_act, False)
+        random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
+        action = jnp.where(warm, random_action, policy_action)
+        env_state = step_many(run.env_state, action)
+        truncated = env_state.truncated.astype(jnp.float32)
+        done = env_state.done.astype(jnp.float32)
+        transition = Transition(obs=obs, action=action, reward=env_state.reward.astype(jnp.float32),
+                                next_obs=env_state.info["final_obs"], terminal=done * (1.0 - truncated),
+                                truncated=truncated)
+        rs = replay.add(run.buffer, transition)
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+        ts, rs, metrics = jax.lax.cond(warm, lambda: (run.learner, rs, zeros),
+                                       lambda: learn(run.learner, rs, k_learn))
+        episode_return = run.episode_return + transition.reward
+        finished = (jnp.sum(episode_return * done), jnp.sum(done))
+        run = run.replace(learner=ts, buffer=rs, env_state=env_state, key=k_next, step=run.step + k_envs,
+                          episode_return=episode_return * (1.0 - done))
+        return run, (metrics, ~warm, finished)
+
+    def evaluate(ts: learners.TrainState, key: jax.Array):
+        """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
+        state = reset_many(jax.random.split(key, cfg.eval_episodes))
+
+        def one(carry, _):
+            state, alive, total = carry
+            action = act(ts, state.obs, key, True)
+            state = step_many(state, action)
+            total = total + alive * state.reward
+            alive = alive * (1.0 - state.done.astype(jnp.float32))
+            return (state, alive, total), (state.metrics, alive)
+
+        ones = jnp.ones(cfg.eval_episodes)
+        (_, _, returns), (metrics, alive) = jax.lax.scan(one, (state, ones, jnp.zeros(cfg.eval_episodes)), None,
+                                                         length=env.horizon)
+        # Mean of each metric over the steps of each episode (alive shifted: the final step counts).
+        was_alive = jnp.concatenate([ones[None], alive[:-1]], axis=0)
+        means = jax.tree.map(lambda m: jnp.sum(m * was_alive, 0) / jnp.sum(was_alive, 0), metrics)
+        return returns, means
+
+    def chunk(run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
+        steps = start_step + k_envs * jnp.arange(cfg.eval_every // k_envs, dtype=jnp.int32)
+        run, (metrics, trained, (ret_sum, ret_count)) = jax.lax.scan(iteration, run, steps)
+        weight = trained.astype(jnp.float32)
+        metrics = jax.tree.map(lambda m: jnp.sum(m * weight) / jnp.maximum(jnp.sum(weight), 1.0), metrics)
+        k_eval, k_next = jax.random.split(run.key)
+        eval_returns, eval_metrics = evaluate(run.learner, k_eval)
+        params = (run.learner.actor_params, run.learner.critic_params)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)]))
+        count = jnp.sum(ret_count)
+        log = ChunkLog(step=run.step, eval_returns=eval_returns, eval_metrics=eval_metrics,
+                       train_return=jnp.where(count > 0, jnp.sum(ret_sum) / jnp.maximum(count, 1.0), jnp.nan),
+                       metrics=metrics, finite=finite)
+        return run.replace(key=k_next), log
+
+    return Trainer(learner_config=learner_config, train_config=cfg, init=init, chunk=chunk, evaluate=evaluate,
+                   act=act)

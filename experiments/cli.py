@@ -1,0 +1,202 @@
+"""The one typed CLI: train algorithms × seeds on a task in one compiled program, log, checkpoint, report.
+
+    python -m experiments.lift --seeds 5                       # D-SPEAR, paper protocol
+    python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one program
+    python -m experiments.lift --resume runs/lift              # continue a stopped run
+
+``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
+eval_episodes.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png, stability.png).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+from dspear_jax import algorithms, checkpoint, train
+from experiments import logs, report
+
+CHECKPOINT_DIR = "checkpoint"
+
+
+class UsageError(ValueError):
+    """A bad flag value: reported as one line, exit status 2."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunArgs:
+    """Train algorithms on a task (defaults: the paper's protocol)."""
+
+    env: Literal["Lift", "Door"] = "Lift"
+    """Task."""
+    algo: str = "dspear"
+    """Algorithm, or a comma list run side by side in one program (names: see dspear_jax.algorithms)."""
+    seeds: int = 5
+    """Seeds per algorithm, vmapped in one program."""
+    seed: int = 0
+    """Base seed; run i of every algorithm uses seed + i."""
+    steps: int = 250_000
+    """Environment steps per run."""
+    warmup: int = 5_000
+    """Uniform-random steps before the first update."""
+    envs_per_seed: int = 1
+    """K environments per run stepped together, K updates per iteration (UTD 1; same step budget)."""
+    eval_every: int = 5_000
+    """Steps between deterministic evaluations (one compiled chunk each)."""
+    eval_episodes: int = 10
+    """Evaluation episodes per evaluation (a batch of parallel envs)."""
+    backend: Literal["auto", "mjx", "robosuite"] = "auto"
+    """Simulator for training: auto = MJX (the only backend the compiled program can step)."""
+    out: str | None = None
+    """Output directory (default runs/<env>)."""
+    resume: str | None = None
+    """Continue the run in this directory from its last checkpoint."""
+    checkpoint_every: int = 1
+    """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def algos(self) -> tuple[str, ...]:
+        names = tuple(a.strip() for a in self.algo.split(",") if a.strip())
+        unknown = [a for a in names if a not in algorithms.names()]
+        if not names or unknown:
+            raise UsageError(f"unknown --algo {','.join(unknown) or repr(self.algo)}; "
+                             f"choose from: {', '.join(algorithms.names())}")
+        if len(set(names)) != len(names):
+            raise UsageError(f"--algo names an algorithm twice: {self.algo}")
+        return names
+
+    def validate(self) -> None:
+        self.algos()
+        for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.backend == "robosuite":
+            raise UsageError("--backend robosuite cannot train: the compiled training program steps MJX; "
+                             "use --backend mjx, and check trained policies in robosuite with "
+                             "python -m experiments.evaluate RUN_DIR --backend robosuite")
+        try:
+            self.train_config()
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+
+    def train_config(self) -> train.TrainConfig:
+        return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
+                                 eval_every=self.eval_every, eval_episodes=self.eval_episodes)
+
+    def out_dir(self) -> str:
+        return self.resume or self.out or os.path.join("runs", self.env.lower())
+
+
+def make_env(name: str):
+    import envs
+
+    return envs.make(name, backend="mjx")
+
+
+class Program:
+    """All algorithms' vmapped runs as one jitted program: init, and one chunk for every run."""
+
+    def __init__(self, args: RunArgs, env):
+        self.args = args
+        self.algos = args.algos()
+        tc = args.train_config()
+        self.trainers = {a: train.make_train(algorithms.get(a), tc, env) for a in self.algos}
+        seeds = jnp.arange(args.seed, args.seed + args.seeds)
+        self._keys = jax.vmap(jax.random.PRNGKey)(seeds)
+        self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()})
+        self._chunk = jax.jit(
+            lambda runs, start: {a: jax.vmap(t.chunk, in_axes=(0, None))(runs[a], start)
+                                 for a, t in self.trainers.items()},
+            donate_argnums=0)
+
+    def init(self):
+        return self._init(self._keys)
+
+    def template(self):
+        return jax.eval_shape(self._init, self._keys)
+
+    def chunk(self, runs, start_step: int):
+        return self._chunk(runs, jnp.int32(start_step))
+
+
+def check_finite(algo: str, log, seed0: int) -> None:
+    """Stop with a clear message if any run's parameters or losses went non-finite."""
+    quantities = {"parameters": ~np.asarray(log.finite)}
+    for name in ("critic_loss", "actor_loss", "q_mean"):
+        quantities[name] = ~np.isfinite(np.asarray(log.metrics[name]))
+    for name, bad in quantities.items():
+        if bad.any():
+            seed = seed0 + int(np.argmax(bad))
+            raise FloatingPointError(f"{algo} seed {seed}: non-finite {name} by step {int(np.asarray(log.step)[0])}; "
+                                     "the last good checkpoint is kept")
+
+
+def run(args: RunArgs) -> str:
+    """Train, log and report; returns the output directory."""
+    out = args.out_dir()
+    ckpt_dir = os.path.join(out, CHECKPOINT_DIR)
+    if args.resume:
+        if not checkpoint.exists(ckpt_dir):
+            raise UsageError(f"--resume {args.resume}: no checkpoint there ({ckpt_dir})")
+        with open(os.path.join(out, "config.json")) as f:
+            saved = json.load(f)["args"]
+        args = dataclasses.replace(RunArgs(**saved), resume=args.resume, progress=args.progress)
+    os.makedirs(out, exist_ok=True)
+    env = make_env(args.env)
+    program = Program(args, env)
+    tc = args.train_config()
+
+    if args.resume:
+        runs, host = checkpoint.restore(ckpt_dir, program.template())
+        done_chunks = host["chunks_done"]
+    else:
+        runs, done_chunks = program.init(), 0
+        with open(os.path.join(out, "config.json"), "w") as f:
+            json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
+                       "algorithms": {a: repr(algorithms.get(a)) for a in program.algos},
+                       "device": str(jax.devices()[0]), "jax": jax.__version__}, f, indent=2)
+    writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every)
+    bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every, enabled=args.progress)
+    try:
+        for c in range(done_chunks, tc.n_chunks):
+            t0 = time.perf_counter()
+            runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
+            chunk_logs = jax.device_get(chunk_logs)
+            for algo, log in chunk_logs.items():
+                check_finite(algo, log, args.seed)
+                writer.write(algo, args.seed, log)
+            bar.update(tc.eval_every, time.perf_counter() - t0,
+                       {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
+            last = c + 1 == tc.n_chunks
+            if (c + 1) % args.checkpoint_every == 0 or last:
+                checkpoint.save(ckpt_dir, runs, {"chunks_done": c + 1})
+    finally:
+        writer.close()
+        bar.close()
+    report.write_report(out)
+    return out
+
+
+def main(argv=None, env: str | None = None) -> int:
+    """Entry point: parse flags (``env`` fixes the task for experiments.lift/door), run, exit status."""
+    defaults = RunArgs(env=env) if env else RunArgs()
+    try:
+        args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__)
+        if env and args.env != env:
+            raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
+        args.validate()
+        out = run(args)
+    except (UsageError, FloatingPointError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2 if isinstance(err, UsageError) else 1
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,90 @@
+"""Host-side logging between chunks: metrics.csv, eval_episodes.csv, TensorBoard, and the progress bar."""
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+
+METRICS_CSV = "metrics.csv"
+EPISODES_CSV = "eval_episodes.csv"
+EPISODE_FIELDS = ["step", "algo", "seed", "episode", "return"]
+
+
+def _keep_rows_up_to(path: str, step: int) -> None:
+    """Drop rows logged after ``step`` (a resumed run re-logs what came after its checkpoint)."""
+    if not os.path.exists(path):
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+        fields = rows[0].keys() if rows else None
+    with open(path, "w", newline="") as f:
+        if fields is not None:
+            w = csv.DictWriter(f, fieldnames=list(fields))
+            w.writeheader()
+            w.writerows(r for r in rows if int(r["step"]) <= step)
+
+
+class RunLogger:
+    """Appends one row per (chunk, algo, seed) to metrics.csv and one per evaluation episode to eval_episodes.csv.
+
+    metrics.csv columns: step, algo, seed, eval_return (mean over the evaluation's episodes), train_return, one
+    ``eval_<m>`` per environment metric (mean over episode steps, averaged over episodes), then every learner
+    metric (averaged over the chunk's updates).
+    """
+
+    def __init__(self, out: str, truncate_after_step: int):
+        self.metrics_path = os.path.join(out, METRICS_CSV)
+        self.episodes_path = os.path.join(out, EPISODES_CSV)
+        for path in (self.metrics_path, self.episodes_path):
+            _keep_rows_up_to(path, truncate_after_step)
+        from tensorboardX import SummaryWriter
+
+        self.tb = SummaryWriter(os.path.join(out, "tb"))
+
+    def write(self, algo: str, seed0: int, log) -> None:
+        returns = np.asarray(log.eval_returns)  # [seeds, episodes]
+        rows = []
+        for i in range(returns.shape[0]):
+            row = {"step": int(np.asarray(log.step)[i]), "algo": algo, "seed": seed0 + i,
+                   "eval_return": float(returns[i].mean()), "train_return": float(np.asarray(log.train_return)[i])}
+            row.update({f"eval_{k}": float(np.asarray(v)[i].mean()) for k, v in sorted(log.eval_metrics.items())})
+            row.update({k: float(np.asarray(v)[i]) for k, v in sorted(log.metrics.items())})
+            rows.append(row)
+        self._append(self.metrics_path, list(rows[0]), rows)
+        self._append(self.episodes_path, EPISODE_FIELDS,
+                     [{"step": r["step"], "algo": algo, "seed": r["seed"], "episode": e, "return": float(returns[i, e])}
+                      for i, r in enumerate(rows) for e in range(returns.shape[1])])
+        step = rows[0]["step"]
+        for key in rows[0]:
+            if key not in ("step", "algo", "seed"):
+                self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean([r[key] for r in rows])), step)
+
+    @staticmethod
+    def _append(path, fields, rows):
+        new = not os.path.exists(path) or os.path.getsize(path) == 0
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            if new:
+                w.writeheader()
+            w.writerows(rows)
+
+    def close(self):
+        self.tb.close()
+
+
+class Progress:
+    """A tqdm bar over environment steps per run, with steps/s, ETA and the latest evaluation per algorithm."""
+
+    def __init__(self, total: int, initial: int, enabled: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True)
+
+    def update(self, steps: int, seconds: float, eval_returns: dict[str, float]):
+        self.bar.set_postfix({"steps/s": f"{steps / max(seconds, 1e-9):.0f}",
+                              **{a: f"{r:.1f}" for a, r in eval_returns.items()}})
+        self.bar.update(steps)
+
+    def close(self):
+        self.bar.close()

@@ -1,0 +1,163 @@
+"""Tables and figures from a run directory's CSVs (regenerable: ``python -m experiments.report RUN_DIR...``).
+
+- table.md: per env, per algorithm, the final performance as the paper defines it (mean return of the last 10
+  evaluation episodes of each seed), mean ± std over seeds, with the paper's number beside it; and, where
+  ``experiments.evaluate`` wrote robosuite_eval.csv, the same policies' returns in robosuite itself.
+- curves.png: evaluation return vs steps, mean ± std over seeds (the paper's Fig. 3 / 4 layout).
+- stability.png: λ, CV, critic loss and mean Q over training, mean over seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+from collections import defaultdict
+
+import numpy as np
+
+from experiments.logs import EPISODES_CSV, METRICS_CSV
+
+ROBOSUITE_CSV = "robosuite_eval.csv"
+PAPER = {  # Table III of the paper: final returns
+    "Lift": {"dspear": 305.44, "sac": 156.91, "td3": 164.87, "ddpg": 24.64},
+    "Door": {"dspear": 210.37, "sac": 149.27, "td3": 164.40, "ddpg": 11.35},
+}
+LAST_EPISODES = 10
+STABILITY = ("lam", "cv", "critic_loss", "q_mean")
+
+
+def read_csv(path: str) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def final_scores(episode_rows: list[dict], last: int = LAST_EPISODES) -> dict[str, dict[int, float]]:
+    """algo -> seed -> mean return of that seed's last ``last`` evaluation episodes."""
+    by_run = defaultdict(list)
+    for r in episode_rows:
+        by_run[(r["algo"], int(r["seed"]))].append((int(r["step"]), int(r["episode"]), float(r["return"])))
+    scores: dict[str, dict[int, float]] = defaultdict(dict)
+    for (algo, seed), episodes in by_run.items():
+        scores[algo][seed] = float(np.mean([ret for _, _, ret in sorted(episodes)[-last:]]))
+    return dict(scores)
+
+
+def _cell(values) -> str:
+    values = np.asarray(list(values), np.float64)
+    return f"{values.mean():.2f} ± {values.std():.2f}" if values.size else "–"
+
+
+def table_markdown(results: dict[str, dict[str, dict[int, float]]],
+                   robosuite: dict[str, dict[str, dict[int, float]]] | None = None) -> str:
+    """Markdown table: one row per env, for each algorithm ours (mean ± std over seeds), the paper's, and robosuite's."""
+    algos = []
+    for per_env in results.values():
+        algos += [a for a in per_env if a not in algos]
+    header = ["env"]
+    for a in algos:
+        header += [f"{a} (ours)", f"{a} (paper)"] + ([f"{a} (robosuite)"] if robosuite else [])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for env, per_env in results.items():
+        row = [env]
+        for a in algos:
+            row.append(_cell(per_env.get(a, {}).values()))
+            paper = PAPER.get(env, {}).get(a)
+            row.append(f"{paper:.2f}" if paper is not None else "–")
+            if robosuite:
+                row.append(_cell(robosuite.get(env, {}).get(a, {}).values()))
+        lines.append("| " + " | ".join(row) + " |")
+    seeds = sorted({len(s) for per_env in results.values() for s in per_env.values()})
+    lines.append("")
+    lines.append(f"Final performance: mean return of the last {LAST_EPISODES} evaluation episodes of each seed, "
+                 f"mean ± std over seeds ({'/'.join(map(str, seeds))} seeds).")
+    return "\n".join(lines) + "\n"
+
+
+def _env_of(run_dir: str) -> str:
+    with open(os.path.join(run_dir, "config.json")) as f:
+        return json.load(f)["args"]["env"]
+
+
+def _curves(metric_rows, key):
+    """algo -> (steps, mean over seeds, std over seeds) of column ``key``."""
+    by_algo = defaultdict(lambda: defaultdict(list))
+    for r in metric_rows:
+        by_algo[r["algo"]][int(r["step"])].append(float(r[key]))
+    out = {}
+    for algo, per_step in by_algo.items():
+        steps = np.array(sorted(per_step))
+        values = [np.asarray(per_step[s]) for s in steps]
+        out[algo] = (steps, np.array([np.nanmean(v) for v in values]), np.array([np.nanstd(v) for v in values]))
+    return out
+
+
+def plot_curves(run_dirs: list[str], path: str, title: str = "Evaluation return") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(run_dirs), figsize=(6 * len(run_dirs), 4), squeeze=False)
+    for ax, run_dir in zip(axes[0], run_dirs):
+        for algo, (steps, mean, std) in _curves(read_csv(os.path.join(run_dir, METRICS_CSV)), "eval_return").items():
+            ax.plot(steps, mean, label=algo)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        ax.set(title=f"{_env_of(run_dir)}: {title}", xlabel="environment steps", ylabel="episode return")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_stability(run_dir: str, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_csv(os.path.join(run_dir, METRICS_CSV))
+    fig, axes = plt.subplots(1, len(STABILITY), figsize=(4.5 * len(STABILITY), 3.5))
+    for ax, key in zip(axes, STABILITY):
+        for algo, (steps, mean, std) in _curves(rows, key).items():
+            ax.plot(steps, mean, label=algo)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        ax.set(title=key, xlabel="environment steps")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def collect(run_dirs: list[str]):
+    """(ours, robosuite): env -> algo -> seed -> final score, from each run directory's CSVs."""
+    ours, robosuite = {}, {}
+    for run_dir in run_dirs:
+        env = _env_of(run_dir)
+        ours.setdefault(env, {}).update(final_scores(read_csv(os.path.join(run_dir, EPISODES_CSV))))
+        rs_path = os.path.join(run_dir, ROBOSUITE_CSV)
+        if os.path.exists(rs_path):
+            robosuite.setdefault(env, {}).update(final_scores(read_csv(rs_path)))
+    return ours, robosuite
+
+
+def write_report(run_dir: str, extra_dirs: tuple[str, ...] = ()) -> None:
+    """table.md, curves.png and stability.png into ``run_dir`` (``extra_dirs``: more envs in the same table)."""
+    dirs = [run_dir, *extra_dirs]
+    ours, robosuite = collect(dirs)
+    with open(os.path.join(run_dir, "table.md"), "w") as f:
+        f.write(table_markdown(ours, robosuite or None))
+    plot_curves(dirs, os.path.join(run_dir, "curves.png"))
+    plot_stability(run_dir, os.path.join(run_dir, "stability.png"))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dirs", nargs="+", help="run directories; the first receives the report")
+    args = parser.parse_args(argv)
+    write_report(args.run_dirs[0], tuple(args.run_dirs[1:]))
+    print(open(os.path.join(args.run_dirs[0], "table.md")).read())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""tests/pendulum.py behind the training program's Env protocol (auto-reset, final_obs), for train tests."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from tests import pendulum
+
+
+@struct.dataclass
+class PendulumState:
+    physics: pendulum.State
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    info: dict
+    metrics: dict
+
+
+class PendulumEnv:
+    observation_size = pendulum.OBS_SIZE
+    action_size = pendulum.ACTION_SIZE
+    horizon = pendulum.HORIZON
+
+    def reset(self, key):
+        k_physics, k_next = jax.random.split(key)
+        physics = pendulum.reset(k_physics)
+        obs = pendulum.observe(physics)
+        zero = jnp.float32(0)
+        return PendulumState(physics=physics, obs=obs, reward=zero, done=zero, truncated=zero,
+                             info={"rng": k_next, "final_obs": obs}, metrics={"upright": zero})
+
+    def step(self, state, action):
+        physics, reward, truncated = pendulum.step(state.physics, action)
+        final_obs = pendulum.observe(physics)
+        fresh = self.reset(state.info["rng"])
+        restart = truncated > 0
+        physics = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh.physics, physics)
+        return PendulumState(
+            physics=physics, obs=jnp.where(restart, fresh.obs, final_obs), reward=reward, done=truncated,
+            truncated=truncated,
+            info={"rng": jnp.where(restart, fresh.info["rng"], state.info["rng"]), "final_obs": final_obs},
+            metrics={"upright": (jnp.cos(physics.theta) > 0.9).astype(jnp.float32)})
