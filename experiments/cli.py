@@ -53,6 +53,10 @@ class RunArgs:
     """Steps between deterministic evaluations (one compiled chunk each)."""
     eval_episodes: int = 10
     """Evaluation episodes per evaluation (a batch of parallel envs)."""
+    hidden: str = "256,256"
+    """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
+    batch_size: int = 256
+    """Batch size N of both the critic and the actor batch."""
     backend: Literal["auto", "mjx", "robosuite"] = "auto"
     """Simulator for training: auto = MJX (the only backend the compiled program can step)."""
     out: str | None = None
@@ -74,8 +78,19 @@ class RunArgs:
             raise UsageError(f"--algo names an algorithm twice: {self.algo}")
         return names
 
+    def learner_config(self, algo: str):
+        """The registered config of ``algo`` with this run's network widths and batch size."""
+        try:
+            hidden = tuple(int(w) for w in self.hidden.split(","))
+            config = algorithms.get(algo)
+            return dataclasses.replace(config, hidden=hidden,
+                                       replay=dataclasses.replace(config.replay, batch_size=self.batch_size))
+        except ValueError as err:
+            raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}: {err}") from None
+
     def validate(self) -> None:
-        self.algos()
+        for algo in self.algos():
+            self.learner_config(algo)
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -87,6 +102,8 @@ class RunArgs:
             self.train_config()
         except ValueError as err:
             raise UsageError(str(err)) from None
+        if self.warmup < self.batch_size:
+            raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
@@ -109,7 +126,7 @@ class Program:
         self.args = args
         self.algos = args.algos()
         tc = args.train_config()
-        self.trainers = {a: train.make_train(algorithms.get(a), tc, env) for a in self.algos}
+        self.trainers = {a: train.make_train(args.learner_config(a), tc, env) for a in self.algos}
         seeds = jnp.arange(args.seed, args.seed + args.seeds)
         self._keys = jax.vmap(jax.random.PRNGKey)(seeds)
         self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()})
@@ -125,7 +142,9 @@ class Program:
         return jax.eval_shape(self._init, self._keys)
 
     def chunk(self, runs, start_step: int):
-        return self._chunk(runs, jnp.int32(start_step))
+        """(runs, logs): both dicts keyed by algorithm."""
+        out = self._chunk(runs, jnp.int32(start_step))
+        return {a: r for a, (r, _) in out.items()}, {a: log for a, (_, log) in out.items()}
 
 
 def check_finite(algo: str, log, seed0: int) -> None:
@@ -162,7 +181,7 @@ def run(args: RunArgs) -> str:
         runs, done_chunks = program.init(), 0
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
-                       "algorithms": {a: repr(algorithms.get(a)) for a in program.algos},
+                       "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
                        "device": str(jax.devices()[0]), "jax": jax.__version__}, f, indent=2)
     writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every, enabled=args.progress)

@@ -57,8 +57,9 @@ class RunLogger:
                       for i, r in enumerate(rows) for e in range(returns.shape[1])])
         step = rows[0]["step"]
         for key in rows[0]:
-            if key not in ("step", "algo", "seed"):
-                self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean([r[key] for r in rows])), step)
+            values = np.array([r[key] for r in rows if key not in ("step", "algo", "seed")], np.float64)
+            if values.size and np.isfinite(values).any():  # entropy is NaN for deterministic actors
+                self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean(values)), step)
 
     @staticmethod
     def _append(path, fields, rows):

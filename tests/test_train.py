@@ -1,0 +1,159 @@
+"""The training program through the CLI, on the pure-JAX pendulum: outputs, resume, seeds, errors, K > 1, table."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dspear_jax import checkpoint
+from experiments import cli, report
+from tests.pendulum_env import PendulumEnv
+
+SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
+         "--hidden", "32,32", "--batch-size", "32", "--no-progress"]
+
+
+@pytest.fixture(autouse=True)
+def pendulum(monkeypatch):
+    monkeypatch.setattr(cli, "make_env", lambda name: PendulumEnv())
+
+
+def rows(run_dir, name="metrics.csv"):
+    with open(os.path.join(run_dir, name), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "reference")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cli, "make_env", lambda name: PendulumEnv())
+        assert cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL]) == 0
+    return out
+
+
+def test_smoke_run_writes_every_output(reference_run):
+    for name in ("config.json", "metrics.csv", "eval_episodes.csv", "table.md", "curves.png", "stability.png"):
+        assert os.path.getsize(os.path.join(reference_run, name)) > 0, name
+    assert any(f.startswith("events") for f in os.listdir(os.path.join(reference_run, "tb")))
+    assert checkpoint.exists(os.path.join(reference_run, "checkpoint"))
+    metrics = rows(reference_run)
+    assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
+    for key in ("eval_return", "critic_loss", "actor_loss", "alpha", "entropy", "lam", "cv", "td_critic",
+                "td_actor", "q_mean"):
+        assert all(np.isfinite(float(r[key])) for r in metrics), key
+    assert len(rows(reference_run, "eval_episodes.csv")) == 3 * 2 * 2
+    assert "| dspear (ours) | dspear (paper) |" in open(os.path.join(reference_run, "table.md")).read()
+    # Seeds differ.
+    assert metrics[-1]["critic_loss"] != metrics[-2]["critic_loss"]
+
+
+def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
+    out = str(tmp_path / "resumed")
+    real_chunk = cli.Program.chunk
+    calls = []
+
+    def dies_on_third_chunk(self, runs, start_step):
+        calls.append(start_step)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("killed")
+        return real_chunk(self, runs, start_step)
+
+    monkeypatch.setattr(cli.Program, "chunk", dies_on_third_chunk)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL])
+    monkeypatch.setattr(cli.Program, "chunk", real_chunk)
+    assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 2
+    assert cli.main(["--resume", out, "--no-progress"]) == 0
+    assert rows(out) == rows(reference_run)
+    assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
+
+
+def test_one_seed_alone_equals_same_seed_in_batch(reference_run, tmp_path):
+    out = str(tmp_path / "alone")
+    assert cli.main(["--seeds", "1", "--algo", "dspear", "--out", out, *SMALL]) == 0
+    # Vmapped matmuls round differently from unbatched ones (~1e-7), and training compounds such differences
+    # chaotically: compare the first two evaluations, before they grow.
+    alone = rows(out)[:2]
+    batched = [r for r in rows(reference_run) if r["seed"] == "0"][:2]
+    for a, b in zip(alone, batched):
+        for key in ("eval_return", "critic_loss", "q_mean", "lam"):
+            np.testing.assert_allclose(float(a[key]), float(b[key]), rtol=1e-4, atol=1e-6, err_msg=key)
+
+
+def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
+    out = str(tmp_path / "k4")
+    assert cli.main(["--seeds", "1", "--algo", "sac,ddpg", "--envs-per-seed", "4", "--out", out, *SMALL]) == 0
+    metrics = rows(out)
+    assert sorted({r["algo"] for r in metrics}) == ["ddpg", "sac"]
+    assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
+
+
+class PoisonedPendulum(PendulumEnv):
+    """Pendulum whose rewards turn NaN from its 6th training episode on (run step 500, inside the 2nd chunk)."""
+
+    def reset(self, key):
+        state = super().reset(key)
+        return state.replace(info={**state.info, "episode": jnp.int32(0)})
+
+    def step(self, state, action):
+        episode = state.info["episode"]
+        new = super().step(state, action)
+        reward = jnp.where(episode >= 5, jnp.nan, new.reward)
+        return new.replace(reward=reward, info={**new.info, "episode": episode + new.done.astype(jnp.int32)})
+
+
+def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "make_env", lambda name: PoisonedPendulum())
+    out = str(tmp_path / "nan")
+    code = cli.main(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL])
+    assert code == 1
+    message = capsys.readouterr().err.strip()
+    assert "sac seed 0: non-finite" in message and "by step 800" in message, message
+    # The last good checkpoint (after the first chunk) is kept.
+    assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1
+
+
+@pytest.mark.parametrize("flags, expected", [
+    (["--algo", "nope"], "unknown --algo"),
+    (["--steps", "1000", "--eval-every", "300"], "multiple of eval_every"),
+    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--backend", "robosuite"], "cannot train"),
+    (["--hidden", "wide"], "--hidden"),
+    (["--warmup", "10"], "--warmup"),
+    (["--resume", "/nonexistent/run"], "no checkpoint"),
+])
+def test_bad_flags_fail_with_one_line(flags, expected, capsys):
+    assert cli.main(flags) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and expected in err and "\n" not in err, err
+
+
+def test_bad_flag_exits_nonzero_without_traceback_from_the_shell():
+    proc = subprocess.run([sys.executable, "-m", "experiments.lift", "--algo", "nope"], capture_output=True,
+                          text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "unknown --algo" in proc.stderr
+
+
+def test_table_markdown_on_fixture():
+    episodes = []
+    for algo, base in (("dspear", 300.0), ("sac", 150.0)):
+        for seed in (0, 1):
+            for step in (1000, 2000):
+                for e in range(10):
+                    # Only the last evaluation (step 2000, 10 episodes) counts: earlier ones are 0.
+                    episodes.append({"step": str(step), "algo": algo, "seed": str(seed), "episode": str(e),
+                                     "return": str(base + 10 * seed if step == 2000 else 0.0)})
+    scores = report.final_scores(episodes)
+    assert scores == {"dspear": {0: 300.0, 1: 310.0}, "sac": {0: 150.0, 1: 160.0}}
+    table = report.table_markdown({"Lift": scores})
+    assert table.splitlines()[:3] == [
+        "| env | dspear (ours) | dspear (paper) | sac (ours) | sac (paper) |",
+        "|---|---|---|---|---|",
+        "| Lift | 305.00 ± 5.00 | 305.44 | 155.00 ± 5.00 | 156.91 |",
+    ]
