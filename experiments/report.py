@@ -141,22 +141,22 @@ def collect(run_dirs: list[str]):
     return ours, robosuite
 
 
-def write_report(run_dir: str, extra_dirs: tuple[str, ...] = ()) -> None:
-    """table.md, curves.png and stability.png into ``run_dir`` (``extra_dirs``: more envs in the same table)."""
-    dirs = [run_dir, *extra_dirs]
-    ours, robosuite = collect(dirs)
+def write_report(run_dir: str) -> None:
+    """table.md, curves.png and stability.png of one run directory, into it."""
+    ours, robosuite = collect([run_dir])
     with open(os.path.join(run_dir, "table.md"), "w") as f:
         f.write(table_markdown(ours, robosuite or None))
-    plot_curves(dirs, os.path.join(run_dir, "curves.png"))
+    plot_curves([run_dir], os.path.join(run_dir, "curves.png"))
     plot_stability(run_dir, os.path.join(run_dir, "stability.png"))
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run_dirs", nargs="+", help="run directories; the first receives the report")
+    parser.add_argument("run_dirs", nargs="+", help="run directories, each gets its own report")
     args = parser.parse_args(argv)
-    write_report(args.run_dirs[0], tuple(args.run_dirs[1:]))
-    print(open(os.path.join(args.run_dirs[0], "table.md")).read())
+    for run_dir in args.run_dirs:
+        write_report(run_dir)
+        print(open(os.path.join(run_dir, "table.md")).read())
 
 
 if __name__ == "__main__":

@@ -157,3 +157,20 @@ def test_table_markdown_on_fixture():
         "|---|---|---|---|---|",
         "| Lift | 305.00 ± 5.00 | 305.44 | 155.00 ± 5.00 | 156.91 |",
     ]
+
+
+def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
+    import shutil
+
+    import envs
+    from experiments import evaluate
+
+    run_dir = str(tmp_path / "copy")
+    shutil.copytree(reference_run, run_dir)
+    # The host-stepped check path, exercised with the pendulum standing in for robosuite.
+    monkeypatch.setattr(envs, "make", lambda name, backend: PendulumEnv())
+    assert evaluate.main([run_dir, "--backend", "robosuite", "--episodes", "2"]) == 0
+    episodes = rows(run_dir, "robosuite_eval.csv")
+    assert len(episodes) == 2 * 2 and {r["step"] for r in episodes} == {"1200"}
+    assert all(-200 < float(r["return"]) <= 0 for r in episodes)
+    assert "dspear (robosuite)" in open(os.path.join(run_dir, "table.md")).read()

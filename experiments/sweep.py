@@ -1,0 +1,50 @@
+"""Several tasks, each with several algorithms side by side, and one combined report.
+
+    python -m experiments.sweep --envs Lift,Door --algos dspear,sac,td3,ddpg            # the paper's table
+    python -m experiments.sweep --envs Lift,Door --algos dspear,no-dual-stream,no-low-actor,no-high-critic \
+        --out runs/ablation                                                             # the ablation figure
+
+Every other flag is a training flag (``python -m experiments.lift --help``) and applies to every task. Each task
+runs as one program in ``OUT/<env>``; ``OUT/table.md`` and ``OUT/curves.png`` (``ablation.png`` when the algorithms
+include ablations) cover all tasks.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from experiments import cli, report
+
+BASELINES = ("dspear", "sac", "td3", "ddpg")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
+    parser.add_argument("--algos", default=",".join(BASELINES), help="comma list of algorithms")
+    parser.add_argument("--out", default="runs/sweep", help="output directory")
+    args, rest = parser.parse_known_args(argv)
+    env_names = [e.strip() for e in args.envs.split(",") if e.strip()]
+    bad = [e for e in env_names if e not in ("Lift", "Door")]
+    if not env_names or bad:
+        print(f"error: unknown --envs {','.join(bad) or repr(args.envs)}; choose from Lift, Door", file=sys.stderr)
+        return 2
+    run_dirs = []
+    for env in env_names:
+        run_dir = os.path.join(args.out, env.lower())
+        code = cli.main(["--env", env, "--algo", args.algos, "--out", run_dir, *rest])
+        if code:
+            return code
+        run_dirs.append(run_dir)
+    ours, robosuite = report.collect(run_dirs)
+    with open(os.path.join(args.out, "table.md"), "w") as f:
+        f.write(report.table_markdown(ours, robosuite or None))
+    figure = "curves.png" if set(args.algos.split(",")) <= set(BASELINES) else "ablation.png"
+    report.plot_curves(run_dirs, os.path.join(args.out, figure))
+    print(open(os.path.join(args.out, "table.md")).read())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
