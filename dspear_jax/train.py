@@ -130,6 +130,7 @@ class Trainer:
     train_config: TrainConfig
     init: Callable[[jax.Array], RunState]
     chunk: Callable[[RunState, jax.Array], tuple[RunState, ChunkLog]]
+    train_steps: Callable[..., tuple[RunState, dict, tuple]]  # (run, start_step, n_steps static)
     evaluate: Callable[[learners.TrainState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
     act: Callable[..., jax.Array]
 
@@ -223,20 +224,27 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         means = jax.tree.map(lambda m: jnp.sum(m * was_alive, 0) / jnp.sum(was_alive, 0), metrics)
         return returns, means
 
-    def chunk(run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
-        steps = start_step + k_envs * jnp.arange(cfg.eval_every // k_envs, dtype=jnp.int32)
+    def train_steps(run: RunState, start_step: jax.Array, n_steps: int):
+        """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
+
+        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns).
+        """
+        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
         run, (metrics, trained, (ret_sum, ret_count)) = jax.lax.scan(iteration, run, steps)
         weight = trained.astype(jnp.float32)
         metrics = jax.tree.map(lambda m: jnp.sum(m * weight) / jnp.maximum(jnp.sum(weight), 1.0), metrics)
+        return run, metrics, (jnp.sum(ret_sum), jnp.sum(ret_count))
+
+    def chunk(run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
+        run, metrics, (ret_sum, count) = train_steps(run, start_step, cfg.eval_every)
         k_eval, k_next = jax.random.split(run.key)
         eval_returns, eval_metrics = evaluate(run.learner, k_eval)
         params = (run.learner.actor_params, run.learner.critic_params)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)]))
-        count = jnp.sum(ret_count)
         log = ChunkLog(step=run.step, eval_returns=eval_returns, eval_metrics=eval_metrics,
-                       train_return=jnp.where(count > 0, jnp.sum(ret_sum) / jnp.maximum(count, 1.0), jnp.nan),
+                       train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
                        metrics=metrics, finite=finite)
         return run.replace(key=k_next), log
 
-    return Trainer(learner_config=learner_config, train_config=cfg, init=init, chunk=chunk, evaluate=evaluate,
-                   act=act)
+    return Trainer(learner_config=learner_config, train_config=cfg, init=init, chunk=chunk,
+                   train_steps=train_steps, evaluate=evaluate, act=act)

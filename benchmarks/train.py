@@ -1,0 +1,83 @@
+"""End-to-end training throughput: seed-env-steps per second, environment steps and updates included.
+
+    python -m benchmarks.train [--envs Lift,Door] [--runs 1,5,20,40] [--k 1,8,64] [--algo dspear] [--steps 512]
+
+For every (task, runs vmapped, K envs per run) it builds the real training program (``dspear_jax.train``) on the
+MJX task, fills the replay past warm-up, compiles one ``train_steps`` block of ``--steps`` environment steps per
+run (each step followed by its update: UTD 1), then times ``--repeats`` such blocks. Rate = runs × steps / seconds.
+Prints a table and writes JSON (``--out``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+
+from dspear_jax import algorithms, train
+
+
+def ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x]
+
+
+def measure(env, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict:
+    config = algorithms.get(algo)
+    warmup = max(config.replay.batch_size, k)
+    block = max(steps // k, 1) * k
+    tc = train.TrainConfig(total_steps=block * (repeats + 2), warmup_steps=warmup, envs_per_seed=k,
+                           eval_every=block, eval_episodes=1)
+    trainer = train.make_train(config, tc, env)
+    run_state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), runs))
+    fill = jax.jit(jax.vmap(lambda r, s: trainer.train_steps(r, s, -(-warmup // k) * k)[0], in_axes=(0, None)))
+    run_state = jax.block_until_ready(fill(run_state, jnp.int32(0)))
+    step = jax.jit(jax.vmap(lambda r, s: trainer.train_steps(r, s, block), in_axes=(0, None)), donate_argnums=0)
+    t0 = time.perf_counter()
+    run_state, metrics, _ = jax.block_until_ready(step(run_state, jnp.int32(tc.warmup_steps)))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        run_state, metrics, _ = step(run_state, jnp.int32(tc.warmup_steps))
+    jax.block_until_ready(metrics)
+    seconds = (time.perf_counter() - t0) / repeats
+    return {"runs": runs, "k": k, "steps_per_block": block, "block_s": seconds, "compile_s": compile_s,
+            "seed_env_steps_per_s": runs * block / seconds}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default="Lift,Door")
+    parser.add_argument("--runs", default="1,5,20,40")
+    parser.add_argument("--k", default="1,8,64")
+    parser.add_argument("--algo", default="dspear")
+    parser.add_argument("--steps", type=int, default=512, help="environment steps per run per timed block")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--out", default="benchmarks/out/train.json")
+    args = parser.parse_args(argv)
+
+    import envs
+
+    device = jax.devices()[0]
+    results = []
+    print(f"{args.algo} training throughput on {device.platform}:{device.device_kind}")
+    print(f"{'env':6s} {'runs':>5s} {'K':>4s} {'block s':>9s} {'compile s':>10s} {'seed-env-steps/s':>17s}")
+    for name in args.envs.split(","):
+        env = envs.make(name, backend="mjx")
+        for runs in ints(args.runs):
+            for k in ints(args.k):
+                r = {"env": name, **measure(env, args.algo, runs, k, args.steps, args.repeats)}
+                results.append(r)
+                print(f"{name:6s} {runs:5d} {k:4d} {r['block_s']:9.3f} {r['compile_s']:10.1f} "
+                      f"{r['seed_env_steps_per_s']:17.1f}", flush=True)
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
+                   "args": vars(args), "results": results}, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
