@@ -272,7 +272,8 @@ def _draw_from_candidates(key, candidates, weights, n):
     cdf = jnp.cumsum(weights)
     u = jax.random.uniform(key, (n,), jnp.float32) * cdf[-1]
     # side="right": the first position whose cdf exceeds u, so a zero-weight candidate (flat cdf) is never chosen.
-    pos = jnp.minimum(jnp.searchsorted(cdf, u, side="right"), candidates.shape[0] - 1)
+    # "scan_unrolled": a binary search with no XLA while loop (each loop step would sync with the host on a GPU).
+    pos = jnp.minimum(jnp.searchsorted(cdf, u, side="right", method="scan_unrolled"), candidates.shape[0] - 1)
     return candidates[pos], weights[pos] / cdf[-1]
 
 

@@ -75,7 +75,8 @@ def update(tree: SumTree, idx: jax.Array, priorities: jax.Array) -> SumTree:
         parent = (tree.n_leaves + idx) >> (level + 1)
         return nodes.at[parent].set(nodes[2 * parent] + nodes[2 * parent + 1])
 
-    nodes = jax.lax.fori_loop(0, tree.depth, recompute_level, nodes)
+    # Unrolled (the depth is static): an XLA while loop costs a device-to-host sync per level on a GPU.
+    nodes = jax.lax.fori_loop(0, tree.depth, recompute_level, nodes, unroll=True)
     return tree.replace(nodes=nodes)
 
 
@@ -106,7 +107,7 @@ def find(tree: SumTree, values: jax.Array) -> jax.Array:
         return 2 * node + go_right.astype(jnp.int32), value
 
     start = jnp.ones(values.shape, jnp.int32)
-    node, _ = jax.lax.fori_loop(0, tree.depth, descend, (start, values))
+    node, _ = jax.lax.fori_loop(0, tree.depth, descend, (start, values), unroll=True)
     return node - tree.n_leaves
 
 
