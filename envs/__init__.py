@@ -1,7 +1,7 @@
 """Environments: ``make(name, backend, **config)`` builds Lift or Door on MJX or on robosuite itself.
 
-Imports are lazy so that ``backend="robosuite"`` never imports MJX and ``backend="mjx"`` never
-imports robosuite's simulation stack.
+Imports are lazy: ``backend="robosuite"`` never imports MJX, and ``backend="mjx"`` never imports the
+check path (``envs.robosuite_env``); the MJX scene still reads its MJCF from the robosuite package.
 """
 from __future__ import annotations
 

@@ -9,6 +9,7 @@ after the last integration and kinematics/contacts from the last substep's posit
 """
 from __future__ import annotations
 
+import abc
 import dataclasses
 import jax
 import jax.numpy as jnp
@@ -55,7 +56,7 @@ def wxyz_to_xyzw(quat: jax.Array) -> jax.Array:
     return jnp.concatenate([quat[1:], quat[:1]])
 
 
-class MjxEnv:
+class MjxEnv(abc.ABC):
     """Base of ``envs.lift.Lift`` and ``envs.door.Door`` (see their docstrings for the public contract)."""
 
     task: str  # robosuite environment name, set by the subclass
@@ -93,29 +94,39 @@ class MjxEnv:
         self._init_grip = np.asarray(robot.gripper["right"].init_qpos, dtype=np.float32)
 
     # ----- task hooks -----------------------------------------------------------------------------
+    @abc.abstractmethod
     def _place(self, key: jax.Array, qpos: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
         """Sample the object placement: returns qpos with it applied and the per-episode model overrides."""
-        raise NotImplementedError
 
     def _episode_model(self, placement: dict[str, jax.Array]) -> mjx.Model:
         """The MJX model of an episode (tasks whose placement lives in the model override fields)."""
         return self._model
 
+    @abc.abstractmethod
     def _object_obs(self, data: mjx.Data) -> jax.Array:
-        raise NotImplementedError
+        """robosuite's ``object-state`` observation."""
 
+    @abc.abstractmethod
     def _reward(self, data: mjx.Data) -> tuple[jax.Array, dict[str, jax.Array]]:
-        raise NotImplementedError
+        """robosuite's shaped reward (reward_scale 1) and its terms as metrics."""
 
     # ----- public API -----------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> State:
         """A new episode: noisy initial arm joints, open gripper, object placed by robosuite's sampler."""
+        return self._sample_start(key, complete=True)
+
+    def _sample_start(self, key: jax.Array, complete: bool) -> State:
+        qpos, placement, k_next = self.sample_initial(key)
+        return self._start(qpos, jnp.zeros(self.mj_model.nv), placement, k_next, complete)
+
+    def sample_initial(self, key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array], jax.Array]:
+        """What ``reset`` samples: (qpos, model-side placement, key for later episodes); no physics."""
         k_noise, k_place, k_next = jax.random.split(key, 3)
         qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         arm = self._init_arm + self.config.init_noise * jax.random.normal(k_noise, self._init_arm.shape)
         qpos = qpos.at[self._arm_qpos].set(arm).at[self._grip_qpos].set(self._init_grip)
         qpos, placement = self._place(k_place, qpos)
-        return self._start(qpos, jnp.zeros(self.mj_model.nv), placement, k_next)
+        return qpos, placement, k_next
 
     def reset_to(self, qpos: jax.Array, qvel: jax.Array, key: jax.Array,
                  placement: dict[str, jax.Array] | None = None) -> State:
@@ -170,7 +181,7 @@ class MjxEnv:
                          info={**info, "steps": steps, "grip": grip, "final_obs": obs}, metrics=metrics)
 
         def restart(_):
-            fresh = self.reset(info["rng"])
+            fresh = self._sample_start(info["rng"], complete=False)
             return finished.replace(pipeline_state=fresh.pipeline_state, obs=fresh.obs,
                                     info={**fresh.info, "final_obs": obs})
 
@@ -191,10 +202,15 @@ class MjxEnv:
         return jnp.clip(torques, self._arm_range[:, 0], self._arm_range[:, 1])
 
     # ----- internals ------------------------------------------------------------------------------
-    def _start(self, qpos: jax.Array, qvel: jax.Array, placement: dict[str, jax.Array], key: jax.Array) -> State:
+    def _start(self, qpos: jax.Array, qvel: jax.Array, placement: dict[str, jax.Array], key: jax.Array,
+               complete: bool = True) -> State:
+        """Episode start. ``complete`` runs the position and velocity stages (contacts, mass matrix, bias
+        forces: what ``reset``/``reset_to`` promise, e.g. for the grasp metric); the auto-reset inside
+        ``step`` runs kinematics only, which is all its observation needs, since the first substep
+        recomputes every stage. The solver warm-starts from zero, as after robosuite's reset."""
         model = self._episode_model(placement)
         data = mjx.make_data(self.mj_model).replace(qpos=qpos, qvel=qvel)
-        data = mjx.forward(model, data)
+        data = mjx.fwd_velocity(model, mjx.fwd_position(model, data)) if complete else mjx.kinematics(model, data)
         obs = self._observe(data)
         _, metrics = self._reward(data)
         info = {"steps": jnp.zeros((), jnp.int32), "rng": key, "placement": placement,

@@ -21,7 +21,8 @@ import jax.numpy as jnp
 PROPRIO = dict(Lift=10, Door=14)
 EEF_POS = 28
 GRIPPER_QPOS = 39
-HOOK = 0.018  # m in front of the handle (towards the robot) where the gripper hooks it
+HOOK = 0.018  # m from the handle towards +y (the robot's side of robosuite's door) where the gripper hooks it
+OPEN = 0.35  # hinge angle (rad) where pulling stops; robosuite's success is > 0.3
 UNLATCH = 1.0  # handle angle (rad) at which the Door's latch clears the frame
 
 
@@ -51,25 +52,29 @@ def lift(obs: jax.Array) -> jax.Array:
 def door(obs: jax.Array) -> jax.Array:
     """Hook the handle with an open gripper from above, close, press it down, then pull the door.
 
-    The held orientation keeps the hand 10 cm wide towards the door panel, so the gripper cannot
-    straddle the handle bar centred; it stops HOOK m in front of it, where the open gripper's far
-    finger pad slips between bar and panel.
+    OSC_POSITION holds the hand's orientation, which leaves the hand 10 cm wide towards the door
+    panel: the gripper cannot straddle the handle bar centred. It descends HOOK m in front of the
+    bar, where the open gripper's far finger pad slips between bar and panel; closing hooks the bar,
+    pressing down turns the latch (the handle angle), and pulling towards the robot swings the door.
+    Each phase is chosen from the observation alone (no memory).
     """
     p = PROPRIO["Door"]
     to_handle = obs[10:13] + jnp.array([0.0, HOOK, 0.0])  # hook point - eef
     hinge, handle = obs[6], jnp.abs(obs[13])
     fingers = obs[p + GRIPPER_QPOS : p + GRIPPER_QPOS + 2]
     finger_vel = obs[p + GRIPPER_QPOS + 2 : p + GRIPPER_QPOS + 4]
-    closing = (fingers[0] - fingers[1] < 0.075) & (jnp.abs(finger_vel).max() < 0.01)
+    closed = (fingers[0] - fingers[1] < 0.075) & (jnp.abs(finger_vel).max() < 0.01)
     xy_err = jnp.linalg.norm(to_handle[:2])
     at_handle = (xy_err < 0.01) & (jnp.abs(to_handle[2]) < 0.01)
     unlatched = (handle > UNLATCH) | (hinge > 0.02)
     hover = jnp.array([to_handle[0], to_handle[1], to_handle[2] + 0.06])
     reach = _move(jnp.where(xy_err < 0.01, to_handle, hover))
     press = jnp.array([0.0, 0.0, -1.0])
-    pull = jnp.array([0.0, 1.0, -0.3])
+    # pull towards the robot (pressing down keeps the latch open); hold still once open
+    pull = jnp.where(hinge < OPEN, 1.0, 0.0) * jnp.array([0.0, 1.0, -0.3])
     hooked = handle > 0.05
-    move = jnp.where(unlatched, pull, jnp.where(hooked | (at_handle & closing), press, jnp.where(at_handle, 0.0, reach)))
+    wait = jnp.zeros(3)  # at the hook point while the fingers close
+    move = jnp.where(unlatched, pull, jnp.where(hooked | (at_handle & closed), press, jnp.where(at_handle, wait, reach)))
     grip = jnp.where(at_handle | hooked | unlatched, 1.0, -1.0)
     return jnp.concatenate([move, grip[None]])
 

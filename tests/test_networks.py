@@ -6,7 +6,7 @@ import pytest
 
 from dspear_jax import networks
 
-OBS, ACT, HIDDEN = 5, 3, (16, 16)
+OBS, ACT, HIDDEN = 4, 2, (16, 16)  # as in test_learners: eager ops compiled there are reused here
 
 
 def _obs(batch_shape=()):

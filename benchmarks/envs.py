@@ -1,0 +1,124 @@
+"""Environment throughput: MJX (jitted, vmapped) on the present JAX device vs robosuite on the host.
+
+    python -m benchmarks.envs [--envs 1,64,512,4096] [--tasks Lift,Door] [--steps 20]
+                              [--robosuite-steps 200] [--no-mjx] [--no-robosuite] [--out FILE]
+
+MJX: ``jit(vmap(step))`` over N envs with fresh uniform random actions each step, timed after a
+compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
+process CPU) time of one batched control step. robosuite: one env in a host loop, both robosuite's own ``env.step``
+and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
+writes JSON (default benchmarks/out/envs.json). Run it with ``-m`` from the repository root: as a
+script, this file's own name would shadow the ``envs`` package.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import time
+
+import jax
+import numpy as np
+
+
+class Timer:
+    """Wall and process CPU time of a block. On a shared machine the CPU time is the steadier cost."""
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+    def rates(self, steps: int, n_envs: int) -> dict:
+        return dict(ms_per_step=1e3 * self.wall / steps, cpu_ms_per_step=1e3 * self.cpu / steps,
+                    env_steps_per_s=n_envs * steps / self.wall)
+
+
+def bench_mjx(task: str, n_envs: int, steps: int) -> dict:
+    from envs import make
+
+    env = make(task, backend="mjx")
+    keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    vstep = jax.vmap(env.step)
+
+    @jax.jit
+    def step(states, key):
+        return vstep(states, jax.random.uniform(key, (n_envs, env.action_size), minval=-1.0, maxval=1.0))
+
+    key = jax.random.PRNGKey(1)
+    start = time.perf_counter()
+    states = jax.block_until_ready(step(states, key))  # compile + one step
+    compile_s = time.perf_counter() - start
+    with Timer() as timer:
+        for key in jax.random.split(key, steps):
+            states = step(states, key)
+        jax.block_until_ready(states)
+    return dict(task=task, backend="mjx", n_envs=n_envs, steps=steps, compile_s=round(compile_s, 2),
+                **timer.rates(steps, n_envs))
+
+
+def bench_robosuite(task: str, steps: int) -> list[dict]:
+    from envs.robosuite_env import RobosuiteEnv
+
+    env = RobosuiteEnv(task)
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (steps, env.action_size))
+    env.reset(jax.random.PRNGKey(0))
+    with Timer() as raw:
+        for action in actions:
+            env.raw.step(action)
+    state = env.reset(jax.random.PRNGKey(0))
+    with Timer() as wrapped:
+        for action in actions:
+            state = env.step(state, action)
+    return [dict(task=task, backend="robosuite (raw env.step)", n_envs=1, steps=steps, **raw.rates(steps, 1)),
+            dict(task=task, backend="robosuite (RobosuiteEnv)", n_envs=1, steps=steps, **wrapped.rates(steps, 1))]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", default="1,64,512,4096", help="comma-separated MJX batch sizes")
+    parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
+    parser.add_argument("--steps", type=int, default=20, help="timed MJX control steps per batch size")
+    parser.add_argument("--robosuite-steps", type=int, default=200, help="timed robosuite control steps")
+    parser.add_argument("--no-mjx", action="store_true", help="skip the MJX measurements")
+    parser.add_argument("--no-robosuite", action="store_true", help="skip the robosuite measurements")
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/out/envs.json"))
+    args = parser.parse_args(argv)
+    tasks = args.tasks.split(",")
+    for task in tasks:
+        if task not in ("Lift", "Door"):
+            parser.error(f"unknown task {task!r}; valid: Lift, Door")
+    batch_sizes = [int(n) for n in args.envs.split(",")]
+
+    device = jax.devices()[0]
+    print(f"device {device.platform}: {device.device_kind}, jax {jax.__version__}")
+    print(f"{'task':<6}{'backend':<28}{'envs':>6}{'ms/step':>10}{'cpu ms/step':>13}{'env-steps/s':>13}"
+          f"{'compile s':>11}")
+    results = []
+
+    def record(row: dict) -> None:  # print each measurement as soon as it exists
+        print(f"{row['task']:<6}{row['backend']:<28}{row['n_envs']:>6}{row['ms_per_step']:>10.2f}"
+              f"{row['cpu_ms_per_step']:>13.2f}{row['env_steps_per_s']:>13.1f}"
+              f"{row.get('compile_s', float('nan')):>11.1f}", flush=True)
+        results.append(row)
+
+    for task in tasks:
+        for row in [] if args.no_robosuite else bench_robosuite(task, args.robosuite_steps):
+            record(row)
+        for n in [] if args.no_mjx else batch_sizes:
+            record(bench_mjx(task, n, args.steps))
+    report = dict(device=f"{device.platform}: {device.device_kind}", host=platform.node(),
+                  cpu_count=os.cpu_count(), jax=jax.__version__, results=results)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2))
+    print(f"wrote {args.out}")
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,240 @@
+"""MJX Lift and Door: scene diet, observation parity with robosuite, rewards, auto-reset, jit + vmap.
+
+MJX compiles are slow on CPU, so the module fixtures compile few functions and every test reuses them:
+Lift ``reset_to`` and ``step``, Door ``reset_to`` (unbatched; about 1-2 minutes each on 2 busy cores).
+Compiling a vmapped step takes far longer on CPU (16 minutes measured), so jit + vmap over 2 envs is the
+``slow`` test at the end.
+"""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs import scene
+from envs.door import Door
+from envs.lift import Lift
+
+HORIZON = 3  # short episodes so that the auto-reset happens within the test
+EEF = slice(-15, -12)  # robot0_eef_pos inside the observation (proprio ends with quat 4, quat 4, qpos 2, qvel 2)
+
+
+def stack(*trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def robosuite_obs(rs_env):
+    obs = rs_env._get_observations(force_update=True)
+    return np.concatenate([obs["object-state"], obs["robot0_proprio-state"]])
+
+
+@pytest.fixture(scope="module")
+def lift():
+    env = Lift(horizon=HORIZON)
+    rs = scene.robosuite_task("Lift")
+    np.random.seed(0)
+    rs.reset()
+    return dict(env=env, rs=rs, qpos=rs.sim.data.qpos.copy(), qvel=rs.sim.data.qvel.copy(), rs_obs=robosuite_obs(rs),
+                reset_to=jax.jit(env.reset_to), step=jax.jit(env.step), reward=jax.jit(env._reward))
+
+
+@pytest.fixture(scope="module")
+def door():
+    env = Door()
+    rs = scene.robosuite_task("Door")
+    np.random.seed(0)
+    rs.reset()
+    root = rs.sim.model.body_name2id(rs.door.root_body)
+    placement = {"door_pos": rs.sim.model.body_pos[root].copy(), "door_quat": rs.sim.model.body_quat[root].copy()}
+    return dict(env=env, qpos=rs.sim.data.qpos.copy(), qvel=rs.sim.data.qvel.copy(), placement=placement,
+                rs_obs=robosuite_obs(rs), reset_to=jax.jit(env.reset_to), reward=jax.jit(env._reward))
+
+
+# ----- scene (C MuJoCo only) ---------------------------------------------------------------------
+def _candidate_pairs(model):
+    """Geom pairs the bitmasks let collide (different bodies, not parent/child-filtered)."""
+    pairs = []
+    for a in range(model.ngeom):
+        for b in range(a + 1, model.ngeom):
+            ba, bb = model.geom_bodyid[a], model.geom_bodyid[b]
+            masks = (model.geom_contype[a] & model.geom_conaffinity[b]) or (model.geom_contype[b] & model.geom_conaffinity[a])
+            welded = model.body_weldid[ba] == model.body_weldid[bb]
+            parent = model.body_parentid[ba] == bb or model.body_parentid[bb] == ba
+            if masks and not welded and not parent:
+                pairs.append((model.geom(a).name, model.geom(b).name))
+    return pairs
+
+
+@pytest.mark.parametrize("task, n_pairs", [("Lift", 7), ("Door", 20)])
+def test_diet_keeps_robosuite_layout_and_few_primitive_pairs(task, n_pairs):
+    model = scene.build_model(task)
+    original = scene.robosuite_task(task).sim.model._model
+    assert (model.nq, model.nv, model.nu) == (original.nq, original.nv, original.nu)
+    np.testing.assert_allclose(model.body_mass[: model.nbody], original.body_mass, atol=0.01)  # cube size only
+    assert not {mujoco.mjtGeom.mjGEOM_MESH, mujoco.mjtGeom.mjGEOM_CYLINDER} & set(model.geom_type.tolist())
+    assert model.opt.density == 0 and model.opt.viscosity == 0 and model.opt.timestep == 0.002
+    assert len(_candidate_pairs(model)) == n_pairs
+
+
+def test_door_latch_still_locks_the_door_in_c_mujoco():
+    """Pushing the door open with the handle untouched stops at the latch (as in robosuite), turning it opens."""
+    model = scene.build_model("Door")
+    hinge, latch = model.joint("Door_hinge"), model.joint("Door_latch_joint")
+    opened = []
+    for latch_torque in (0.0, 3.0):
+        data = mujoco.MjData(model)
+        data.qpos[:7] = scene.robosuite_task("Door").robots[0].init_qpos
+        for _ in range(1500):
+            data.qfrc_applied[:] = 0
+            data.qfrc_applied[:9] = data.qfrc_bias[:9]  # hold the arm still
+            data.qfrc_applied[hinge.dofadr[0]], data.qfrc_applied[latch.dofadr[0]] = 3.0, latch_torque
+            mujoco.mj_step(model, data)
+        opened.append(data.qpos[hinge.qposadr[0]])
+    assert opened[0] < 0.05 and opened[1] > 0.3
+
+
+# ----- Lift ----------------------------------------------------------------------------------------
+def test_lift_sizes_and_observation_equal_robosuite_at_the_same_state(lift):
+    env = lift["env"]
+    assert (env.observation_size, env.action_size) == (53, 4)
+    state = lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(0))
+    assert state.obs.shape == (53,) and state.obs.dtype == jnp.float32
+    np.testing.assert_allclose(state.obs, lift["rs_obs"], atol=1e-5)
+    assert set(state.metrics) == {"reach", "grasp", "lift", "success"}
+    assert float(state.done) == 0 and float(state.truncated) == 0 and int(state.info["steps"]) == 0
+
+
+def test_lift_reward_terms_on_constructed_states(lift):
+    env, reset_to, reward = lift["env"], lift["reset_to"], lift["reward"]
+    key, cube = jax.random.PRNGKey(0), env._cube_qpos
+    start = reset_to(lift["qpos"], lift["qvel"], key)
+    r, m = reward(start.pipeline_state)
+    assert float(m["grasp"]) == 0 and float(m["lift"]) == 0 and 0 < float(m["reach"]) < 1
+    np.testing.assert_allclose(r, m["reach"] / 2.25, rtol=1e-6)
+
+    eef = np.asarray(start.pipeline_state.site_xpos[env._eef_site])
+    at_eef = reset_to(_with(lift["qpos"], cube, eef), lift["qvel"], key)
+    _, m = reward(at_eef.pipeline_state)
+    np.testing.assert_allclose(m["reach"], 1.0, atol=1e-5)
+
+    lifted = reset_to(_with(lift["qpos"], cube + 2, [env._table_z + 0.1]), lift["qvel"], key)
+    r, m = reward(lifted.pipeline_state)
+    assert float(r) == 1.0 and float(m["success"]) == 1 and float(m["lift"]) == 1
+
+    # Close the fingers a little and centre the cube between the pads: both pads penetrate it.
+    closed = _with(lift["qpos"], env._grip_qpos[0], [0.008])
+    closed = _with(closed, env._grip_qpos[1], [-0.008])
+    pads = reset_to(closed, lift["qvel"], key).pipeline_state.geom_xpos[env._pad_geoms]
+    grasped = reset_to(_with(closed, cube, np.asarray(pads).mean(0)), lift["qvel"], key)
+    r, m = reward(grasped.pipeline_state)
+    assert float(m["grasp"]) == 1 and float(m["lift"]) == 1 and float(r) == 1.0  # held in the air: lifted
+    one_pad = reset_to(_with(closed, cube, np.asarray(pads[0]) + (pads[0] - pads[1]) * 0.9), lift["qvel"], key)
+    assert float(reward(one_pad.pipeline_state)[1]["grasp"]) == 0
+
+
+def _with(qpos, start, values):
+    out = np.array(qpos, copy=True)
+    out[start:start + len(values)] = values
+    return out
+
+
+def test_lift_step_controls_and_auto_reset(lift):
+    env, step = lift["env"], lift["step"]
+    states = [lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(i)) for i in (1, 2)]
+    actions = [jnp.array([1.0, 0.0, 0.0, 1.0]), jnp.array([-1.0, 0.0, 0.0, -1.0])]
+    firsts = [step(s, a) for s, a in zip(states, actions)]
+
+    for start, first in zip(states, firsts):
+        assert first.obs.shape == (53,) and first.reward.shape == () and np.all(np.isfinite(first.obs))
+        np.testing.assert_array_equal(first.info["final_obs"], first.obs)
+        assert float(first.done) == 0 and int(first.info["steps"]) == 1
+    dx = [float(f.obs[EEF][0] - s.obs[EEF][0]) for s, f in zip(states, firsts)]
+    assert dx[0] > 0.005 and dx[1] < -0.005  # +x action moves the hand +x, -x moves it -x
+    grip = slice(-4, -2)  # robot0_gripper_qpos inside the observation: +1 closes the fingers
+    assert float(jnp.abs(firsts[0].obs[grip]).sum()) < float(jnp.abs(firsts[1].obs[grip]).sum())
+
+    ends = []
+    for state, action in zip(firsts, actions):
+        for _ in range(HORIZON - 1):
+            state = step(state, action)
+        ends.append(state)
+    for end in ends:
+        assert float(end.done) == 1 and float(end.truncated) == 1 and int(end.info["steps"]) == 0
+        # a new episode, re-randomised: another cube position, arm near the initial joints, grip reset
+        assert np.linalg.norm(end.info["final_obs"][:3] - end.obs[:3]) > 1e-3
+        assert np.abs(np.asarray(end.obs[10:17]) - env._init_arm).max() < 0.1
+        assert float(jnp.abs(end.info["grip"]).max()) == 0
+        assert np.all(np.isfinite(end.reward)) and set(end.metrics) == {"reach", "grasp", "lift", "success"}
+    assert np.linalg.norm(ends[0].obs[:3] - ends[1].obs[:3]) > 1e-3  # different per episode key
+
+    again = step(ends[0], actions[0])  # the next episode runs on
+    assert float(again.done) == 0 and int(again.info["steps"]) == 1
+
+
+def test_initial_state_distribution_matches_robosuite_samplers(lift, door):
+    keys = jax.random.split(jax.random.PRNGKey(3), 400)
+    env = lift["env"]
+    qpos, _, _ = jax.jit(jax.vmap(env.sample_initial))(keys)
+    noise = np.asarray(qpos[:, env._arm_qpos]) - env._init_arm
+    assert 0.017 < noise.std() < 0.023 and abs(noise.mean()) < 0.005
+    cube = np.asarray(qpos[:, env._cube_qpos:env._cube_qpos + 7])
+    assert np.abs(cube[:, :2]).max() <= 0.03 and np.abs(cube[:, :2]).max() > 0.025
+    np.testing.assert_allclose(cube[:, 2], 0.8 + 0.01 + 0.021, atol=1e-6)
+    yaw = 2 * np.arctan2(cube[:, 6], cube[:, 3])
+    assert np.ptp(np.mod(yaw, 2 * np.pi)) > 5.5
+    np.testing.assert_allclose(np.linalg.norm(cube[:, 3:], axis=1), 1, atol=1e-6)
+
+    env = door["env"]
+    _, placement, _ = jax.jit(jax.vmap(env.sample_initial))(keys)
+    pos, quat = np.asarray(placement["door_pos"]), np.asarray(placement["door_quat"])
+    assert np.all((pos[:, 0] >= -0.13) & (pos[:, 0] <= -0.11)) and np.all(np.abs(pos[:, 1] + 0.35) <= 0.01)
+    np.testing.assert_allclose(pos[:, 2], 1.1, atol=1e-6)
+    angle = 2 * np.arctan2(quat[:, 3], quat[:, 0])
+    assert np.all((angle >= -np.pi / 2 - 0.25 - 1e-5) & (angle <= -np.pi / 2 + 1e-5))
+
+
+# ----- Door ----------------------------------------------------------------------------------------
+def test_door_sizes_and_observation_equal_robosuite_at_the_same_state(door):
+    env = door["env"]
+    assert (env.observation_size, env.action_size) == (57, 4)
+    state = door["reset_to"](door["qpos"], door["qvel"], jax.random.PRNGKey(0), door["placement"])
+    np.testing.assert_allclose(state.obs, door["rs_obs"], atol=1e-5)
+    assert set(state.metrics) == {"reach", "handle", "open", "success"}
+
+
+def test_door_reward_terms_on_constructed_states(door):
+    env, reset_to, reward = door["env"], door["reset_to"], door["reward"]
+    key, placement = jax.random.PRNGKey(0), door["placement"]
+    start = reset_to(door["qpos"], door["qvel"], key, placement)
+    r, m = reward(start.pipeline_state)
+    handle_to_eef = np.asarray(start.obs[10:13])
+    np.testing.assert_allclose(m["reach"], 1 - np.tanh(10 * np.linalg.norm(handle_to_eef)), rtol=1e-5)
+    np.testing.assert_allclose(r, 0.25 * m["reach"], rtol=1e-6)
+    assert float(m["open"]) == 0 and float(m["handle"]) == 0
+
+    turned = reset_to(_with(door["qpos"], env._latch_qpos, [-np.pi / 4]), door["qvel"], key, placement)
+    r, m = reward(turned.pipeline_state)
+    np.testing.assert_allclose(m["handle"], 0.5, rtol=1e-5)
+    np.testing.assert_allclose(r, 0.25 * m["reach"] + 0.125, rtol=1e-5)
+
+    opened = reset_to(_with(door["qpos"], env._hinge_qpos, [0.35]), door["qvel"], key, placement)
+    r, m = reward(opened.pipeline_state)
+    assert float(r) == 1.0 and float(m["open"]) == 1 and float(m["success"]) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cls", [Lift, Door])
+def test_step_jit_vmap_over_two_envs_and_auto_reset(cls):
+    """jit(vmap(step)) over 2 envs (compiling it takes 10+ minutes on CPU; the fast tests cover the rest)."""
+    env = cls(horizon=2)
+    reset = jax.jit(env.reset)
+    state = stack(*[reset(k) for k in jax.random.split(jax.random.PRNGKey(0), 2)])
+    step = jax.jit(jax.vmap(env.step))
+    actions = jnp.array([[1.0, 0.0, 0.0, 1.0], [-1.0, 0.0, 0.0, -1.0]])
+    first = step(state, actions)
+    assert first.obs.shape == (2, env.observation_size) and np.all(np.asarray(first.done) == 0)
+    dx = first.obs[:, EEF][:, 0] - state.obs[:, EEF][:, 0]
+    assert dx[0] > 0.005 and dx[1] < -0.005
+    second = step(first, actions)
+    assert np.all(np.asarray(second.truncated) == 1) and np.all(np.asarray(second.info["steps"]) == 0)
+    assert np.all(np.abs(np.asarray(second.info["final_obs"] - second.obs)).max(1) > 1e-4)

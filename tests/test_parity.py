@@ -1,0 +1,75 @@
+"""Parity gates of issue 4: the MJX envs against robosuite itself (envs.parity).
+
+MJX compiles for minutes on a CPU; a persistent compilation cache (``$JAX_COMPILATION_CACHE_DIR``,
+else ~/.cache/dspear_jax/xla) lets later runs skip the XLA compile. Each task's jitted functions are
+built once per module and shared by its tests.
+"""
+import importlib.util
+import os
+import pathlib
+
+import jax
+import numpy as np
+import pytest
+
+from envs import parity, scripted
+from envs.robosuite_env import RobosuiteConfig
+
+MISSING = [m for m in ("envs.lift", "envs.door") if importlib.util.find_spec(m) is None]
+pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"MJX backend not written yet: {MISSING} missing")
+
+if jax.config.jax_compilation_cache_dir is None:
+    jax.config.update("jax_compilation_cache_dir", os.environ.get(
+        "JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "dspear_jax" / "xla")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+@pytest.fixture(scope="module", params=["Lift", "Door"])
+def backends(request):
+    return parity.Backends(request.param, RobosuiteConfig(hard_reset=False))
+
+
+def test_reset_to_reproduces_robosuites_observation_and_reward_terms(backends):
+    """Observations to 1e-5; the reward terms of the state (what its shaped reward is made of) to 1e-6."""
+    rs_state, mjx_state = backends.start(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(mjx_state.obs), rs_state.obs, atol=1e-5)
+    assert float(mjx_state.reward) == float(rs_state.reward) == 0.0
+    assert set(mjx_state.metrics) == set(rs_state.metrics)
+    for name, value in rs_state.metrics.items():
+        np.testing.assert_allclose(float(mjx_state.metrics[name]), value, atol=1e-6, err_msg=name)
+
+
+def test_random_actions_track_robosuite_within_1cm(backends):
+    trace = parity.run(backends, steps=50, policy="random", seed=1)
+    errors = trace.errors()
+    print(parity.report(trace, rows=5))
+    assert errors["eef"].max() < 0.01, parity.report(trace)
+    assert errors["object"].max() < 0.01, parity.report(trace)
+
+
+def test_scripted_policy_succeeds_on_mjx(backends):
+    """The scripted policy (shown to succeed in robosuite by test_robosuite_env) also succeeds on MJX."""
+    policy = jax.jit(scripted.POLICIES[backends.task])
+    _, state = backends.start(jax.random.PRNGKey(0))
+    succeeded = []
+    for _ in range(200):
+        state = backends.mjx_step(state, policy(state.obs))
+        succeeded.append(float(state.metrics["success"]))
+    assert succeeded[-1] == 1.0, f"success over time: {np.nonzero(succeeded)[0]}"
+
+
+def test_harness_cli_writes_plot_and_arrays(backends, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(parity, "Backends", lambda task: backends)  # reuse the compiled pair
+    parity.main(["--env", backends.task, "--steps", "3", "--out", str(tmp_path)])
+    assert "eef" in capsys.readouterr().out
+    stem = tmp_path / f"parity_{backends.task}_random_seed0"
+    assert stem.with_suffix(".png").stat().st_size > 0
+    with np.load(stem.with_suffix(".npz")) as arrays:
+        assert arrays["mjx_eef"].shape == arrays["robosuite_eef"].shape == (4, 3)
+
+
+def test_run_rejects_runs_that_would_auto_reset(backends):
+    with pytest.raises(ValueError, match="auto-resets"):
+        parity.run(backends, steps=500)
+    with pytest.raises(ValueError, match="random, scripted"):
+        parity.run(backends, steps=5, policy="zero")
