@@ -122,6 +122,21 @@ class ChunkLog:
     finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
 
 
+@struct.dataclass
+class Outcome:
+    """What one environment step reports to the learner (leading axis K)."""
+
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    final_obs: jax.Array  # the observation the step reached, before an auto-reset replaced it
+
+    @classmethod
+    def of(cls, env_state) -> "Outcome":
+        return cls(reward=env_state.reward, done=env_state.done, truncated=env_state.truncated,
+                   final_obs=env_state.info["final_obs"])
+
+
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """The compiled-program pieces of one run; see the module docstring."""
@@ -131,6 +146,8 @@ class Trainer:
     init: Callable[[jax.Array], RunState]
     chunk: Callable[[RunState, jax.Array], tuple[RunState, ChunkLog]]
     train_steps: Callable[..., tuple[RunState, dict, tuple]]  # (run, start_step, n_steps static)
+    choose_action: Callable[..., tuple[RunState, jax.Array]]  # host-stepped envs: (run, obs, step)
+    record: Callable[..., tuple[RunState, tuple]]  # host-stepped envs: (run, obs, action, Outcome, step)
     evaluate: Callable[[learners.TrainState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
     act: Callable[..., jax.Array]
 
@@ -143,8 +160,14 @@ def _check_env(env) -> None:
                         "observation_size, action_size and horizon (see dspear_jax.train.Env)")
 
 
-def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig, env: Env) -> Trainer:
-    """Build one run's training program for ``env`` (jit and vmap its functions at the call site)."""
+def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig, env: Env,
+               host_stepped: bool = False) -> Trainer:
+    """Build one run's training program for ``env`` (jit and vmap its functions at the call site).
+
+    ``host_stepped``: ``env`` is stepped outside the program (robosuite: ``dspear_jax.host_loop``); then ``init``
+    leaves ``RunState.env_state`` as the K current observations (zeros until the host resets its envs) and
+    only ``choose_action``/``record`` are used.
+    """
     _check_env(env)
     cfg = train_config
     if cfg.warmup_steps < learner_config.replay.batch_size:
@@ -163,8 +186,10 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         ts = learners.init_train_state(learner_config, obs_size, action_size, k_learner)
         example = Transition(obs=jnp.zeros(obs_size), action=jnp.zeros(action_size), reward=jnp.float32(0),
                              next_obs=jnp.zeros(obs_size), terminal=jnp.float32(0), truncated=jnp.float32(0))
+        env_state = (jnp.zeros((k_envs, obs_size)) if host_stepped
+                     else reset_many(jax.random.split(k_env, k_envs)))
         return RunState(learner=ts, buffer=replay.init(learner_config.replay, example),
-                        env_state=reset_many(jax.random.split(k_env, k_envs)), key=k_run, step=jnp.int32(0),
+                        env_state=env_state, key=k_run, step=jnp.int32(0),
                         episode_return=jnp.zeros(k_envs))
 
     def learn(ts, rs, key):
@@ -181,28 +206,40 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
     metric_shapes = jax.eval_shape(lambda run, key: learn(run.learner, run.buffer, key)[2],
                                    jax.eval_shape(init, jax.random.key(0)), jax.random.key(0))
 
-    def iteration(run: RunState, step: jax.Array):
-        k_act, k_random, k_learn, k_next = jax.random.split(run.key, 4)
-        obs = run.env_state.obs
-        warm = step < cfg.warmup_steps
+    def choose_action(run: RunState, obs: jax.Array, step: jax.Array):
+        """The K actions for ``obs``: uniform-random during warm-up, else the exploring policy's."""
+        k_act, k_random, k_next = jax.random.split(run.key, 3)
         policy_action = act(run.learner, obs, k_act, False)
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
-        action = jnp.where(warm, random_action, policy_action)
-        env_state = step_many(run.env_state, action)
-        truncated = env_state.truncated.astype(jnp.float32)
-        done = env_state.done.astype(jnp.float32)
-        transition = Transition(obs=obs, action=action, reward=env_state.reward.astype(jnp.float32),
-                                next_obs=env_state.info["final_obs"], terminal=done * (1.0 - truncated),
-                                truncated=truncated)
+        return run.replace(key=k_next), jnp.where(step < cfg.warmup_steps, random_action, policy_action)
+
+    def record(run: RunState, obs, action, outcome, step: jax.Array):
+        """Store the K transitions of one iteration and do K updates (none during warm-up).
+
+        ``outcome`` holds the step's ``reward``, ``done``, ``truncated`` and ``final_obs`` (leading axis K).
+        """
+        k_learn, k_next = jax.random.split(run.key)
+        warm = step < cfg.warmup_steps
+        truncated = outcome.truncated.astype(jnp.float32)
+        done = outcome.done.astype(jnp.float32)
+        transition = Transition(obs=obs, action=action, reward=outcome.reward.astype(jnp.float32),
+                                next_obs=outcome.final_obs, terminal=done * (1.0 - truncated), truncated=truncated)
         rs = replay.add(run.buffer, transition)
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         ts, rs, metrics = jax.lax.cond(warm, lambda: (run.learner, rs, zeros),
                                        lambda: learn(run.learner, rs, k_learn))
         episode_return = run.episode_return + transition.reward
         finished = (jnp.sum(episode_return * done), jnp.sum(done))
-        run = run.replace(learner=ts, buffer=rs, env_state=env_state, key=k_next, step=run.step + k_envs,
+        run = run.replace(learner=ts, buffer=rs, key=k_next, step=run.step + k_envs,
                           episode_return=episode_return * (1.0 - done))
         return run, (metrics, ~warm, finished)
+
+    def iteration(run: RunState, step: jax.Array):
+        obs = run.env_state.obs
+        run, action = choose_action(run, obs, step)
+        env_state = step_many(run.env_state, action)
+        run, stats = record(run, obs, action, Outcome.of(env_state), step)
+        return run.replace(env_state=env_state), stats
 
     def evaluate(ts: learners.TrainState, key: jax.Array):
         """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
@@ -247,4 +284,5 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         return run.replace(key=k_next), log
 
     return Trainer(learner_config=learner_config, train_config=cfg, init=init, chunk=chunk,
-                   train_steps=train_steps, evaluate=evaluate, act=act)
+                   train_steps=train_steps, choose_action=choose_action, record=record, evaluate=evaluate,
+                   act=act)

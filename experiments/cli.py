@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from dspear_jax import algorithms, checkpoint, train
+from dspear_jax import algorithms, checkpoint, host_loop, train
 from experiments import logs, report
 
 CHECKPOINT_DIR = "checkpoint"
@@ -58,7 +58,9 @@ class RunArgs:
     batch_size: int = 256
     """Batch size N of both the critic and the actor batch."""
     backend: Literal["auto", "mjx", "robosuite"] = "auto"
-    """Simulator for training: auto = MJX (the only backend the compiled program can step)."""
+    """Simulator for training: mjx (fused into the compiled program), robosuite (stepped on the host around
+    compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
+    ~6x slower than robosuite there)."""
     out: str | None = None
     """Output directory (default runs/<env>)."""
     resume: str | None = None
@@ -94,10 +96,6 @@ class RunArgs:
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.backend == "robosuite":
-            raise UsageError("--backend robosuite cannot train: the compiled training program steps MJX; "
-                             "use --backend mjx, and check trained policies in robosuite with "
-                             "python -m experiments.evaluate RUN_DIR --backend robosuite")
         try:
             self.train_config()
         except ValueError as err:
@@ -109,24 +107,37 @@ class RunArgs:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
                                  eval_every=self.eval_every, eval_episodes=self.eval_episodes)
 
+    def resolved_backend(self) -> str:
+        if self.backend != "auto":
+            return self.backend
+        return "mjx" if jax.default_backend() == "gpu" else "robosuite"
+
     def out_dir(self) -> str:
         return self.resume or self.out or os.path.join("runs", self.env.lower())
 
 
-def make_env(name: str):
+def make_env(name: str, backend: str):
     import envs
 
-    return envs.make(name, backend="mjx")
+    return envs.make(name, backend=backend)
 
 
 class Program:
-    """All algorithms' vmapped runs as one jitted program: init, and one chunk for every run."""
+    """All algorithms' vmapped runs: one jitted program per chunk (MJX), or host-stepped envs around jitted
+    learner steps (robosuite, ``dspear_jax.host_loop``)."""
 
-    def __init__(self, args: RunArgs, env):
+    def __init__(self, args: RunArgs):
         self.args = args
         self.algos = args.algos()
         tc = args.train_config()
-        self.trainers = {a: train.make_train(args.learner_config(a), tc, env) for a in self.algos}
+        backend = args.resolved_backend()
+        self.host = backend != "mjx"
+        env = make_env(args.env, backend)
+        self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
+                         for a in self.algos}
+        if self.host:
+            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds)
+                            for a, t in self.trainers.items()}
         seeds = jnp.arange(args.seed, args.seed + args.seeds)
         self._keys = jax.vmap(jax.random.PRNGKey)(seeds)
         self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()})
@@ -136,14 +147,25 @@ class Program:
             donate_argnums=0)
 
     def init(self):
-        return self._init(self._keys)
+        return self.start_host_envs(self._init(self._keys), 0)
+
+    def start_host_envs(self, runs, chunks_done: int):
+        """Host envs start (or, on resume, restart) their episodes; the fused program keeps its env state."""
+        if not self.host:
+            return runs
+        key = jax.random.fold_in(jax.random.PRNGKey(self.args.seed), chunks_done)
+        return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
+                for a, r in self.runners.items()}
 
     def template(self):
         return jax.eval_shape(self._init, self._keys)
 
     def chunk(self, runs, start_step: int):
         """(runs, logs): both dicts keyed by algorithm."""
-        out = self._chunk(runs, jnp.int32(start_step))
+        if self.host:
+            out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
+        else:
+            out = self._chunk(runs, jnp.int32(start_step))
         return {a: r for a, (r, _) in out.items()}, {a: log for a, (_, log) in out.items()}
 
 
@@ -170,19 +192,20 @@ def run(args: RunArgs) -> str:
             saved = json.load(f)["args"]
         args = dataclasses.replace(RunArgs(**saved), resume=args.resume, progress=args.progress)
     os.makedirs(out, exist_ok=True)
-    env = make_env(args.env)
-    program = Program(args, env)
+    program = Program(args)
     tc = args.train_config()
 
     if args.resume:
         runs, host = checkpoint.restore(ckpt_dir, program.template())
         done_chunks = host["chunks_done"]
+        runs = program.start_host_envs(runs, done_chunks)
     else:
         runs, done_chunks = program.init(), 0
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
                        "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
-                       "device": str(jax.devices()[0]), "jax": jax.__version__}, f, indent=2)
+                       "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
+                       "jax": jax.__version__}, f, indent=2)
     writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every, enabled=args.progress)
     try:

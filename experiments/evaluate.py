@@ -9,6 +9,7 @@ Each algorithm's every seed plays ``--episodes`` deterministic episodes; returns
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import csv
 import json
 import os
@@ -26,7 +27,7 @@ def load_policies(run_dir: str):
     """(args, program, runs at the last checkpoint, steps trained) of a run directory."""
     with open(os.path.join(run_dir, "config.json")) as f:
         args = cli.RunArgs(**json.load(f)["args"])
-    program = cli.Program(args, cli.make_env(args.env))
+    program = cli.Program(dataclasses.replace(args, backend="mjx"))
     runs, host = checkpoint.restore(os.path.join(run_dir, cli.CHECKPOINT_DIR), program.template())
     return args, program, runs, host["chunks_done"] * args.eval_every
 

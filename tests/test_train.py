@@ -14,12 +14,13 @@ from experiments import cli, report
 from tests.pendulum_env import PendulumEnv
 
 SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
-         "--hidden", "32,32", "--batch-size", "32", "--no-progress"]
+         "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend", "mjx"]
+# --backend mjx: the fused program, with the JAX pendulum standing in for MJX; "robosuite" drives it on the host.
 
 
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
-    monkeypatch.setattr(cli, "make_env", lambda name: PendulumEnv())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
 
 
 def rows(run_dir, name="metrics.csv"):
@@ -31,7 +32,7 @@ def rows(run_dir, name="metrics.csv"):
 def reference_run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("runs") / "reference")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "make_env", lambda name: PendulumEnv())
+        mp.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
         assert cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL]) == 0
     return out
 
@@ -73,16 +74,20 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
 
 
-def test_one_seed_alone_equals_same_seed_in_batch(reference_run, tmp_path):
-    out = str(tmp_path / "alone")
-    assert cli.main(["--seeds", "1", "--algo", "dspear", "--out", out, *SMALL]) == 0
-    # Vmapped matmuls round differently from unbatched ones (~1e-7), and training compounds such differences
-    # chaotically: compare the first two evaluations, before they grow.
-    alone = rows(out)[:2]
-    batched = [r for r in rows(reference_run) if r["seed"] == "0"][:2]
-    for a, b in zip(alone, batched):
-        for key in ("eval_return", "critic_loss", "q_mean", "lam"):
-            np.testing.assert_allclose(float(a[key]), float(b[key]), rtol=1e-4, atol=1e-6, err_msg=key)
+def test_one_seed_alone_equals_same_seed_in_batch(tmp_path):
+    """Seed i gets the same keys alone as inside a vmapped batch (no shared or hard-coded key)."""
+    # The first chunk is all warm-up: its uniform-random actions and env resets depend on the keys alone, so the
+    # training returns match exactly. (After updates, vmapped matmuls round differently from unbatched ones by
+    # ~1e-7 and training amplifies that chaotically; the learner tests compare single updates instead.)
+    flags = ["--algo", "sac", "--steps", "800", "--warmup", "400", "--eval-every", "400", *SMALL[8:]]
+    alone, batched = str(tmp_path / "alone"), str(tmp_path / "batched")
+    assert cli.main(["--seeds", "1", "--seed", "3", "--out", alone, *flags]) == 0
+    assert cli.main(["--seeds", "2", "--seed", "3", "--out", batched, *flags]) == 0
+    a, b = rows(alone)[0], [r for r in rows(batched) if r["seed"] == "3"][0]
+    assert a["train_return"] == b["train_return"]
+    np.testing.assert_allclose(float(a["eval_return"]), float(b["eval_return"]), rtol=1e-3)
+    other = [r for r in rows(batched) if r["seed"] == "4"][0]
+    assert other["train_return"] != b["train_return"]
 
 
 def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
@@ -91,6 +96,32 @@ def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
     metrics = rows(out)
     assert sorted({r["algo"] for r in metrics}) == ["ddpg", "sac"]
     assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
+
+
+def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch):
+    """The robosuite path (envs stepped on the host around jitted learner steps), with the pendulum on the host."""
+    out = str(tmp_path / "host")
+    host = [a if a != "mjx" else "robosuite" for a in SMALL]
+    real_chunk = cli.Program.chunk
+    calls = []
+
+    def dies_on_third_chunk(self, runs, start_step):
+        calls.append(start_step)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("killed")
+        return real_chunk(self, runs, start_step)
+
+    monkeypatch.setattr(cli.Program, "chunk", dies_on_third_chunk)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *host])
+    monkeypatch.setattr(cli.Program, "chunk", real_chunk)
+    assert cli.main(["--resume", out, "--no-progress"]) == 0
+    metrics = rows(out)
+    assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
+    assert json.load(open(os.path.join(out, "config.json")))["backend"] == "robosuite"
+    for r in metrics:
+        assert -200 < float(r["eval_return"]) <= 0 and np.isfinite(float(r["critic_loss"]))
+    assert float(metrics[-1]["lam"]) < 1.0  # priorities were written back: the anchor ratio moved
 
 
 class PoisonedPendulum(PendulumEnv):
@@ -108,7 +139,7 @@ class PoisonedPendulum(PendulumEnv):
 
 
 def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "make_env", lambda name: PoisonedPendulum())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend: PoisonedPendulum())
     out = str(tmp_path / "nan")
     code = cli.main(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL])
     assert code == 1
@@ -122,7 +153,6 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--algo", "nope"], "unknown --algo"),
     (["--steps", "1000", "--eval-every", "300"], "multiple of eval_every"),
     (["--seeds", "0"], "--seeds must be >= 1"),
-    (["--backend", "robosuite"], "cannot train"),
     (["--hidden", "wide"], "--hidden"),
     (["--warmup", "10"], "--warmup"),
     (["--resume", "/nonexistent/run"], "no checkpoint"),
