@@ -93,6 +93,11 @@ class MjxEnv(abc.ABC):
         self._init_arm = np.asarray(robot.init_qpos, dtype=np.float32)
         self._init_grip = np.asarray(robot.gripper["right"].init_qpos, dtype=np.float32)
 
+    @property
+    def horizon(self) -> int:
+        """Control steps per episode (the training program's evaluation length)."""
+        return self.config.horizon
+
     # ----- task hooks -----------------------------------------------------------------------------
     @abc.abstractmethod
     def _place(self, key: jax.Array, qpos: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:

@@ -106,6 +106,11 @@ class RobosuiteEnv:
         self.observation_size = int(self._flatten(self.raw._get_observations(force_update=True)).size)
         self._last: State | None = None  # robosuite cannot rewind: step only continues this state
 
+    @property
+    def horizon(self) -> int:
+        """Control steps per episode (the training program's evaluation length)."""
+        return self.config.horizon
+
     @staticmethod
     def _flatten(obs_dict) -> np.ndarray:
         return np.concatenate([np.asarray(obs_dict[k], np.float32).ravel() for k in OBS_KEYS])

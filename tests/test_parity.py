@@ -1,27 +1,14 @@
 """Parity gates of issue 4: the MJX envs against robosuite itself (envs.parity).
 
-MJX compiles for minutes on a CPU; a persistent compilation cache (``$JAX_COMPILATION_CACHE_DIR``,
-else ~/.cache/dspear_jax/xla) lets later runs skip the XLA compile. Each task's jitted functions are
-built once per module and shared by its tests.
+MJX compiles for minutes on a CPU (tests/conftest.py keeps a persistent compilation cache). Each task's
+jitted functions are built once per module and shared by its tests.
 """
-import importlib.util
-import os
-import pathlib
-
 import jax
 import numpy as np
 import pytest
 
 from envs import parity, scripted
 from envs.robosuite_env import RobosuiteConfig
-
-MISSING = [m for m in ("envs.lift", "envs.door") if importlib.util.find_spec(m) is None]
-pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"MJX backend not written yet: {MISSING} missing")
-
-if jax.config.jax_compilation_cache_dir is None:
-    jax.config.update("jax_compilation_cache_dir", os.environ.get(
-        "JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "dspear_jax" / "xla")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 @pytest.fixture(scope="module", params=["Lift", "Door"])
