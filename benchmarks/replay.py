@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import common
 from dspear_jax import replay
 from dspear_jax.transition import Transition
 
@@ -150,9 +148,7 @@ def main(argv=None):
         except ImportError as err:
             rows[name] = {"skipped": f"{err} (pip install -e .[bench])"}
 
-    device = jax.devices()[0]
-    machine = {"device": f"{device.platform}:{device.device_kind}", "cpu_count": os.cpu_count(),
-               "python": platform.python_version(), "jax": jax.__version__}
+    machine = common.machine()
     print(f"replay sample + set_priorities per update step; capacity {args.capacity}, batch {args.batch}, "
           f"{machine['device']}, {machine['cpu_count']} CPUs")
     print(f"{'variant':48s} {'sample ms':>10s} {'set ms':>8s} {'total ms':>9s}")
@@ -161,10 +157,7 @@ def main(argv=None):
             print(f"{name:48s} skipped: {r['skipped']}")
         else:
             print(f"{name:48s} {r['sample_ms']:10.3f} {r['set_priorities_ms']:8.3f} {r['total_ms']:9.3f}")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"machine": machine, "args": vars(args), "results": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    common.write_report(args.out, args, rows)
 
 
 if __name__ == "__main__":

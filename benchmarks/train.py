@@ -10,13 +10,12 @@ Prints a table and writes JSON (``--out``).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import time
 
 import jax
 import jax.numpy as jnp
 
+from benchmarks import common
 from dspear_jax import algorithms, train
 
 
@@ -72,11 +71,7 @@ def main(argv=None):
                 results.append(r)
                 print(f"{name:6s} {runs:5d} {k:4d} {r['block_s']:9.3f} {r['compile_s']:10.1f} "
                       f"{r['seed_env_steps_per_s']:17.1f}", flush=True)
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
-                   "args": vars(args), "results": results}, f, indent=2)
-    print(f"wrote {args.out}")
+    common.write_report(args.out, args, results)
 
 
 if __name__ == "__main__":

@@ -14,15 +14,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import common
 from dspear_jax import algorithms, learners, replay
 from dspear_jax.transition import Transition
 
@@ -93,9 +91,7 @@ def main(argv=None):
     seed_counts = [int(s) for s in args.seeds.split(",")]
     hidden = tuple(int(w) for w in args.hidden.split(","))
 
-    device = jax.devices()[0]
-    machine = {"device": f"{device.platform}:{device.device_kind}", "cpu_count": os.cpu_count(),
-               "python": platform.python_version(), "jax": jax.__version__}
+    machine = common.machine()
     print(f"learner update (sample + critic + priorities + actor + α + targets); batch {args.batch}, "
           f"hidden {hidden}, capacity {args.capacity}, {machine['device']}, {machine['cpu_count']} CPUs")
     print(f"{'algorithm':16s} {'seeds':>5s} {'ms/update':>10s} {'cpu ms':>8s} {'updates/s':>10s} "
@@ -111,10 +107,7 @@ def main(argv=None):
             print(f"{name:16s} {n_seeds:5d} {row['ms_per_update']:10.3f} {row['cpu_ms_per_update']:8.2f} "
                   f"{row['updates_per_s']:10.1f} "
                   f"{row['seed_updates_per_s']:15.1f} {row['compile_s']:10.1f}", flush=True)
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"machine": machine, "args": vars(args), "results": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    common.write_report(args.out, args, rows)
 
 
 if __name__ == "__main__":

@@ -53,8 +53,8 @@ def test_smoke_run_writes_every_output(reference_run):
     assert metrics[-1]["critic_loss"] != metrics[-2]["critic_loss"]
 
 
-def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
-    out = str(tmp_path / "resumed")
+def kill_on_third_chunk_then_resume(out, flags, monkeypatch):
+    """Run until the third chunk starts, die there (after two checkpoints), then --resume to the end."""
     real_chunk = cli.Program.chunk
     calls = []
 
@@ -66,10 +66,15 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
 
     monkeypatch.setattr(cli.Program, "chunk", dies_on_third_chunk)
     with pytest.raises(KeyboardInterrupt):
-        cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL])
+        cli.main(["--out", out, *flags])
     monkeypatch.setattr(cli.Program, "chunk", real_chunk)
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 2
     assert cli.main(["--resume", out, "--no-progress"]) == 0
+
+
+def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
+    out = str(tmp_path / "resumed")
+    kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *SMALL], monkeypatch)
     assert rows(out) == rows(reference_run)
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
 
@@ -102,20 +107,7 @@ def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch):
     """The robosuite path (envs stepped on the host around jitted learner steps), with the pendulum on the host."""
     out = str(tmp_path / "host")
     host = [a if a != "mjx" else "robosuite" for a in SMALL]
-    real_chunk = cli.Program.chunk
-    calls = []
-
-    def dies_on_third_chunk(self, runs, start_step):
-        calls.append(start_step)
-        if len(calls) == 3:
-            raise KeyboardInterrupt("killed")
-        return real_chunk(self, runs, start_step)
-
-    monkeypatch.setattr(cli.Program, "chunk", dies_on_third_chunk)
-    with pytest.raises(KeyboardInterrupt):
-        cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *host])
-    monkeypatch.setattr(cli.Program, "chunk", real_chunk)
-    assert cli.main(["--resume", out, "--no-progress"]) == 0
+    kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *host], monkeypatch)
     metrics = rows(out)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
     assert json.load(open(os.path.join(out, "config.json")))["backend"] == "robosuite"
