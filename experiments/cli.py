@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -138,16 +139,27 @@ class Program:
         if self.host:
             self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds)
                             for a, t in self.trainers.items()}
+        # Runs are independent, so the run axis is split over a mesh of local devices (one device: the same
+        # program on a 1-device mesh). The mesh takes the most devices that divide the number of seeds.
+        devices = jax.devices()
+        n_devices = math.gcd(args.seeds, len(devices))
+        self.mesh = jax.sharding.Mesh(np.array(devices[:n_devices]), ("runs",))
+        self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
         seeds = jnp.arange(args.seed, args.seed + args.seeds)
-        self._keys = jax.vmap(jax.random.PRNGKey)(seeds)
-        self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()})
+        self._keys = jax.device_put(jax.vmap(jax.random.PRNGKey)(seeds), self.run_sharding)
+        self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()},
+                             out_shardings=self.run_sharding)
         self._chunk = jax.jit(
             lambda runs, start: {a: jax.vmap(t.chunk, in_axes=(0, None))(runs[a], start)
                                  for a, t in self.trainers.items()},
-            donate_argnums=0)
+            out_shardings=self.run_sharding, donate_argnums=0)
 
     def init(self):
         return self.start_host_envs(self._init(self._keys), 0)
+
+    def place(self, runs):
+        """Put restored runs back on the mesh (a checkpoint restores onto the default device)."""
+        return jax.device_put(runs, self.run_sharding)
 
     def start_host_envs(self, runs, chunks_done: int):
         """Host envs start (or, on resume, restart) their episodes; the fused program keeps its env state."""
@@ -198,7 +210,7 @@ def run(args: RunArgs) -> str:
     if args.resume:
         runs, host = checkpoint.restore(ckpt_dir, program.template())
         done_chunks = host["chunks_done"]
-        runs = program.start_host_envs(runs, done_chunks)
+        runs = program.start_host_envs(program.place(runs), done_chunks)
     else:
         runs, done_chunks = program.init(), 0
         with open(os.path.join(out, "config.json"), "w") as f:
