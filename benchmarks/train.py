@@ -1,6 +1,7 @@
 """End-to-end training throughput: seed-env-steps per second, environment steps and updates included.
 
     python -m benchmarks.train [--envs Lift,Door] [--runs 1,5,20,40] [--k 1,8,64] [--algo dspear] [--steps 512]
+    python -m benchmarks.train --backend robosuite --envs Lift --runs 1 --k 1 --steps 300   # the CPU path
 
 For every (task, runs vmapped, K envs per run) it builds the real training program (``dspear_jax.train``) on the
 MJX task, fills the replay past warm-up, compiles one ``train_steps`` block of ``--steps`` environment steps per
@@ -16,11 +17,37 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from dspear_jax import algorithms, train
+from dspear_jax import algorithms, host_loop, train
 
 
 def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x]
+
+
+def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict:
+    """The same measurement for robosuite stepped on the host around the jitted learner (the CPU path)."""
+    import envs
+
+    config = algorithms.get(algo)
+    warmup = max(config.replay.batch_size, k)
+    block = max(steps // k, 1) * k
+    make = lambda: envs.make(name, backend="robosuite")  # noqa: E731
+    tc = train.TrainConfig(total_steps=block * (repeats + 3), warmup_steps=warmup, envs_per_seed=k,
+                           eval_every=block, eval_episodes=1)
+    trainer = train.make_train(config, tc, make(), host_stepped=True)
+    runner = host_loop.HostRunner(trainer, make, runs)
+    run_state = runner.start(jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), runs)),
+                             jax.random.PRNGKey(1))
+    run_state, _, _ = runner.train_steps(run_state, 0, -(-warmup // k) * k)
+    t0 = time.perf_counter()
+    run_state, metrics, _ = runner.train_steps(run_state, tc.warmup_steps, k)  # compiles the update branch
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        run_state, metrics, _ = runner.train_steps(run_state, tc.warmup_steps, block)
+    seconds = (time.perf_counter() - t0) / repeats
+    return {"runs": runs, "k": k, "steps_per_block": block, "block_s": seconds, "compile_s": compile_s,
+            "seed_env_steps_per_s": runs * block / seconds}
 
 
 def measure(env, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict:
@@ -52,6 +79,8 @@ def main(argv=None):
     parser.add_argument("--runs", default="1,5,20,40")
     parser.add_argument("--k", default="1,8,64")
     parser.add_argument("--algo", default="dspear")
+    parser.add_argument("--backend", choices=("mjx", "robosuite"), default="mjx",
+                        help="mjx: the fused program; robosuite: host-stepped robosuite (the CPU path)")
     parser.add_argument("--steps", type=int, default=512, help="environment steps per run per timed block")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/out/train.json")
@@ -61,13 +90,15 @@ def main(argv=None):
 
     device = jax.devices()[0]
     results = []
-    print(f"{args.algo} training throughput on {device.platform}:{device.device_kind}")
+    print(f"{args.algo} training throughput, {args.backend}, on {device.platform}:{device.device_kind}")
     print(f"{'env':6s} {'runs':>5s} {'K':>4s} {'block s':>9s} {'compile s':>10s} {'seed-env-steps/s':>17s}")
     for name in args.envs.split(","):
-        env = envs.make(name, backend="mjx")
+        env = envs.make(name, backend="mjx") if args.backend == "mjx" else None
         for runs in ints(args.runs):
             for k in ints(args.k):
-                r = {"env": name, **measure(env, args.algo, runs, k, args.steps, args.repeats)}
+                r = {"env": name, "backend": args.backend,
+                     **(measure(env, args.algo, runs, k, args.steps, args.repeats) if env is not None
+                        else measure_host(name, args.algo, runs, k, args.steps, args.repeats))}
                 results.append(r)
                 print(f"{name:6s} {runs:5d} {k:4d} {r['block_s']:9.3f} {r['compile_s']:10.1f} "
                       f"{r['seed_env_steps_per_s']:17.1f}", flush=True)

@@ -43,11 +43,13 @@ class HostRunner:
                        for r, row in enumerate(self.envs)]
         return runs.replace(env_state=self._observations())
 
-    def chunk(self, runs: RunState, start_step: int) -> tuple[RunState, ChunkLog]:
-        """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``."""
-        tc = self.trainer.train_config
+    def train_steps(self, runs: RunState, start_step: int, n_steps: int):
+        """``n_steps`` environment steps of every run, each with its update (after warm-up).
+
+        Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns).
+        """
         stats = []
-        for i in range(tc.eval_every // self.k):
+        for i in range(n_steps // self.k):
             step = jnp.int32(start_step + i * self.k)
             obs = runs.env_state
             runs, action = self._choose(runs, obs, step)
@@ -64,13 +66,17 @@ class HostRunner:
         metrics, trained, (ret_sum, ret_count) = jax.tree.map(lambda *x: np.stack(x, 1), *jax.device_get(stats))
         weight = trained.astype(np.float32)
         metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
+        return runs, metrics, (ret_sum.sum(1), ret_count.sum(1))
+
+    def chunk(self, runs: RunState, start_step: int) -> tuple[RunState, ChunkLog]:
+        """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``."""
+        runs, metrics, (ret_sum, count) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every)
         returns, eval_metrics = self.evaluate(runs, start_step)
-        count = ret_count.sum(1)
         finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
             (jax.tree.map(lambda a: a[r], runs.learner.actor_params),
              jax.tree.map(lambda a: a[r], runs.learner.critic_params)))) for r in range(self.n_runs)])
         log = ChunkLog(step=np.asarray(runs.step), eval_returns=returns, eval_metrics=eval_metrics,
-                       train_return=np.where(count > 0, ret_sum.sum(1) / np.maximum(count, 1.0), np.nan),
+                       train_return=np.where(count > 0, ret_sum / np.maximum(count, 1.0), np.nan),
                        metrics=metrics, finite=finite)
         return runs, log
 
