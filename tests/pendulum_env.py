@@ -35,6 +35,7 @@ class PendulumEnv:
     def step(self, state, action):
         physics, reward, truncated = pendulum.step(state.physics, action)
         final_obs = pendulum.observe(physics)
+        upright = (jnp.cos(physics.theta) > 0.9).astype(jnp.float32)  # of the step taken, before any restart
         fresh = self.reset(state.info["rng"])
         restart = truncated > 0
         physics = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh.physics, physics)
@@ -42,4 +43,4 @@ class PendulumEnv:
             physics=physics, obs=jnp.where(restart, fresh.obs, final_obs), reward=reward, done=truncated,
             truncated=truncated,
             info={"rng": jnp.where(restart, fresh.info["rng"], state.info["rng"]), "final_obs": final_obs},
-            metrics={"upright": (jnp.cos(physics.theta) > 0.9).astype(jnp.float32)})
+            metrics={"upright": upright})
