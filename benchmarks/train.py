@@ -24,7 +24,7 @@ def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x]
 
 
-def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict:
+def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int, act_ahead: bool) -> dict:
     """The same measurement for robosuite stepped on the host around the jitted learner (the CPU path)."""
     import envs
 
@@ -35,7 +35,7 @@ def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: i
     tc = train.TrainConfig(total_steps=block * (repeats + 3), warmup_steps=warmup, envs_per_seed=k,
                            eval_every=block, eval_episodes=1)
     trainer = train.make_train(config, tc, make(), host_stepped=True)
-    runner = host_loop.HostRunner(trainer, make, runs)
+    runner = host_loop.HostRunner(trainer, make, runs, act_ahead=act_ahead)
     run_state = runner.start(jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), runs)),
                              jax.random.PRNGKey(1))
     run_state, _, _ = runner.train_steps(run_state, 0, -(-warmup // k) * k)
@@ -81,6 +81,7 @@ def main(argv=None):
     parser.add_argument("--algo", default="dspear")
     parser.add_argument("--backend", choices=("mjx", "robosuite"), default="mjx",
                         help="mjx: the fused program; robosuite: host-stepped robosuite (the CPU path)")
+    parser.add_argument("--act-ahead", action="store_true", help="robosuite backend: overlap update and env step")
     parser.add_argument("--steps", type=int, default=512, help="environment steps per run per timed block")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/out/train.json")
@@ -96,9 +97,9 @@ def main(argv=None):
         env = envs.make(name, backend="mjx") if args.backend == "mjx" else None
         for runs in ints(args.runs):
             for k in ints(args.k):
-                r = {"env": name, "backend": args.backend,
+                r = {"env": name, "backend": args.backend, "act_ahead": args.act_ahead,
                      **(measure(env, args.algo, runs, k, args.steps, args.repeats) if env is not None
-                        else measure_host(name, args.algo, runs, k, args.steps, args.repeats))}
+                        else measure_host(name, args.algo, runs, k, args.steps, args.repeats, args.act_ahead))}
                 results.append(r)
                 print(f"{name:6s} {runs:5d} {k:4d} {r['block_s']:9.3f} {r['compile_s']:10.1f} "
                       f"{r['seed_env_steps_per_s']:17.1f}", flush=True)

@@ -22,15 +22,19 @@ from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
 class HostRunner:
     """Drives ``n_runs`` vmapped runs of ``trainer`` over host environments made by ``make_env()``."""
 
-    def __init__(self, trainer: Trainer, make_env: Callable[[], Any], n_runs: int):
+    def __init__(self, trainer: Trainer, make_env: Callable[[], Any], n_runs: int, act_ahead: bool = False):
+        """``act_ahead``: choose each action with the learner one update old, so that the update (dispatched
+        asynchronously) runs while the host steps the environments; off by default (the paper acts with the
+        current learner)."""
         tc = trainer.train_config
+        self.act_ahead = act_ahead
         self.trainer, self.n_runs, self.k = trainer, n_runs, tc.envs_per_seed
         self.envs = [[make_env() for _ in range(self.k)] for _ in range(n_runs)]
         self.eval_env = make_env()
         self.horizon = self.eval_env.horizon
         self.states: list[list[Any]] | None = None
         self._choose = jax.jit(jax.vmap(trainer.choose_action, in_axes=(0, 0, None)))
-        self._record = jax.jit(jax.vmap(trainer.record, in_axes=(0, 0, 0, 0, None)), donate_argnums=0)
+        self._record = jax.jit(jax.vmap(trainer.record, in_axes=(0, 0, 0, None)), donate_argnums=0)
         self._greedy = jax.jit(lambda ts, obs: trainer.act(ts, obs, jax.random.PRNGKey(0), True))
 
     def _observations(self) -> jax.Array:
@@ -49,20 +53,28 @@ class HostRunner:
         Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns).
         """
         stats = []
-        for i in range(n_steps // self.k):
-            step = jnp.int32(start_step + i * self.k)
-            obs = runs.env_state
-            runs, action = self._choose(runs, obs, step)
-            action = np.asarray(action)
-            self.states = [[env.step(st, action[r, k]) for k, (env, st) in enumerate(zip(row, srow))]
+        n_iterations = n_steps // self.k
+        runs, action = self._choose(runs, runs.env_state, jnp.int32(start_step))
+        for i in range(n_iterations):
+            step = start_step + i * self.k
+            action_host = np.asarray(action)
+            self.states = [[env.step(st, action_host[r, k]) for k, (env, st) in enumerate(zip(row, srow))]
                            for r, (row, srow) in enumerate(zip(self.envs, self.states))]
             outcome = Outcome(*(jnp.asarray(np.stack([[np.asarray(f(s), np.float32) for s in row]
                                                        for row in self.states]))
                                 for f in (lambda s: s.reward, lambda s: s.done, lambda s: s.truncated,
                                           lambda s: s.info["final_obs"])))
-            runs, stat = self._record(runs, obs, jnp.asarray(action), outcome, step)
-            runs = runs.replace(env_state=self._observations())
+            next_obs = self._observations()
+            more = i + 1 < n_iterations
+            if more and self.act_ahead:
+                runs, next_action = self._choose(runs, next_obs, jnp.int32(step + self.k))
+            runs, stat = self._record(runs, action, outcome, jnp.int32(step))
+            runs = runs.replace(env_state=next_obs)
+            if more and not self.act_ahead:
+                runs, next_action = self._choose(runs, next_obs, jnp.int32(step + self.k))
             stats.append(stat)
+            if more:
+                action = next_action
         metrics, trained, (ret_sum, ret_count) = jax.tree.map(lambda *x: np.stack(x, 1), *jax.device_get(stats))
         weight = trained.astype(np.float32)
         metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}

@@ -147,7 +147,7 @@ class Trainer:
     chunk: Callable[[RunState, jax.Array], tuple[RunState, ChunkLog]]
     train_steps: Callable[..., tuple[RunState, dict, tuple]]  # (run, start_step, n_steps static)
     choose_action: Callable[..., tuple[RunState, jax.Array]]  # host-stepped envs: (run, obs, step)
-    record: Callable[..., tuple[RunState, tuple]]  # host-stepped envs: (run, obs, action, Outcome, step)
+    record: Callable[..., tuple[RunState, tuple]]  # host-stepped envs: (run, action, Outcome, step)
     evaluate: Callable[[learners.TrainState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
     act: Callable[..., jax.Array]
 
@@ -213,11 +213,17 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
         return run.replace(key=k_next), jnp.where(step < cfg.warmup_steps, random_action, policy_action)
 
-    def record(run: RunState, obs, action, outcome, step: jax.Array):
-        """Store the K transitions of one iteration and do K updates (none during warm-up).
+    def current_obs(run: RunState) -> jax.Array:
+        return run.env_state if host_stepped else run.env_state.obs
+
+    def record(run: RunState, action, outcome, step: jax.Array):
+        """Store the K transitions from ``run``'s current observations and do K updates (none during warm-up).
 
         ``outcome`` holds the step's ``reward``, ``done``, ``truncated`` and ``final_obs`` (leading axis K).
+        The observations are read from ``run`` rather than passed in, so a caller that donates ``run`` never
+        hands the same buffer in twice.
         """
+        obs = current_obs(run)
         k_learn, k_next = jax.random.split(run.key)
         warm = step < cfg.warmup_steps
         truncated = outcome.truncated.astype(jnp.float32)
@@ -235,10 +241,9 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         return run, (metrics, ~warm, finished)
 
     def iteration(run: RunState, step: jax.Array):
-        obs = run.env_state.obs
-        run, action = choose_action(run, obs, step)
+        run, action = choose_action(run, current_obs(run), step)
         env_state = step_many(run.env_state, action)
-        run, stats = record(run, obs, action, Outcome.of(env_state), step)
+        run, stats = record(run, action, Outcome.of(env_state), step)
         return run.replace(env_state=env_state), stats
 
     def evaluate(ts: learners.TrainState, key: jax.Array):

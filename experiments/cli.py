@@ -62,6 +62,9 @@ class RunArgs:
     """Simulator for training: mjx (fused into the compiled program), robosuite (stepped on the host around
     compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
     ~6x slower than robosuite there)."""
+    act_ahead: bool = False
+    """robosuite backend: act with the learner one update old so each update overlaps the next host env step
+    (about 2x faster on 2 cores; a one-update policy lag the paper does not have)."""
     out: str | None = None
     """Output directory (default runs/<env>)."""
     resume: str | None = None
@@ -101,6 +104,8 @@ class RunArgs:
             self.train_config()
         except ValueError as err:
             raise UsageError(str(err)) from None
+        if self.act_ahead and self.resolved_backend() == "mjx":
+            raise UsageError("--act-ahead applies to the robosuite backend (host-stepped envs) only")
         if self.warmup < self.batch_size:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
 
@@ -137,7 +142,8 @@ class Program:
         self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
                          for a in self.algos}
         if self.host:
-            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds)
+            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds,
+                                                    act_ahead=args.act_ahead)
                             for a, t in self.trainers.items()}
         # Runs are independent, so the run axis is split over a mesh of local devices (one device: the same
         # program on a 1-device mesh). The mesh takes the most devices that divide the number of seeds.

@@ -103,10 +103,11 @@ def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
     assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
 
 
-def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch):
+@pytest.mark.parametrize("act_ahead", [False, True])
+def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahead):
     """The robosuite path (envs stepped on the host around jitted learner steps), with the pendulum on the host."""
     out = str(tmp_path / "host")
-    host = [a if a != "mjx" else "robosuite" for a in SMALL]
+    host = [a if a != "mjx" else "robosuite" for a in SMALL] + (["--act-ahead"] if act_ahead else [])
     kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *host], monkeypatch)
     metrics = rows(out)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
@@ -147,6 +148,7 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--seeds", "0"], "--seeds must be >= 1"),
     (["--hidden", "wide"], "--hidden"),
     (["--warmup", "10"], "--warmup"),
+    (["--act-ahead", "--backend", "mjx"], "--act-ahead"),
     (["--resume", "/nonexistent/run"], "no checkpoint"),
 ])
 def test_bad_flags_fail_with_one_line(flags, expected, capsys):
