@@ -1,13 +1,16 @@
 """Environment throughput: MJX (jitted, vmapped) on the present JAX device vs robosuite on the host.
 
     python -m benchmarks.envs [--envs 1,64,512,4096] [--tasks Lift,Door] [--steps 20]
-                              [--robosuite-steps 200] [--no-mjx] [--no-robosuite] [--out FILE]
+                              [--robosuite-steps 200] [--no-mjx] [--no-robosuite]
+                              [--physics "iterations=5,ls_iterations=8;..."] [--out FILE]
 
 MJX: ``jit(vmap(step))`` over N envs with fresh uniform random actions each step, timed after a
 compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
 process CPU) time of one batched control step. robosuite: one env in a host loop, both robosuite's own ``env.step``
 and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
-writes JSON (default benchmarks/out/envs.json). Run it with ``-m`` from the repository root: as a
+writes JSON (default benchmarks/out/envs.json). ``--physics`` lists ``envs.scene.PhysicsConfig`` variants
+(semicolon-separated overrides, "" = default; ``benchmarks.physics_parity`` checks the same variants
+against robosuite); each MJX row names its variant and the ``XLA_FLAGS`` it ran under. Run it with ``-m`` from the repository root: as a
 script, this file's own name would shadow the ``envs`` package.
 """
 from __future__ import annotations
@@ -38,10 +41,11 @@ class Timer:
                     env_steps_per_s=n_envs * steps / self.wall)
 
 
-def bench_mjx(task: str, n_envs: int, steps: int) -> dict:
+def bench_mjx(task: str, n_envs: int, steps: int, variant: str = "") -> dict:
+    from benchmarks.common import physics
     from envs import make
 
-    env = make(task, backend="mjx")
+    env = make(task, backend="mjx", physics=physics(variant))
     keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
     states = jax.jit(jax.vmap(env.reset))(keys)
     vstep = jax.vmap(env.step)
@@ -58,8 +62,8 @@ def bench_mjx(task: str, n_envs: int, steps: int) -> dict:
         for key in jax.random.split(key, steps):
             states = step(states, key)
         jax.block_until_ready(states)
-    return dict(task=task, backend="mjx", n_envs=n_envs, steps=steps, compile_s=round(compile_s, 2),
-                **timer.rates(steps, n_envs))
+    return dict(task=task, backend="mjx", physics=variant or "default", xla_flags=os.environ.get("XLA_FLAGS", ""),
+                n_envs=n_envs, steps=steps, compile_s=round(compile_s, 2), **timer.rates(steps, n_envs))
 
 
 def bench_robosuite(task: str, steps: int) -> list[dict]:
@@ -87,8 +91,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--robosuite-steps", type=int, default=200, help="timed robosuite control steps")
     parser.add_argument("--no-mjx", action="store_true", help="skip the MJX measurements")
     parser.add_argument("--no-robosuite", action="store_true", help="skip the robosuite measurements")
+    parser.add_argument("--physics", default="", help="semicolon-separated PhysicsConfig variants ('' = default)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/out/envs.json"))
     args = parser.parse_args(argv)
+    from benchmarks.common import physics
+
+    variants = args.physics.split(";")
+    for variant in variants:
+        physics(variant)  # a bad variant fails before any compile
     tasks = args.tasks.split(",")
     for task in tasks:
         if task not in ("Lift", "Door"):
@@ -97,12 +107,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     device = jax.devices()[0]
     print(f"device {device.platform}: {device.device_kind}, jax {jax.__version__}")
-    print(f"{'task':<6}{'backend':<28}{'envs':>6}{'ms/step':>10}{'cpu ms/step':>13}{'env-steps/s':>13}"
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(f"{'task':<6}{'backend':<28}{'physics':<34}{'envs':>6}{'ms/step':>10}{'cpu ms/step':>13}{'env-steps/s':>13}"
           f"{'compile s':>11}")
     results = []
 
     def record(row: dict) -> None:  # print each measurement as soon as it exists
-        print(f"{row['task']:<6}{row['backend']:<28}{row['n_envs']:>6}{row['ms_per_step']:>10.2f}"
+        print(f"{row['task']:<6}{row['backend']:<28}{row.get('physics', ''):<34}{row['n_envs']:>6}{row['ms_per_step']:>10.2f}"
               f"{row['cpu_ms_per_step']:>13.2f}{row['env_steps_per_s']:>13.1f}"
               f"{row.get('compile_s', float('nan')):>11.1f}", flush=True)
         results.append(row)
@@ -110,8 +121,9 @@ def main(argv: list[str] | None = None) -> dict:
     for task in tasks:
         for row in [] if args.no_robosuite else bench_robosuite(task, args.robosuite_steps):
             record(row)
-        for n in [] if args.no_mjx else batch_sizes:
-            record(bench_mjx(task, n, args.steps))
+        for variant in [] if args.no_mjx else variants:
+            for n in batch_sizes:
+                record(bench_mjx(task, n, args.steps, variant))
     report = dict(device=f"{device.platform}: {device.device_kind}", host=platform.node(),
                   cpu_count=os.cpu_count(), jax=jax.__version__, results=results)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -120,6 +120,17 @@ def run(backends: Backends, steps: int, policy: str = "random", seed: int = 0) -
     return ParityTrace(task, policy, np.asarray(actions, np.float32), stack(rs_rows), stack(mjx_rows))
 
 
+def scripted_closed_loop(backends: Backends, steps: int = 200, seed: int = 0) -> np.ndarray:
+    """Per-step success flags of the scripted policy driving MJX closed-loop from robosuite's start."""
+    policy = jax.jit(scripted.POLICIES[backends.task])
+    _, state = backends.start(jax.random.PRNGKey(seed))
+    succeeded = []
+    for _ in range(steps):
+        state = backends.mjx_step(state, policy(state.obs))
+        succeeded.append(float(state.metrics["success"]))
+    return np.asarray(succeeded)
+
+
 def report(trace: ParityTrace, rows: int = 10) -> str:
     """A printable summary (max/mean difference per quantity) and ``rows`` evenly spaced steps."""
     errors = {k: v for k, v in trace.errors().items() if k in UNITS}

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from envs import parity, scripted
+from envs import parity
 from envs.robosuite_env import RobosuiteConfig
 
 
@@ -36,12 +36,7 @@ def test_random_actions_track_robosuite_within_1cm(backends):
 
 def test_scripted_policy_succeeds_on_mjx(backends):
     """The scripted policy (shown to succeed in robosuite by test_robosuite_env) also succeeds on MJX."""
-    policy = jax.jit(scripted.POLICIES[backends.task])
-    _, state = backends.start(jax.random.PRNGKey(0))
-    succeeded = []
-    for _ in range(200):
-        state = backends.mjx_step(state, policy(state.obs))
-        succeeded.append(float(state.metrics["success"]))
+    succeeded = parity.scripted_closed_loop(backends, steps=200)
     assert succeeded[-1] == 1.0, f"success over time: {np.nonzero(succeeded)[0]}"
 
 
