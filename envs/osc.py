@@ -74,17 +74,41 @@ def arm_torques(mass: jax.Array, jac_pos: jax.Array, jac_ori: jax.Array, bias: j
     force = cfg.kp * (goal_pos - eef_pos) - cfg.kd * eef_vel
     torque = cfg.kp * orientation_error(goal_mat, eef_mat) - cfg.kd * eef_omega
 
-    mass_inv = jnp.linalg.inv(mass)
-    pinv = lambda a: jnp.linalg.pinv(a, hermitian=True)  # robosuite: pinv to survive singular poses
-    lambda_full = pinv(jac @ mass_inv @ jac.T)
-    lambda_pos = pinv(jac_pos @ mass_inv @ jac_pos.T)
-    lambda_ori = pinv(jac_ori @ mass_inv @ jac_ori.T)
+    mass_inv = spd_inverse(mass)
+    # robosuite takes pinv of these operational-space inertias; they are SPD away from exact singular poses,
+    # where pinv is the inverse (benchmarks/NOTES.md §6: eigh/LU custom calls cost host round trips on a GPU).
+    lambda_full = spd_inverse(jac @ mass_inv @ jac.T)
+    lambda_pos = spd_inverse(jac_pos @ mass_inv @ jac_pos.T)
+    lambda_ori = spd_inverse(jac_ori @ mass_inv @ jac_ori.T)
     nullspace = jnp.eye(n) - mass_inv @ jac.T @ lambda_full @ jac
 
     wrench = jnp.concatenate([lambda_pos @ force, lambda_ori @ torque])
     joint_kv = 2.0 * cfg.nullspace_kp ** 0.5
     pose_torques = mass @ (cfg.nullspace_kp * (initial_joint - joint_pos) - joint_kv * joint_vel)
     return jac.T @ wrench + bias + nullspace.T @ pose_torques
+
+
+def spd_inverse(a: jax.Array) -> jax.Array:
+    """Inverse of a small symmetric positive-definite matrix by an unrolled Cholesky factorisation.
+
+    Plain element-wise JAX (the size is static), so XLA fuses it: no LAPACK/cuSOLVER call, which for 3x3 to
+    7x7 matrices costs more in launches and host synchronisation than the arithmetic. Pivots are floored
+    at a tiny fraction of the largest diagonal entry, so a singular input gives large finite values, not NaN.
+    """
+    n = a.shape[-1]
+    assert a.shape == (n, n), f"spd_inverse takes one square matrix, got {a.shape}"
+    floor = 1e-12 * jnp.max(jnp.abs(jnp.diagonal(a)))
+    rows = jnp.arange(n)
+    low = jnp.zeros_like(a)
+    for j in range(n):  # column j of the factor L (a = L L^T)
+        pivot = jnp.sqrt(jnp.maximum(a[j, j] - low[j, :j] @ low[j, :j], floor))
+        column = (a[:, j] - low[:, :j] @ low[j, :j]) / pivot
+        low = low.at[:, j].set(jnp.where(rows > j, column, jnp.where(rows == j, pivot, 0.0)))
+    inv_low = jnp.zeros_like(a)
+    for i in range(n):  # forward substitution: row i of L^-1
+        row = (jnp.eye(n, dtype=a.dtype)[i] - low[i, :i] @ inv_low[:i]) / low[i, i]
+        inv_low = inv_low.at[i].set(row)
+    return inv_low.T @ inv_low
 
 
 def grip_command(previous: jax.Array, action: jax.Array, cfg: OscConfig) -> jax.Array:

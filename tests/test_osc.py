@@ -79,3 +79,19 @@ def test_grip_matches_panda_gripper_and_simple_grip():
         np.testing.assert_allclose(command, expected, atol=1e-6)
     np.testing.assert_allclose(osc.grip_ctrl(jnp.array([-1.0, 1.0]), ctrl_range), [0.0, 0.0], atol=1e-7)
     np.testing.assert_allclose(osc.grip_ctrl(jnp.array([1.0, -1.0]), ctrl_range), [0.04, -0.04], atol=1e-7)
+
+
+@pytest.mark.parametrize("n", [3, 6, 7])
+def test_spd_inverse_equals_numpy_inverse_and_is_finite_when_singular(n):
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        basis = rng.normal(size=(n, n))
+        a = basis @ basis.T + 1e-2 * np.eye(n)  # SPD, condition numbers up to ~1e4
+        expected = np.linalg.inv(a)
+        with jax.enable_x64(True):
+            np.testing.assert_allclose(osc.spd_inverse(jnp.asarray(a)), expected, rtol=1e-9, atol=1e-9)
+        scale = np.abs(expected).max()
+        np.testing.assert_allclose(osc.spd_inverse(jnp.asarray(a, jnp.float32)) / scale, expected / scale,
+                                   atol=2e-3)
+    singular = np.outer(np.arange(1.0, n + 1), np.arange(1.0, n + 1))  # rank 1
+    assert np.isfinite(np.asarray(osc.spd_inverse(jnp.asarray(singular, jnp.float32)))).all()

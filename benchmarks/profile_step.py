@@ -1,0 +1,100 @@
+"""Where an MJX control step spends its time: each stage of a physics substep timed alone.
+
+    python -m benchmarks.profile_step [--tasks Lift,Door] [--envs 1,4096] [--physics VARIANT] [--reps 50]
+
+Each stage is ``jit(vmap(stage))`` over N envs from a state a few random steps into an episode, timed over
+``--reps`` calls (wall and process CPU: where the CPU time equals the wall time, the host's launches and
+synchronisation bound the stage, not the device). Stages, in the order ``envs.mjx_env.MjxEnv.step`` runs them
+every substep: position (kinematics, collision, mass matrix), velocity, OSC (Jacobians and the controller),
+actuation + acceleration, constraint solve, Euler. ``x substeps`` is the stage's share of one control step; the
+last rows time the whole control step and, for reference, the small matrix inverses the controller needs.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from benchmarks.common import physics, write_report
+from envs import make, osc
+
+
+def timed(fn, args, reps: int) -> tuple[float, float]:
+    """(wall ms, CPU ms) per call of compiled ``fn``, after one warm-up call."""
+    jax.block_until_ready(fn(*args))
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(reps):
+        out = fn(*args)
+    jax.block_until_ready(out)
+    return 1e3 * (time.perf_counter() - wall) / reps, 1e3 * (time.process_time() - cpu) / reps
+
+
+def stages(env, n_envs: int, reps: int) -> list[dict]:
+    keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    step = jax.jit(jax.vmap(env.step))
+    for i in range(3):
+        state = step(state, jax.random.uniform(jax.random.PRNGKey(i), (n_envs, 4), minval=-1, maxval=1))
+    model = env._episode_model(jax.tree.map(lambda x: x[0], state.info["placement"]))
+    data = state.pipeline_state
+    goal_pos = data.site_xpos[:, env._eef_site] + 0.01
+    goal_mat, initial = data.site_xmat[:, env._eef_site], state.info["initial_joint"]
+
+    def ctrl_of(d, torques):
+        return d.replace(ctrl=d.ctrl.at[env._arm_act].set(torques))
+
+    fns = {
+        "position": (lambda d: mjx.fwd_position(model, d), (data,)),
+        "velocity": (lambda d: mjx.fwd_velocity(model, d), (data,)),
+        "osc": (lambda d, g, m, q: env.arm_torques(model, d, g, m, q), (data, goal_pos, goal_mat, initial)),
+        "actuation+acceleration": (lambda d: mjx.fwd_acceleration(model, mjx.fwd_actuation(model, d)), (data,)),
+        "solve": (lambda d: mjx.solve(model, d), (data,)),
+        "euler": (lambda d: mjx.euler(model, d), (data,)),
+    }
+    rows, substeps = [], env.config.physics.substeps
+    for name, (fn, args) in fns.items():
+        wall, cpu = timed(jax.jit(jax.vmap(fn)), args, reps)
+        rows.append(dict(stage=name, n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=wall * substeps))
+    actions = jnp.zeros((n_envs, 4))
+    wall, cpu = timed(step, (state, actions), max(reps // 10, 3))
+    rows.append(dict(stage="control step (env.step)", n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=wall))
+    mass = jax.vmap(lambda d: mjx.full_m(model, d)[env._arm_dof][:, env._arm_dof])(data)
+    for name, fn in (("inv 7x7 (jnp.linalg.inv)", jnp.linalg.inv),
+                     ("pinv 7x7 (jnp.linalg.pinv, hermitian)", lambda a: jnp.linalg.pinv(a, hermitian=True)),
+                     ("inv 7x7 (osc.spd_inverse)", osc.spd_inverse)):
+        wall, cpu = timed(jax.jit(jax.vmap(fn)), (mass,), reps)
+        rows.append(dict(stage=name, n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=4 * wall * substeps))
+    return rows
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default="Lift,Door")
+    parser.add_argument("--envs", default="1,4096")
+    parser.add_argument("--physics", default="", help="PhysicsConfig overrides, e.g. 'iterations=5,ls_iterations=8'")
+    parser.add_argument("--reps", type=int, default=50)
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/out/profile_step.json"))
+    args = parser.parse_args(argv)
+    config = physics(args.physics)
+    device = jax.devices()[0]
+    print(f"{device.platform}:{device.device_kind}, physics {config}")
+    print(f"{'task':<6}{'stage':<40}{'envs':>6}{'ms':>9}{'cpu ms':>9}{'ms per control step':>21}")
+    results = []
+    for task in args.tasks.split(","):
+        env = make(task, backend="mjx", physics=config)
+        for n in (int(x) for x in args.envs.split(",")):
+            for row in stages(env, n, args.reps):
+                row["task"] = task
+                print(f"{task:<6}{row['stage']:<40}{n:>6}{row['ms']:>9.3f}{row['cpu_ms']:>9.3f}"
+                      f"{row['per_control_step_ms']:>21.2f}", flush=True)
+                results.append(row)
+    write_report(args.out, args, results)
+    return results
+
+
+if __name__ == "__main__":
+    main()
