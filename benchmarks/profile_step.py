@@ -2,9 +2,11 @@
 
     python -m benchmarks.profile_step [--tasks Lift,Door] [--envs 1,4096] [--physics VARIANT] [--reps 50]
 
-Each stage is ``jit(vmap(stage))`` over N envs from a state a few random steps into an episode, timed over
-``--reps`` calls (wall and process CPU: where the CPU time equals the wall time, the host's launches and
-synchronisation bound the stage, not the device). Stages, in the order ``envs.mjx_env.MjxEnv.step`` runs them
+Each stage is ``vmap(stage)`` over N envs from a state a few random steps into an episode, applied ``--reps``
+times inside one jitted ``lax.scan`` (each application feeds the next, so XLA cannot hoist it), so a row is
+the stage's cost inside a compiled loop, as in the real step, and not the dispatch of a call with MJX's
+hundreds of arguments. Wall and process CPU time are reported: where the CPU time equals the wall time, the
+host's launches and synchronisation bound the stage, not the device. Stages, in the order ``envs.mjx_env.MjxEnv.step`` runs them
 every substep: position (kinematics, collision, mass matrix), velocity, OSC (Jacobians and the controller),
 actuation + acceleration, constraint solve, Euler. ``x substeps`` is the stage's share of one control step; the
 last rows time the whole control step and, for reference, the small matrix inverses the controller needs.
@@ -33,6 +35,18 @@ def timed(fn, args, reps: int) -> tuple[float, float]:
     return 1e3 * (time.perf_counter() - wall) / reps, 1e3 * (time.process_time() - cpu) / reps
 
 
+def timed_in_loop(stage, first, extras, reps: int) -> tuple[float, float]:
+    """(wall ms, CPU ms) per application of ``stage(carry, *extras) -> carry`` (vmapped) in a scan of ``reps``."""
+    batched = jax.vmap(stage)
+
+    @jax.jit
+    def loop(carry, extras):
+        return jax.lax.scan(lambda c, _: (batched(c, *extras), None), carry, None, length=reps)[0]
+
+    wall, cpu = timed(loop, (first, extras), 2)
+    return wall / reps, cpu / reps
+
+
 def stages(env, n_envs: int, reps: int) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
     state = jax.jit(jax.vmap(env.reset))(keys)
@@ -44,20 +58,20 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
     goal_pos = data.site_xpos[:, env._eef_site] + 0.01
     goal_mat, initial = data.site_xmat[:, env._eef_site], state.info["initial_joint"]
 
-    def ctrl_of(d, torques):
-        return d.replace(ctrl=d.ctrl.at[env._arm_act].set(torques))
+    def osc_stage(d, g, m, q):  # feeds the torques back as a negligible velocity change, so the loop is serial
+        return d.replace(qvel=d.qvel + 1e-30 * jnp.sum(env.arm_torques(model, d, g, m, q)))
 
     fns = {
-        "position": (lambda d: mjx.fwd_position(model, d), (data,)),
-        "velocity": (lambda d: mjx.fwd_velocity(model, d), (data,)),
-        "osc": (lambda d, g, m, q: env.arm_torques(model, d, g, m, q), (data, goal_pos, goal_mat, initial)),
-        "actuation+acceleration": (lambda d: mjx.fwd_acceleration(model, mjx.fwd_actuation(model, d)), (data,)),
-        "solve": (lambda d: mjx.solve(model, d), (data,)),
-        "euler": (lambda d: mjx.euler(model, d), (data,)),
+        "position": lambda d, *_: mjx.fwd_position(model, d),
+        "velocity": lambda d, *_: mjx.fwd_velocity(model, d),
+        "osc": osc_stage,
+        "actuation+acceleration": lambda d, *_: mjx.fwd_acceleration(model, mjx.fwd_actuation(model, d)),
+        "solve": lambda d, *_: mjx.solve(model, d),
+        "euler": lambda d, *_: mjx.euler(model, d),
     }
     rows, substeps = [], env.config.physics.substeps
-    for name, (fn, args) in fns.items():
-        wall, cpu = timed(jax.jit(jax.vmap(fn)), args, reps)
+    for name, fn in fns.items():
+        wall, cpu = timed_in_loop(fn, data, (goal_pos, goal_mat, initial), reps)
         rows.append(dict(stage=name, n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=wall * substeps))
     actions = jnp.zeros((n_envs, 4))
     wall, cpu = timed(step, (state, actions), max(reps // 10, 3))
@@ -66,7 +80,8 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
     for name, fn in (("inv 7x7 (jnp.linalg.inv)", jnp.linalg.inv),
                      ("pinv 7x7 (jnp.linalg.pinv, hermitian)", lambda a: jnp.linalg.pinv(a, hermitian=True)),
                      ("inv 7x7 (osc.spd_inverse)", osc.spd_inverse)):
-        wall, cpu = timed(jax.jit(jax.vmap(fn)), (mass,), reps)
+        # a + 1e-30 inv(a) keeps the loop serial and the matrix unchanged; the controller inverts 4 per substep
+        wall, cpu = timed_in_loop(lambda a, fn=fn: a + 1e-30 * fn(a), mass, (), reps)
         rows.append(dict(stage=name, n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=4 * wall * substeps))
     return rows
 

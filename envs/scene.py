@@ -71,8 +71,11 @@ class PhysicsConfig:
       timestep: physics step in seconds (robosuite: 0.002).
       substeps: physics steps per control step (robosuite at 20 Hz: 25).
       solver: "newton", "cg" or "pgs" (MJX JAX supports newton and cg).
-      iterations: constraint solver iterations (robosuite: 100; 10 keeps parity, SPEC.md).
-      ls_iterations: line-search iterations per solver iteration (robosuite: 50).
+      iterations: constraint solver iterations (robosuite: 100). 5 with 8 line-search iterations keeps
+        the parity gates and is 1.3x (1 env) to 2.4x (4096 envs) faster than 10 / 50 on an H100; 2 / 4
+        lets Lift's cube blow up (benchmarks/NOTES.md §6, ``python -m benchmarks.physics_parity``).
+      ls_iterations: line-search iterations per solver iteration (robosuite: 50). MJX runs them as a
+        fixed-length scan, all of them under vmap, so they are most of the solver's cost.
       tolerance: solver early-exit tolerance (robosuite: 1e-8).
       cone: friction cone, "elliptic" (robosuite) or "pyramidal".
       cube_half_size: Lift cube half-size in m. robosuite re-samples it from U[0.020, 0.022] at every hard
@@ -82,8 +85,8 @@ class PhysicsConfig:
     timestep: float = 0.002
     substeps: int = 25
     solver: str = "newton"
-    iterations: int = 10
-    ls_iterations: int = 50
+    iterations: int = 5
+    ls_iterations: int = 8
     tolerance: float = 1e-8
     cone: str = "elliptic"
     cube_half_size: float = 0.021
