@@ -4,6 +4,10 @@ The pytree is stored as its flat list of leaves; restoring needs a template of t
 fresh ``init`` builds), which also restores what orbax cannot store: zero-size arrays (MJX data has several) and
 typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON. A checkpoint is written to a
 temporary name and renamed when complete, so a run killed mid-save keeps its last good checkpoint.
+
+Several processes (``dspear_jax.multihost``) save and restore together into one shared directory: each writes
+its own shards through orbax, process 0 alone prepares, completes and swaps the directory, between barriers.
+Restored arrays take the template's shardings, so they come back split over the devices they were saved from.
 """
 from __future__ import annotations
 
@@ -16,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+
+from dspear_jax import multihost
 
 STATE_DIR = "state"
 HOST_FILE = "host.json"
@@ -33,19 +39,24 @@ def save(directory: str, state: Any, host: dict) -> None:
     """Write ``state`` (pytree of arrays) and ``host`` (JSON-able dict) to ``directory``, replacing what was there."""
     directory = os.path.abspath(directory)
     tmp = directory + ".saving"
-    shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(tmp)
+    if multihost.is_writer():
+        shutil.rmtree(tmp, ignore_errors=True)
+        os.makedirs(tmp)
+    multihost.barrier("checkpoint-prepared")
     checkpointer = ocp.StandardCheckpointer()
     checkpointer.save(os.path.join(tmp, STATE_DIR), _storable(jax.tree.leaves(state)))
     checkpointer.wait_until_finished()
-    with open(os.path.join(tmp, HOST_FILE), "w") as f:
-        json.dump(host, f)
-    old = directory + ".old"
-    shutil.rmtree(old, ignore_errors=True)
-    if os.path.exists(directory):
-        os.rename(directory, old)
-    os.rename(tmp, directory)
-    shutil.rmtree(old, ignore_errors=True)
+    multihost.barrier("checkpoint-written")
+    if multihost.is_writer():
+        with open(os.path.join(tmp, HOST_FILE), "w") as f:
+            json.dump(host, f)
+        old = directory + ".old"
+        shutil.rmtree(old, ignore_errors=True)
+        if os.path.exists(directory):
+            os.rename(directory, old)
+        os.rename(tmp, directory)
+        shutil.rmtree(old, ignore_errors=True)
+    multihost.barrier("checkpoint-swapped")
 
 
 def exists(directory: str) -> bool:
@@ -57,7 +68,8 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
     if not exists(directory):
         raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
     leaves, treedef = jax.tree.flatten(template)
-    target = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype) for k, v in _storable(leaves).items()}
+    target = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype, sharding=getattr(v, "sharding", None))
+              for k, v in _storable(leaves).items()}
     stored = ocp.StandardCheckpointer().restore(os.path.join(os.path.abspath(directory), STATE_DIR), target)
     restored = []
     for i, x in enumerate(leaves):

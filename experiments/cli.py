@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from dspear_jax import algorithms, checkpoint, host_loop, train
+from dspear_jax import algorithms, checkpoint, host_loop, multihost, train
 from experiments import logs, report
 
 CHECKPOINT_DIR = "checkpoint"
@@ -64,7 +64,8 @@ class RunArgs:
     ~6x slower than robosuite there)."""
     act_ahead: bool = False
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
-    (about 2x faster on 2 cores; a one-update policy lag the paper does not have)."""
+    (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
+    does not have)."""
     out: str | None = None
     """Output directory (default runs/<env>)."""
     resume: str | None = None
@@ -73,6 +74,10 @@ class RunArgs:
     """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
     progress: bool = True
     """Show a progress bar."""
+    distributed: bool = False
+    """Join a multi-process (multi-host) run: every process runs the same command, the runs are split over all
+    processes' devices, process 0 writes the outputs (a directory all processes share). The processes find each
+    other through JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or a cluster JAX detects. mjx only."""
 
     def algos(self) -> tuple[str, ...]:
         names = tuple(a.strip() for a in self.algo.split(",") if a.strip())
@@ -106,8 +111,22 @@ class RunArgs:
             raise UsageError(str(err)) from None
         if self.act_ahead and self.resolved_backend() == "mjx":
             raise UsageError("--act-ahead applies to the robosuite backend (host-stepped envs) only")
+        if self.distributed and self.resolved_backend() != "mjx":
+            raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
         if self.warmup < self.batch_size:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
+
+    def resumed(self) -> "RunArgs":
+        """With ``--resume DIR``: the run's saved flags, except how this launch shows progress and joins processes."""
+        if not self.resume:
+            return self
+        if not checkpoint.exists(os.path.join(self.resume, CHECKPOINT_DIR)):
+            raise UsageError(f"--resume {self.resume}: no checkpoint there "
+                             f"({os.path.join(self.resume, CHECKPOINT_DIR)})")
+        with open(os.path.join(self.resume, "config.json")) as f:
+            saved = json.load(f)["args"]
+        return dataclasses.replace(RunArgs(**saved), resume=self.resume, progress=self.progress,
+                                   distributed=self.distributed)
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
@@ -145,14 +164,14 @@ class Program:
             self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds,
                                                     act_ahead=args.act_ahead)
                             for a, t in self.trainers.items()}
-        # Runs are independent, so the run axis is split over a mesh of local devices (one device: the same
-        # program on a 1-device mesh). The mesh takes the most devices that divide the number of seeds.
+        # Runs are independent, so the run axis is split over a mesh of all devices, every process's (one
+        # device: the same program on a 1-device mesh). The mesh takes the most devices that divide the seeds.
         devices = jax.devices()
         n_devices = math.gcd(args.seeds, len(devices))
         self.mesh = jax.sharding.Mesh(np.array(devices[:n_devices]), ("runs",))
         self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
-        seeds = jnp.arange(args.seed, args.seed + args.seeds)
-        self._keys = jax.device_put(jax.vmap(jax.random.PRNGKey)(seeds), self.run_sharding)
+        keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seed, args.seed + args.seeds)))
+        self._keys = jax.make_array_from_callback(keys.shape, self.run_sharding, lambda index: keys[index])
         self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()},
                              out_shardings=self.run_sharding)
         self._chunk = jax.jit(
@@ -203,13 +222,10 @@ def run(args: RunArgs) -> str:
     """Train, log and report; returns the output directory."""
     out = args.out_dir()
     ckpt_dir = os.path.join(out, CHECKPOINT_DIR)
-    if args.resume:
-        if not checkpoint.exists(ckpt_dir):
-            raise UsageError(f"--resume {args.resume}: no checkpoint there ({ckpt_dir})")
-        with open(os.path.join(out, "config.json")) as f:
-            saved = json.load(f)["args"]
-        args = dataclasses.replace(RunArgs(**saved), resume=args.resume, progress=args.progress)
-    os.makedirs(out, exist_ok=True)
+    writer_process = multihost.is_writer()
+    if writer_process:
+        os.makedirs(out, exist_ok=True)
+    multihost.barrier("output-directory")
     program = Program(args)
     tc = args.train_config()
 
@@ -219,30 +235,36 @@ def run(args: RunArgs) -> str:
         runs = program.start_host_envs(program.place(runs), done_chunks)
     else:
         runs, done_chunks = program.init(), 0
-        with open(os.path.join(out, "config.json"), "w") as f:
-            json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
-                       "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
-                       "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
-                       "jax": jax.__version__}, f, indent=2)
-    writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every)
-    bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every, enabled=args.progress)
+        if writer_process:
+            with open(os.path.join(out, "config.json"), "w") as f:
+                json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
+                           "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
+                           "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
+                           "devices": len(program.mesh.devices), "processes": jax.process_count(),
+                           "jax": jax.__version__}, f, indent=2)
+    writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every) if writer_process else None
+    bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
+                        enabled=args.progress and writer_process)
     try:
         for c in range(done_chunks, tc.n_chunks):
             t0 = time.perf_counter()
             runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
-            chunk_logs = jax.device_get(chunk_logs)
+            chunk_logs = multihost.gather(chunk_logs)
             for algo, log in chunk_logs.items():
                 check_finite(algo, log, args.seed)
-                writer.write(algo, args.seed, log)
+                if writer:
+                    writer.write(algo, args.seed, log)
             bar.update(tc.eval_every, time.perf_counter() - t0,
                        {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
             last = c + 1 == tc.n_chunks
             if (c + 1) % args.checkpoint_every == 0 or last:
                 checkpoint.save(ckpt_dir, runs, {"chunks_done": c + 1})
     finally:
-        writer.close()
+        if writer:
+            writer.close()
         bar.close()
-    report.write_report(out)
+    if writer_process:
+        report.write_report(out)
     return out
 
 
@@ -251,11 +273,14 @@ def main(argv=None, env: str | None = None) -> int:
     defaults = RunArgs(env=env) if env else RunArgs()
     try:
         args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__)
+        if args.distributed:
+            multihost.initialize()  # before anything asks JAX for its devices
+        args = args.resumed()
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
         out = run(args)
-    except (UsageError, FloatingPointError, FileNotFoundError) as err:
+    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
     print(f"wrote {out}")

@@ -1,0 +1,110 @@
+"""Two processes with two CPU devices each (jax.distributed on localhost) run one program over a 4-device mesh:
+the same results as one process on one device, process 0 alone writing, and a resume across processes."""
+import csv
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+
+import pytest
+
+from experiments import cli
+from tests.pendulum_env import PendulumEnv
+
+ROOT = os.path.dirname(os.path.dirname(__file__))
+FLAGS = ["--seeds", "4", "--algo", "sac", "--steps", "800", "--warmup", "400", "--eval-every", "400",
+         "--eval-episodes", "2", "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend", "mjx"]
+
+SCRIPT = textwrap.dedent("""
+    import os, sys
+    import jax
+    from dspear_jax import checkpoint
+    from experiments import cli
+    from tests.pendulum_env import PendulumEnv
+
+    cli.make_env = lambda name, backend: PendulumEnv()
+    real_save = checkpoint.save
+
+    def save(*args, **kwargs):  # STOP_AFTER_FIRST_SAVE: every process dies right after the first checkpoint
+        real_save(*args, **kwargs)
+        if os.environ.get("STOP_AFTER_FIRST_SAVE"):
+            os._exit(0)
+
+    checkpoint.save = save
+    status = cli.main(sys.argv[1:])
+    print("process", jax.process_index(), "of", jax.process_count(), "devices", len(jax.devices()), flush=True)
+    sys.exit(status)
+""")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def two_processes(args, stop_after_first_save=False):
+    """Launch the CLI in two processes of 2 CPU devices each; return their (returncode, stdout, stderr)."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": ROOT,
+           "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{free_port()}", "JAX_NUM_PROCESSES": "2"}
+    env.pop("STOP_AFTER_FIRST_SAVE", None)
+    if stop_after_first_save:
+        env["STOP_AFTER_FIRST_SAVE"] = "1"
+    files = [(tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")) for _ in range(2)]  # no pipe can fill
+    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, *args, "--distributed"], cwd=ROOT,
+                              env={**env, "JAX_PROCESS_ID": str(i)}, stdout=out, stderr=err, text=True)
+             for i, (out, err) in enumerate(files)]
+    results = []
+    for proc, (out, err) in zip(procs, files):
+        proc.wait(timeout=900)
+        out.seek(0), err.seek(0)
+        results.append((proc.returncode, out.read(), err.read()))
+    return results
+
+
+def rows(run_dir):
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("multihost")
+    one, spread, resumed = (str(base / name) for name in ("one", "spread", "resumed"))
+    original = cli.make_env
+    cli.make_env = lambda name, backend: PendulumEnv()
+    try:
+        assert cli.main(["--out", one, *FLAGS]) == 0
+    finally:
+        cli.make_env = original
+    full = two_processes(["--out", spread, *FLAGS])
+    stopped = two_processes(["--out", resumed, *FLAGS], stop_after_first_save=True)
+    continued = two_processes(["--resume", resumed, "--no-progress"])
+    return dict(one=one, spread=spread, resumed=resumed, full=full, stopped=stopped, continued=continued)
+
+
+def test_two_processes_split_the_runs_over_four_devices_and_match_one_device(runs):
+    for code, out, err in runs["full"]:
+        assert code == 0, err[-3000:]
+    assert sorted(out.split("process ")[-1].split()[0] for _, out, _ in runs["full"]) == ["0", "1"]
+    assert all("of 2 devices 4" in out for _, out, _ in runs["full"])
+    a, b = rows(runs["one"]), rows(runs["spread"])
+    assert [(r["step"], r["seed"]) for r in a] == [(r["step"], r["seed"]) for r in b]
+    for ra, rb in zip(a[:4], b[:4]):  # the warm-up chunk, as tests/test_sharding.py explains
+        assert ra["train_return"] == rb["train_return"]
+        assert float(ra["eval_return"]) == pytest.approx(float(rb["eval_return"]), rel=1e-3)
+    for name in ("config.json", "table.md", "curves.png"):
+        assert os.path.exists(os.path.join(runs["spread"], name)), name
+
+
+def test_a_multi_process_run_stopped_and_resumed_equals_the_uninterrupted_one(runs):
+    for code, _, err in runs["stopped"] + runs["continued"]:
+        assert code == 0, err[-3000:]
+    assert rows(runs["resumed"]) == rows(runs["spread"])
+
+
+def test_distributed_refuses_host_stepped_envs():
+    with pytest.raises(cli.UsageError, match="--backend mjx"):
+        cli.RunArgs(distributed=True, backend="robosuite").validate()
