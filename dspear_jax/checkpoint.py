@@ -79,6 +79,10 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
             restored.append(jax.random.wrap_key_data(stored[str(i)], impl=jax.random.key_impl(x)))
         else:
             restored.append(stored[str(i)])
+    return jax.tree.unflatten(treedef, restored), read_host(directory)
+
+
+def read_host(directory: str) -> dict:
+    """The host-side dict saved with the checkpoint in ``directory``."""
     with open(os.path.join(directory, HOST_FILE)) as f:
-        host = json.load(f)
-    return jax.tree.unflatten(treedef, restored), host
+        return json.load(f)

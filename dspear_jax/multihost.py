@@ -21,6 +21,8 @@ class JoinError(RuntimeError):
 def initialize() -> None:
     """``jax.distributed.initialize`` from JAX_COORDINATOR_ADDRESS (host:port of process 0), JAX_NUM_PROCESSES and
     JAX_PROCESS_ID, or, where those are unset, from a cluster JAX detects itself (SLURM, Open MPI, ...)."""
+    if jax.distributed.is_initialized():  # several tasks of one sweep join once
+        return
     count, index = os.environ.get("JAX_NUM_PROCESSES"), os.environ.get("JAX_PROCESS_ID")
     try:
         jax.distributed.initialize(num_processes=int(count) if count else None,

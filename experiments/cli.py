@@ -74,6 +74,9 @@ class RunArgs:
     """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
     progress: bool = True
     """Show a progress bar."""
+    devices: int = 0
+    """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
+    the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
     distributed: bool = False
     """Join a multi-process (multi-host) run: every process runs the same command, the runs are split over all
     processes' devices, process 0 writes the outputs (a directory all processes share). The processes find each
@@ -102,6 +105,10 @@ class RunArgs:
     def validate(self) -> None:
         for algo in self.algos():
             self.learner_config(algo)
+        if self.devices < 0 or self.devices > len(jax.devices()):
+            raise UsageError(f"--devices {self.devices}: this machine has {len(jax.devices())} (0 = all)")
+        if self.devices and self.distributed:
+            raise UsageError("--devices with --distributed: a multi-process run uses every process's devices")
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -117,7 +124,7 @@ class RunArgs:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
 
     def resumed(self) -> "RunArgs":
-        """With ``--resume DIR``: the run's saved flags, except how this launch shows progress and joins processes."""
+        """With ``--resume DIR``: the run's saved flags, except this launch's progress bar, devices and processes."""
         if not self.resume:
             return self
         if not checkpoint.exists(os.path.join(self.resume, CHECKPOINT_DIR)):
@@ -126,7 +133,7 @@ class RunArgs:
         with open(os.path.join(self.resume, "config.json")) as f:
             saved = json.load(f)["args"]
         return dataclasses.replace(RunArgs(**saved), resume=self.resume, progress=self.progress,
-                                   distributed=self.distributed)
+                                   devices=self.devices, distributed=self.distributed)
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
@@ -151,7 +158,8 @@ class Program:
     """All algorithms' vmapped runs: one jitted program per chunk (MJX), or host-stepped envs around jitted
     learner steps (robosuite, ``dspear_jax.host_loop``)."""
 
-    def __init__(self, args: RunArgs):
+    def __init__(self, args: RunArgs, n_runs: int | None = None):
+        """``n_runs``: runs per algorithm (a resumed run's, from its checkpoint); default from seeds and devices."""
         self.args = args
         self.algos = args.algos()
         tc = args.train_config()
@@ -160,17 +168,22 @@ class Program:
         env = make_env(args.env, backend)
         self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
                          for a in self.algos}
+        # Runs are independent, so the run axis is split over a mesh of all devices, every process's (one
+        # device: the same program on a 1-device mesh). Each device holds as many runs: the fused program pads
+        # the seeds to a multiple of the device count (more vmapped runs per device cost little; idle devices
+        # cost all of theirs); host-stepped runs, which pay for every extra run on the host, take the most
+        # devices that divide the seeds instead.
+        devices = jax.devices()[:args.devices or None]
+        if n_runs is None:
+            n_runs = args.seeds if self.host else -(-args.seeds // len(devices)) * len(devices)
+        self.n_runs = n_runs
         if self.host:
-            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), args.seeds,
+            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), n_runs,
                                                     act_ahead=args.act_ahead)
                             for a, t in self.trainers.items()}
-        # Runs are independent, so the run axis is split over a mesh of all devices, every process's (one
-        # device: the same program on a 1-device mesh). The mesh takes the most devices that divide the seeds.
-        devices = jax.devices()
-        n_devices = math.gcd(args.seeds, len(devices))
-        self.mesh = jax.sharding.Mesh(np.array(devices[:n_devices]), ("runs",))
+        self.mesh = jax.sharding.Mesh(np.array(devices[:math.gcd(n_runs, len(devices))]), ("runs",))
         self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
-        keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seed, args.seed + args.seeds)))
+        keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seed, args.seed + n_runs)))
         self._keys = jax.make_array_from_callback(keys.shape, self.run_sharding, lambda index: keys[index])
         self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()},
                              out_shardings=self.run_sharding)
@@ -226,8 +239,8 @@ def run(args: RunArgs) -> str:
     if writer_process:
         os.makedirs(out, exist_ok=True)
     multihost.barrier("output-directory")
-    program = Program(args)
     tc = args.train_config()
+    program = Program(args, checkpoint.read_host(ckpt_dir).get("runs", args.seeds) if args.resume else None)
 
     if args.resume:
         runs, host = checkpoint.restore(ckpt_dir, program.template())
@@ -249,7 +262,7 @@ def run(args: RunArgs) -> str:
         for c in range(done_chunks, tc.n_chunks):
             t0 = time.perf_counter()
             runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
-            chunk_logs = multihost.gather(chunk_logs)
+            chunk_logs = jax.tree.map(lambda x: x[:args.seeds], multihost.gather(chunk_logs))  # padding dropped
             for algo, log in chunk_logs.items():
                 check_finite(algo, log, args.seed)
                 if writer:
@@ -258,7 +271,7 @@ def run(args: RunArgs) -> str:
                        {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
             last = c + 1 == tc.n_chunks
             if (c + 1) % args.checkpoint_every == 0 or last:
-                checkpoint.save(ckpt_dir, runs, {"chunks_done": c + 1})
+                checkpoint.save(ckpt_dir, runs, {"chunks_done": c + 1, "runs": program.n_runs})
     finally:
         if writer:
             writer.close()

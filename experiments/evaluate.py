@@ -27,8 +27,10 @@ def load_policies(run_dir: str):
     """(args, program, runs at the last checkpoint, steps trained) of a run directory."""
     with open(os.path.join(run_dir, "config.json")) as f:
         args = cli.RunArgs(**json.load(f)["args"])
-    program = cli.Program(dataclasses.replace(args, backend="mjx"))
-    runs, host = checkpoint.restore(os.path.join(run_dir, cli.CHECKPOINT_DIR), program.template())
+    ckpt_dir = os.path.join(run_dir, cli.CHECKPOINT_DIR)
+    program = cli.Program(dataclasses.replace(args, backend="mjx", devices=0),
+                          checkpoint.read_host(ckpt_dir).get("runs", args.seeds))
+    runs, host = checkpoint.restore(ckpt_dir, program.template())
     return args, program, runs, host["chunks_done"] * args.eval_every
 
 

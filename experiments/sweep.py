@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 
+from dspear_jax import multihost
 from experiments import cli, report
 
 BASELINES = ("dspear", "sac", "td3", "ddpg")
@@ -37,6 +38,8 @@ def main(argv=None) -> int:
         if code:
             return code
         run_dirs.append(run_dir)
+    if not multihost.is_writer():  # a --distributed sweep: process 0 writes the combined report
+        return 0
     ours, robosuite = report.collect(run_dirs)
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(report.table_markdown(ours, robosuite or None))

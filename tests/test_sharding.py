@@ -38,20 +38,55 @@ def rows(run_dir):
         return list(csv.DictReader(f))
 
 
-def test_four_device_mesh_equals_one_device(tmp_path, monkeypatch):
-    one, four = str(tmp_path / "one"), str(tmp_path / "four")
-    monkeypatch.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
-    assert cli.main(["--out", one, *FLAGS]) == 0
+@pytest.fixture(scope="module")
+def one_device(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("sharding") / "one")
+    original = cli.make_env
+    cli.make_env = lambda name, backend: PendulumEnv()
+    try:
+        assert cli.main(["--out", out, *FLAGS]) == 0
+    finally:
+        cli.make_env = original
+    return rows(out)
+
+
+def four_devices(out, *flags):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "PYTHONPATH": ROOT}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, "--out", four, *FLAGS], cwd=ROOT, env=env,
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, "--out", out, *FLAGS, *flags], cwd=ROOT, env=env,
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "devices holding the runs: 4" in proc.stdout
-    a, b = rows(one), rows(four)
+    return proc.stdout, rows(out)
+
+
+def assert_same_runs(a, b):
     assert [(r["step"], r["seed"]) for r in a] == [(r["step"], r["seed"]) for r in b]
     # The first chunk is warm-up: uniform-random actions from each run's keys, so the training returns match
     # exactly; the evaluation of the initial policies to float32 rounding of the matmuls. (Later chunks are not
     # compared: once updates run, rounding differences between partitioned and whole programs compound.)
-    for ra, rb in zip(a[:4], b[:4]):
+    first_chunk = [r for r in a if r["step"] == a[0]["step"]]
+    for ra, rb in zip(first_chunk, b):
         assert ra["train_return"] == rb["train_return"]
         assert float(ra["eval_return"]) == pytest.approx(float(rb["eval_return"]), rel=1e-3)
+
+
+def test_four_device_mesh_equals_one_device(one_device, tmp_path):
+    stdout, four = four_devices(str(tmp_path / "four"))
+    assert "devices holding the runs: 4" in stdout
+    assert_same_runs(one_device, four)
+
+
+def test_seeds_are_padded_to_fill_every_device_and_the_padding_is_dropped(one_device, tmp_path):
+    stdout, three = four_devices(str(tmp_path / "three"), "--seeds", "3")
+    assert "devices holding the runs: 4" in stdout  # 3 seeds + 1 padding run, one per device
+    assert {r["seed"] for r in three} == {"0", "1", "2"}
+    assert_same_runs([r for r in one_device if r["seed"] != "3"], three)
+
+
+def test_devices_flag_takes_the_first_n_devices(tmp_path):
+    stdout, _ = four_devices(str(tmp_path / "two"), "--devices", "2")
+    assert "devices holding the runs: 2" in stdout
+
+
+def test_bad_devices_flag_fails_cleanly(capsys):
+    assert cli.main(["--devices", "99", "--backend", "mjx", "--no-progress"]) == 2
+    assert "--devices 99" in capsys.readouterr().err
