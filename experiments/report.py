@@ -43,7 +43,7 @@ def final_scores(episode_rows: list[dict], last: int = LAST_EPISODES) -> dict[st
     return dict(scores)
 
 
-def _cell(values) -> str:
+def mean_std_cell(values) -> str:
     values = np.asarray(list(values), np.float64)
     return f"{values.mean():.2f} ± {values.std():.2f}" if values.size else "–"
 
@@ -61,11 +61,11 @@ def table_markdown(results: dict[str, dict[str, dict[int, float]]],
     for env, per_env in results.items():
         row = [env]
         for a in algos:
-            row.append(_cell(per_env.get(a, {}).values()))
+            row.append(mean_std_cell(per_env.get(a, {}).values()))
             paper = PAPER.get(env, {}).get(a)
             row.append(f"{paper:.2f}" if paper is not None else "–")
             if robosuite:
-                row.append(_cell(robosuite.get(env, {}).get(a, {}).values()))
+                row.append(mean_std_cell(robosuite.get(env, {}).get(a, {}).values()))
         lines.append("| " + " | ".join(row) + " |")
     seeds = sorted({len(s) for per_env in results.values() for s in per_env.values()})
     lines.append("")
@@ -79,7 +79,7 @@ def _env_of(run_dir: str) -> str:
         return json.load(f)["args"]["env"]
 
 
-def _curves(metric_rows, key):
+def curves_by_algo(metric_rows, key):
     """algo -> (steps, mean over seeds, std over seeds) of column ``key``."""
     by_algo = defaultdict(lambda: defaultdict(list))
     for r in metric_rows:
@@ -100,7 +100,8 @@ def plot_curves(run_dirs: list[str], path: str, title: str = "Evaluation return"
 
     fig, axes = plt.subplots(1, len(run_dirs), figsize=(6 * len(run_dirs), 4), squeeze=False)
     for ax, run_dir in zip(axes[0], run_dirs):
-        for algo, (steps, mean, std) in _curves(read_csv(os.path.join(run_dir, METRICS_CSV)), "eval_return").items():
+        rows = read_csv(os.path.join(run_dir, METRICS_CSV))
+        for algo, (steps, mean, std) in curves_by_algo(rows, "eval_return").items():
             ax.plot(steps, mean, label=algo)
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set(title=f"{_env_of(run_dir)}: {title}", xlabel="environment steps", ylabel="episode return")
@@ -119,7 +120,7 @@ def plot_stability(run_dir: str, path: str) -> None:
     rows = read_csv(os.path.join(run_dir, METRICS_CSV))
     fig, axes = plt.subplots(1, len(STABILITY), figsize=(4.5 * len(STABILITY), 3.5))
     for ax, key in zip(axes, STABILITY):
-        for algo, (steps, mean, std) in _curves(rows, key).items():
+        for algo, (steps, mean, std) in curves_by_algo(rows, key).items():
             ax.plot(steps, mean, label=algo)
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set(title=key, xlabel="environment steps")

@@ -1,0 +1,201 @@
+"""The paper's results from committed CSVs: one command regenerates every table and figure of a results folder.
+
+    python -m experiments.paper [experiments/results]
+
+A results folder holds run directories (the CLI's outputs; checkpoints need not be committed):
+
+- ``table/<env>/``: D-SPEAR and the baselines (``python -m experiments.sweep --out RESULTS/table``);
+- ``ablation/<env>/``: the ablations (``... --algos dspear,no-dual-stream,... --out RESULTS/ablation``);
+- ``envs_per_seed/<name>/``: the same algorithm and budget at different ``--envs-per-seed`` K.
+
+Written: ``table.md`` (ours beside the paper's Table III, the robosuite-evaluation column where
+``experiments.evaluate`` ran, robosuite's published SAC benchmark, and a bootstrap 95% interval of each
+D-SPEAR − baseline difference over seeds), ``curves.png``, ``ablation.png``, ``envs_per_seed.png``, each run's own
+report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from experiments import report
+
+# robosuite's published SAC benchmark (robosuite.ai benchmarking page: Panda, OSC_POSE, 250k steps; approximate,
+# read off its curves). A different controller from ours (OSC_POSITION), so a reference point, not a target.
+PUBLISHED_SAC = {"Lift": 218.0, "Door": 443.0}
+BEGIN, END = "<!-- BEGIN GENERATED (python -m experiments.paper) -->", "<!-- END GENERATED -->"
+README_SKELETON = f"""# Results
+
+{BEGIN}
+{END}
+
+## Reading
+
+(Where we agree with the paper, where we do not, and why: controller, implementation, seeds.)
+"""
+
+
+def bootstrap_difference(a, b, resamples: int = 10_000, level: float = 0.95, seed: int = 0):
+    """(mean(a) − mean(b), low, high): percentile bootstrap interval, seeds resampled within each group."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.size < 2 or b.size < 2:
+        raise ValueError(f"a bootstrap interval needs at least 2 seeds per group, got {a.size} and {b.size}")
+    rng = np.random.default_rng(seed)
+    means_a = a[rng.integers(0, a.size, (resamples, a.size))].mean(axis=1)
+    means_b = b[rng.integers(0, b.size, (resamples, b.size))].mean(axis=1)
+    low, high = np.quantile(means_a - means_b, [(1 - level) / 2, (1 + level) / 2])
+    return float(a.mean() - b.mean()), float(low), float(high)
+
+
+def run_dirs(folder: str) -> list[str]:
+    """Run directories (those with config.json) directly under ``folder``, sorted; [] if it does not exist."""
+    if not os.path.isdir(folder):
+        return []
+    return sorted(os.path.join(folder, d) for d in os.listdir(folder)
+                  if os.path.exists(os.path.join(folder, d, "config.json")))
+
+
+def config(run_dir: str) -> dict:
+    with open(os.path.join(run_dir, "config.json")) as f:
+        return json.load(f)
+
+
+def protocol_lines(dirs: list[str]) -> list[str]:
+    """One line per run directory: what made it (task, algorithms, seeds, steps, K, backend, device)."""
+    lines = []
+    for d in dirs:
+        c = config(d)
+        a = c["args"]
+        lines.append(f"- `{os.path.relpath(d, os.path.dirname(os.path.dirname(d)))}`: {a['env']}, {a['algo']}, "
+                     f"{a['seeds']} seeds × {a['steps']:,} steps, K={a['envs_per_seed']}, "
+                     f"backend {c['backend']}, {c['device']}, jax {c['jax']}")
+    return lines
+
+
+def differences_markdown(scores: dict[str, dict[str, dict[int, float]]], reference: str = "dspear") -> list[str]:
+    """Bullets: per env, the reference algorithm minus each other one, with its bootstrap interval."""
+    lines = []
+    for env, per_algo in scores.items():
+        if reference not in per_algo:
+            continue
+        for algo, by_seed in per_algo.items():
+            if algo == reference or min(len(by_seed), len(per_algo[reference])) < 2:
+                continue
+            diff, low, high = bootstrap_difference(list(per_algo[reference].values()), list(by_seed.values()))
+            verdict = "above" if low > 0 else "below" if high < 0 else "not separated from"
+            lines.append(f"- {env}: {reference} − {algo} = {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, "
+                         f"{high:+.2f}] ({reference} {verdict} {algo} at this number of seeds)")
+    return lines
+
+
+def published_line(scores) -> str:
+    cells = [f"{env} ≈ {PUBLISHED_SAC[env]:.0f} (ours, SAC: {report.mean_std_cell(scores[env]['sac'].values())})"
+             for env in scores if env in PUBLISHED_SAC and "sac" in scores[env]]
+    return ("robosuite's published SAC benchmark at 250k steps (OSC_POSE, not our OSC_POSITION): "
+            + "; ".join(cells) + ".") if cells else ""
+
+
+def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
+    """Final scores per K and the difference of each K to the first, plus a figure of the curves."""
+    if not dirs:
+        return []
+    labelled = []
+    for d in dirs:
+        episodes = report.read_csv(os.path.join(d, report.EPISODES_CSV))
+        for algo, by_seed in report.final_scores(episodes).items():
+            labelled.append((f"{algo}, K={config(d)['args']['envs_per_seed']}", by_seed, d, algo))
+    lines = ["", "### What K (environments per seed) changes", "", "| run | final return | seeds |", "|---|---|---|"]
+    lines += [f"| {label} | {report.mean_std_cell(s.values())} | {len(s)} |" for label, s, _, _ in labelled]
+    base_label, base, _, _ = labelled[0]
+    for label, scores, _, _ in labelled[1:]:
+        if min(len(scores), len(base)) >= 2:
+            diff, low, high = bootstrap_difference(list(scores.values()), list(base.values()))
+            lines.append(f"\n{label} − {base_label}: {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, {high:+.2f}]")
+    _plot_labelled(labelled, out_png)
+    lines += ["", f"![K comparison]({os.path.basename(out_png)})"]
+    return lines
+
+
+def _plot_labelled(labelled, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, _, run_dir, algo in labelled:
+        steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, report.METRICS_CSV)),
+                                          "eval_return")[algo]
+        ax.plot(steps, mean, label=label)
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+    ax.set(title="Evaluation return by envs per seed", xlabel="environment steps", ylabel="episode return")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def generate(results: str) -> str:
+    """Regenerate every report of ``results``; returns the generated Markdown block."""
+    table, ablation = run_dirs(os.path.join(results, "table")), run_dirs(os.path.join(results, "ablation"))
+    k_dirs = run_dirs(os.path.join(results, "envs_per_seed"))
+    if not (table or ablation or k_dirs):
+        raise FileNotFoundError(f"{results}: no run directories under table/, ablation/ or envs_per_seed/")
+    for d in table + ablation + k_dirs:
+        report.write_report(d)
+    lines = []
+    if table:
+        ours, robosuite = report.collect(table)
+        lines += ["## Final performance", "", report.table_markdown(ours, robosuite or None).rstrip()]
+        published = published_line(ours)
+        lines += ["", published] if published else []
+        lines += ["", "D-SPEAR against each baseline, over seeds:", ""] + differences_markdown(ours)
+        report.plot_curves(table, os.path.join(results, "curves.png"))
+        lines += ["", "![curves](curves.png)", "", "Made by:"] + protocol_lines(table)
+    if ablation:
+        ours, robosuite = report.collect(ablation)
+        lines += ["", "## Ablations", "", report.table_markdown(ours, robosuite or None).rstrip(), ""]
+        lines += differences_markdown(ours)
+        report.plot_curves(ablation, os.path.join(results, "ablation.png"), title="Ablations")
+        lines += ["", "![ablations](ablation.png)", "", "Made by:"] + protocol_lines(ablation)
+    if k_dirs:
+        lines += envs_per_seed_section(k_dirs, os.path.join(results, "envs_per_seed.png"))
+        lines += ["", "Made by:"] + protocol_lines(k_dirs)
+    block = "\n".join(lines) + "\n"
+    if table or ablation:
+        with open(os.path.join(results, "table.md"), "w") as f:
+            f.write(block)
+    write_readme_block(os.path.join(results, "README.md"), block)
+    return block
+
+
+def write_readme_block(path: str, block: str) -> None:
+    """Replace what lies between the GENERATED markers of ``path`` (a skeleton if the file does not exist)."""
+    text = open(path).read() if os.path.exists(path) else README_SKELETON
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"{path}: the markers {BEGIN!r} and {END!r} are missing; add them where the generated "
+                         "tables should go")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    with open(path, "w") as f:
+        f.write(f"{head}{BEGIN}\n{block}{END}{tail}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("results", nargs="?", default=os.path.join("experiments", "results"))
+    args = parser.parse_args(argv)
+    try:
+        print(generate(args.results))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
