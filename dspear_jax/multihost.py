@@ -9,6 +9,7 @@ import os
 from typing import Any
 
 import jax
+import numpy as np
 from jax.experimental import multihost_utils
 
 ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
@@ -47,3 +48,10 @@ def barrier(name: str) -> None:
     """Wait until every process reaches the barrier of the same ``name``."""
     if jax.process_count() > 1:
         multihost_utils.sync_global_devices(name)
+
+
+def agree(flag: bool) -> bool:
+    """Process 0's ``flag`` on every process (a decision all must take together, e.g. to stop)."""
+    if jax.process_count() == 1:
+        return flag
+    return bool(multihost_utils.broadcast_one_to_all(np.asarray(flag)))

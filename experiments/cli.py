@@ -26,6 +26,7 @@ from dspear_jax import algorithms, checkpoint, host_loop, multihost, train
 from experiments import logs, report
 
 CHECKPOINT_DIR = "checkpoint"
+STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 
 
 class UsageError(ValueError):
@@ -74,6 +75,10 @@ class RunArgs:
     """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
     progress: bool = True
     """Show a progress bar."""
+    time_budget: float = 0.0
+    """Minutes of wall-clock for this launch (0 = no limit): the run stops, checkpointed, before a chunk that
+    would end past it (judged by the last chunk's time) and exits with status 3; --resume continues it. For
+    machines that give commands a time limit."""
     devices: int = 0
     """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
     the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
@@ -109,6 +114,8 @@ class RunArgs:
             raise UsageError(f"--devices {self.devices}: this machine has {len(jax.devices())} (0 = all)")
         if self.devices and self.distributed:
             raise UsageError("--devices with --distributed: a multi-process run uses every process's devices")
+        if self.time_budget < 0:
+            raise UsageError(f"--time-budget must be >= 0 minutes, got {self.time_budget}")
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -124,7 +131,8 @@ class RunArgs:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
 
     def resumed(self) -> "RunArgs":
-        """With ``--resume DIR``: the run's saved flags, except this launch's progress bar, devices and processes."""
+        """With ``--resume DIR``: the run's saved flags, except this launch's progress bar, time budget, devices and
+        processes."""
         if not self.resume:
             return self
         if not checkpoint.exists(os.path.join(self.resume, CHECKPOINT_DIR)):
@@ -133,7 +141,7 @@ class RunArgs:
         with open(os.path.join(self.resume, "config.json")) as f:
             saved = json.load(f)["args"]
         return dataclasses.replace(RunArgs(**saved), resume=self.resume, progress=self.progress,
-                                   devices=self.devices, distributed=self.distributed)
+                                   time_budget=self.time_budget, devices=self.devices, distributed=self.distributed)
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
@@ -219,6 +227,14 @@ class Program:
         return {a: r for a, (r, _) in out.items()}, {a: log for a, (_, log) in out.items()}
 
 
+def finished(run_dir: str) -> bool:
+    """Whether the run in ``run_dir`` has checkpointed all its steps."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)["args"]
+    chunks_done = checkpoint.read_host(os.path.join(run_dir, CHECKPOINT_DIR))["chunks_done"]
+    return chunks_done * saved["eval_every"] >= saved["steps"]
+
+
 def check_finite(algo: str, log, seed0: int) -> None:
     """Stop with a clear message if any run's parameters or losses went non-finite."""
     quantities = {"parameters": ~np.asarray(log.finite)}
@@ -231,8 +247,9 @@ def check_finite(algo: str, log, seed0: int) -> None:
                                      "the last good checkpoint is kept")
 
 
-def run(args: RunArgs) -> str:
-    """Train, log and report; returns the output directory."""
+def run(args: RunArgs) -> tuple[str, int]:
+    """Train, log and report; returns the output directory and the steps per run done so far (fewer than
+    ``--steps`` where ``--time-budget`` stopped the run)."""
     out = args.out_dir()
     ckpt_dir = os.path.join(out, CHECKPOINT_DIR)
     writer_process = multihost.is_writer()
@@ -258,8 +275,13 @@ def run(args: RunArgs) -> str:
     writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every) if writer_process else None
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
                         enabled=args.progress and writer_process)
+    deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else math.inf
+    chunk_s, chunks_done, saved_chunks = 0.0, done_chunks, done_chunks
     try:
         for c in range(done_chunks, tc.n_chunks):
+            # Every process stops at the same chunk: process 0's clock decides.
+            if c > done_chunks and multihost.agree(time.monotonic() + chunk_s > deadline):
+                break
             t0 = time.perf_counter()
             runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
             chunk_logs = jax.tree.map(lambda x: x[:args.seeds], multihost.gather(chunk_logs))  # padding dropped
@@ -267,18 +289,21 @@ def run(args: RunArgs) -> str:
                 check_finite(algo, log, args.seed)
                 if writer:
                     writer.write(algo, args.seed, log)
-            bar.update(tc.eval_every, time.perf_counter() - t0,
-                       {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
-            last = c + 1 == tc.n_chunks
-            if (c + 1) % args.checkpoint_every == 0 or last:
-                checkpoint.save(ckpt_dir, runs, {"chunks_done": c + 1, "runs": program.n_runs})
+            chunk_s = time.perf_counter() - t0
+            bar.update(tc.eval_every, chunk_s, {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
+            chunks_done = c + 1
+            if chunks_done % args.checkpoint_every == 0 or chunks_done == tc.n_chunks:
+                checkpoint.save(ckpt_dir, runs, {"chunks_done": chunks_done, "runs": program.n_runs})
+                saved_chunks = chunks_done
+        if saved_chunks < chunks_done:  # stopped by the time budget between checkpoints
+            checkpoint.save(ckpt_dir, runs, {"chunks_done": chunks_done, "runs": program.n_runs})
     finally:
         if writer:
             writer.close()
         bar.close()
     if writer_process:
         report.write_report(out)
-    return out
+    return out, chunks_done * tc.eval_every
 
 
 def main(argv=None, env: str | None = None) -> int:
@@ -292,9 +317,13 @@ def main(argv=None, env: str | None = None) -> int:
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
-        out = run(args)
+        out, steps_done = run(args)
     except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
+    if steps_done < args.steps:
+        print(f"stopped by --time-budget at step {steps_done:,} of {args.steps:,} (checkpointed); continue with "
+              f"python -m experiments.{args.env.lower()} --resume {out}", file=sys.stderr)
+        return STOPPED
     print(f"wrote {out}")
     return 0

@@ -6,15 +6,17 @@
 
 Every other flag is a training flag (``python -m experiments.lift --help``) and applies to every task. Each task
 runs as one program in ``OUT/<env>``; ``OUT/table.md`` and ``OUT/curves.png`` (``ablation.png`` when the algorithms
-include ablations) cover all tasks.
+include ablations) cover all tasks. ``--time-budget M`` bounds the whole sweep (exit status 3 when it stops);
+``--resume`` continues each task from its checkpoint and starts the tasks not begun.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+import time
 
-from dspear_jax import multihost
+from dspear_jax import checkpoint, multihost
 from experiments import cli, report
 
 BASELINES = ("dspear", "sac", "td3", "ddpg")
@@ -25,19 +27,33 @@ def main(argv=None) -> int:
     parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
     parser.add_argument("--algos", default=",".join(BASELINES), help="comma list of algorithms")
     parser.add_argument("--out", default="runs/sweep", help="output directory")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue every task's run from its checkpoint (finished tasks are kept as they are)")
+    parser.add_argument("--time-budget", type=float, default=0.0,
+                        help="minutes for the whole sweep (0 = no limit); stopped runs resume with --resume")
     args, rest = parser.parse_known_args(argv)
     env_names = [e.strip() for e in args.envs.split(",") if e.strip()]
     bad = [e for e in env_names if e not in ("Lift", "Door")]
     if not env_names or bad:
         print(f"error: unknown --envs {','.join(bad) or repr(args.envs)}; choose from Lift, Door", file=sys.stderr)
         return 2
+    deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else None
     run_dirs = []
     for env in env_names:
         run_dir = os.path.join(args.out, env.lower())
-        code = cli.main(["--env", env, "--algo", args.algos, "--out", run_dir, *rest])
+        run_dirs.append(run_dir)
+        started = args.resume and checkpoint.exists(os.path.join(run_dir, cli.CHECKPOINT_DIR))
+        if started and cli.finished(run_dir):
+            continue
+        flags = ["--resume", run_dir] if started else ["--env", env, "--algo", args.algos, "--out", run_dir]
+        if deadline is not None:
+            minutes_left = (deadline - time.monotonic()) / 60
+            if minutes_left <= 0:
+                return cli.STOPPED
+            flags += ["--time-budget", str(minutes_left)]
+        code = cli.main(flags + rest)
         if code:
             return code
-        run_dirs.append(run_dir)
     if not multihost.is_writer():  # a --distributed sweep: process 0 writes the combined report
         return 0
     ours, robosuite = report.collect(run_dirs)

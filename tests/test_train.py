@@ -79,6 +79,36 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
 
 
+def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch,
+                                                                          capsys):
+    # A budget of one second: the first chunk always runs, the next would end past the budget.
+    out = str(tmp_path / "budget")
+    flags = ["--seeds", "2", "--algo", "dspear", *SMALL, "--checkpoint-every", "5", "--out", out]
+    assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
+    assert "stopped by --time-budget at step 400 of 1,200" in capsys.readouterr().err
+    assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1  # saved on stopping
+    assert len(rows(out)) == 2 and os.path.exists(os.path.join(out, "table.md"))
+    assert cli.main(["--resume", out, "--no-progress"]) == 0
+    assert rows(out) == rows(reference_run)
+
+
+def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
+    from experiments import sweep
+
+    out = str(tmp_path / "sweep")
+    flags = ["--envs", "Lift,Door", "--algos", "sac", "--out", out, "--seeds", "1", *SMALL]
+    assert sweep.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
+    assert not os.path.exists(os.path.join(out, "door"))  # the budget was spent on Lift
+    launched = []
+    real_main = cli.main
+    monkeypatch.setattr(cli, "main", lambda argv: launched.append(argv) or real_main(argv))
+    assert sweep.main([*flags, "--resume"]) == 0
+    assert launched[0][:2] == ["--resume", os.path.join(out, "lift")] and launched[1][:2] == ["--env", "Door"]
+    assert sweep.main([*flags, "--resume"]) == 0 and len(launched) == 2  # both finished: nothing launched
+    assert [r["step"] for r in rows(os.path.join(out, "lift"))] == ["400", "800", "1200"]
+    assert os.path.exists(os.path.join(out, "table.md"))
+
+
 def test_one_seed_alone_equals_same_seed_in_batch(tmp_path):
     """Seed i gets the same keys alone as inside a vmapped batch (no shared or hard-coded key)."""
     # The first chunk is all warm-up: its uniform-random actions and env resets depend on the keys alone, so the
