@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from dspear_jax import algorithms, checkpoint, host_loop, multihost, train
+from dspear_jax import algorithms, checkpoint, host_loop, multihost, replay, train
 from experiments import logs, report
 
 CHECKPOINT_DIR = "checkpoint"
@@ -59,6 +59,10 @@ class RunArgs:
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
     """Batch size N of both the critic and the actor batch."""
+    replay_sweep: str = ""
+    """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
+    alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
+    same seeds for every value, logged as e.g. dspear[lambda_min=0.25]."""
     backend: Literal["auto", "mjx", "robosuite"] = "auto"
     """Simulator for training: mjx (fused into the compiled program), robosuite (stepped on the host around
     compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
@@ -97,6 +101,23 @@ class RunArgs:
             raise UsageError(f"--algo names an algorithm twice: {self.algo}")
         return names
 
+    def sweep(self) -> tuple[str | None, tuple[float | None, ...]]:
+        """(field, values) of --replay-sweep; (None, (None,)) without one."""
+        if not self.replay_sweep:
+            return None, (None,)
+        field, _, text = self.replay_sweep.partition("=")
+        fields = [f.name for f in dataclasses.fields(replay.ReplayParams)]
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if field not in fields or not values:
+            raise UsageError(f"--replay-sweep {self.replay_sweep!r}: use FIELD=V1,V2,... with FIELD one of "
+                             f"{', '.join(fields)}")
+        if len(set(values)) != len(values):
+            raise UsageError(f"--replay-sweep {self.replay_sweep!r} names a value twice")
+        return field, values
+
     def learner_config(self, algo: str):
         """The registered config of ``algo`` with this run's network widths and batch size."""
         try:
@@ -108,8 +129,14 @@ class RunArgs:
             raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}: {err}") from None
 
     def validate(self) -> None:
+        field, values = self.sweep()
         for algo in self.algos():
-            self.learner_config(algo)
+            config = self.learner_config(algo)
+            for value in values if field else ():
+                try:  # the replay config checks each value's range
+                    dataclasses.replace(config.replay, **{field: value})
+                except ValueError as err:
+                    raise UsageError(f"--replay-sweep {self.replay_sweep!r}: {err}") from None
         if self.devices < 0 or self.devices > len(jax.devices()):
             raise UsageError(f"--devices {self.devices}: this machine has {len(jax.devices())} (0 = all)")
         if self.devices and self.distributed:
@@ -164,7 +191,10 @@ def make_env(name: str, backend: str):
 
 class Program:
     """All algorithms' vmapped runs: one jitted program per chunk (MJX), or host-stepped envs around jitted
-    learner steps (robosuite, ``dspear_jax.host_loop``)."""
+    learner steps (robosuite, ``dspear_jax.host_loop``).
+
+    Each algorithm's run axis holds, in order, the seeds of every --replay-sweep value (value-major), then any
+    padding runs; ``groups`` names the slice of each (algorithm, value)."""
 
     def __init__(self, args: RunArgs, n_runs: int | None = None):
         """``n_runs``: runs per algorithm (a resumed run's, from its checkpoint); default from seeds and devices."""
@@ -176,14 +206,19 @@ class Program:
         env = make_env(args.env, backend)
         self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
                          for a in self.algos}
+        field, values = args.sweep()
+        # label -> (algorithm, first run): the runs [first, first + seeds) of that algorithm.
+        self.groups = {(f"{a}[{field}={v:g}]" if field else a): (a, i * args.seeds)
+                       for a in self.algos for i, v in enumerate(values)}
         # Runs are independent, so the run axis is split over a mesh of all devices, every process's (one
         # device: the same program on a 1-device mesh). Each device holds as many runs: the fused program pads
-        # the seeds to a multiple of the device count (more vmapped runs per device cost little; idle devices
+        # the runs to a multiple of the device count (more vmapped runs per device cost little; idle devices
         # cost all of theirs); host-stepped runs, which pay for every extra run on the host, take the most
-        # devices that divide the seeds instead.
+        # devices that divide the runs instead.
         devices = jax.devices()[:args.devices or None]
+        used = args.seeds * len(values)
         if n_runs is None:
-            n_runs = args.seeds if self.host else -(-args.seeds // len(devices)) * len(devices)
+            n_runs = used if self.host else -(-used // len(devices)) * len(devices)
         self.n_runs = n_runs
         if self.host:
             self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), n_runs,
@@ -191,17 +226,40 @@ class Program:
                             for a, t in self.trainers.items()}
         self.mesh = jax.sharding.Mesh(np.array(devices[:math.gcd(n_runs, len(devices))]), ("runs",))
         self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
-        keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seed, args.seed + n_runs)))
-        self._keys = jax.make_array_from_callback(keys.shape, self.run_sharding, lambda index: keys[index])
-        self._init = jax.jit(lambda keys: {a: jax.vmap(t.init)(keys) for a, t in self.trainers.items()},
-                             out_shardings=self.run_sharding)
+        run = np.arange(n_runs)
+        seeds = args.seed + np.where(run < used, run % args.seeds, run)  # every value trains the same seeds
+        self._keys = self._place(np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))))
+        sweep = self._place(np.asarray([values[min(r // args.seeds, len(values) - 1)] for r in run], np.float32)
+                            if field else np.zeros(n_runs, np.float32))
+
+        def init(keys, sweep):
+            runs = {}
+            for a, t in self.trainers.items():
+                r = jax.vmap(t.init)(keys)
+                if field:  # the swept setting is an array of the replay state: one value per run
+                    r = r.replace(buffer=r.buffer.replace(params=r.buffer.params.replace(**{field: sweep})))
+                runs[a] = r
+            return runs
+
+        self._init = jax.jit(init, out_shardings=self.run_sharding)
+        self._sweep = sweep
         self._chunk = jax.jit(
             lambda runs, start: {a: jax.vmap(t.chunk, in_axes=(0, None))(runs[a], start)
                                  for a, t in self.trainers.items()},
             out_shardings=self.run_sharding, donate_argnums=0)
 
+    def _place(self, array: np.ndarray) -> jax.Array:
+        """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
+        return jax.make_array_from_callback(array.shape, self.run_sharding, lambda index: array[index])
+
+    def split_logs(self, logs: dict) -> dict:
+        """Whole (gathered) per-algorithm logs -> per-label logs of ``seeds`` runs each (padding dropped)."""
+        seeds = self.args.seeds
+        return {label: jax.tree.map(lambda x: x[first:first + seeds], logs[algo])
+                for label, (algo, first) in self.groups.items()}
+
     def init(self):
-        return self.start_host_envs(self._init(self._keys), 0)
+        return self.start_host_envs(self._init(self._keys, self._sweep), 0)
 
     def place(self, runs):
         """Put restored runs back on the mesh (a checkpoint restores onto the default device)."""
@@ -216,7 +274,7 @@ class Program:
                 for a, r in self.runners.items()}
 
     def template(self):
-        return jax.eval_shape(self._init, self._keys)
+        return jax.eval_shape(self._init, self._keys, self._sweep)
 
     def chunk(self, runs, start_step: int):
         """(runs, logs): both dicts keyed by algorithm."""
@@ -284,7 +342,7 @@ def run(args: RunArgs) -> tuple[str, int]:
                 break
             t0 = time.perf_counter()
             runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
-            chunk_logs = jax.tree.map(lambda x: x[:args.seeds], multihost.gather(chunk_logs))  # padding dropped
+            chunk_logs = program.split_logs(multihost.gather(chunk_logs))
             for algo, log in chunk_logs.items():
                 check_finite(algo, log, args.seed)
                 if writer:

@@ -65,16 +65,17 @@ def main(argv=None) -> int:
         import envs
 
         env = envs.make(args.env, backend="robosuite")
-    for algo, trainer in program.trainers.items():
+    for label, (algo, first) in program.groups.items():
+        trainer = program.trainers[algo]
         for i in range(args.seeds):
-            learner = jax.tree.map(lambda x: x[i], runs[algo].learner)
+            learner = jax.tree.map(lambda x: x[first + i], runs[algo].learner)
             if a.backend == "robosuite":
                 returns = robosuite_returns(env, trainer.act, learner, a.episodes, args.seed + i)
             else:
                 returns = np.asarray(jax.jit(trainer.evaluate)(learner, jax.random.PRNGKey(args.seed + i))[0])
-            rows += [{"step": step, "algo": algo, "seed": args.seed + i, "episode": e, "return": float(r)}
+            rows += [{"step": step, "algo": label, "seed": args.seed + i, "episode": e, "return": float(r)}
                      for e, r in enumerate(returns)]
-            print(f"{a.backend} {algo} seed {args.seed + i}: mean return {np.mean(returns):.2f}")
+            print(f"{a.backend} {label} seed {args.seed + i}: mean return {np.mean(returns):.2f}")
     if a.backend == "robosuite":
         with open(os.path.join(a.run_dir, report.ROBOSUITE_CSV), "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)

@@ -109,6 +109,32 @@ def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     assert os.path.exists(os.path.join(out, "table.md"))
 
 
+def test_replay_sweep_of_the_default_value_is_the_plain_run(reference_run, tmp_path):
+    # The swept setting is an array of the replay state: one value equal to the config's gives the same program.
+    out = str(tmp_path / "one-value")
+    assert cli.main(["--seeds", "2", "--algo", "dspear", "--replay-sweep", "lambda_min=0.5", "--out", out,
+                     *SMALL]) == 0
+    swept = rows(out)
+    assert {r.pop("algo") for r in swept} == {"dspear[lambda_min=0.5]"}
+    plain = rows(reference_run)
+    assert {r.pop("algo") for r in plain} == {"dspear"} and swept == plain
+
+
+def test_replay_sweep_runs_every_value_in_one_program_and_each_takes_effect(tmp_path):
+    out = str(tmp_path / "sweep")
+    assert cli.main(["--seeds", "2", "--algo", "dspear", "--replay-sweep", "lambda_min=0.1,0.9", "--out", out,
+                     *SMALL]) == 0
+    metrics = rows(out)
+    lam = {label: [float(r["lam"]) for r in metrics if r["algo"] == label and int(r["step"]) > 400]
+           for label in ("dspear[lambda_min=0.1]", "dspear[lambda_min=0.9]")}
+    assert all(len(v) == 2 * 2 for v in lam.values())  # 2 seeds × the 2 chunks with updates, per value
+    assert min(lam["dspear[lambda_min=0.9]"]) >= 0.9 - 1e-6  # λ = 1 − clip(CV, 0, 1 − λ_min) ≥ λ_min
+    assert max(lam["dspear[lambda_min=0.1]"]) < 0.9  # the pendulum's |δ| have CV > 0.1
+    assert {r["seed"] for r in metrics} == {"0", "1"}  # every value trains the same seeds
+    table = open(os.path.join(out, "table.md")).read()
+    assert "dspear[lambda_min=0.1] (ours)" in table and "dspear[lambda_min=0.9] (ours)" in table
+
+
 def test_one_seed_alone_equals_same_seed_in_batch(tmp_path):
     """Seed i gets the same keys alone as inside a vmapped batch (no shared or hard-coded key)."""
     # The first chunk is all warm-up: its uniform-random actions and env resets depend on the keys alone, so the
@@ -180,6 +206,11 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--warmup", "10"], "--warmup"),
     (["--act-ahead", "--backend", "mjx"], "--act-ahead"),
     (["--resume", "/nonexistent/run"], "no checkpoint"),
+    (["--replay-sweep", "tau=0.1,0.2"], "FIELD one of alpha_critic"),
+    (["--replay-sweep", "lambda_min=0.5,x"], "FIELD=V1,V2"),
+    (["--replay-sweep", "lambda_min=0.5,1.5"], "lambda_min"),
+    (["--replay-sweep", "lambda_min=0.5,0.5"], "twice"),
+    (["--time-budget", "-1"], "--time-budget"),
 ])
 def test_bad_flags_fail_with_one_line(flags, expected, capsys):
     assert cli.main(flags) == 2
