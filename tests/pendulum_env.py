@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import jax
+import pytest
 import jax.numpy as jnp
 from flax import struct
 
@@ -44,3 +45,13 @@ class PendulumEnv:
             truncated=truncated,
             info={"rng": jnp.where(restart, fresh.info["rng"], state.info["rng"]), "final_obs": final_obs},
             metrics={"upright": upright})
+
+
+def cli_main_on_pendulum(argv) -> int:
+    """``experiments.cli.main(argv)`` with the pendulum standing in for every task (for module-scoped fixtures,
+    which cannot use the function-scoped ``monkeypatch``)."""
+    from experiments import cli
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
+        return cli.main(argv)

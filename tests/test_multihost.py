@@ -11,7 +11,7 @@ import textwrap
 import pytest
 
 from experiments import cli
-from tests.pendulum_env import PendulumEnv
+from tests.pendulum_env import cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 FLAGS = ["--seeds", "4", "--algo", "sac", "--steps", "800", "--warmup", "400", "--eval-every", "400",
@@ -73,12 +73,7 @@ def rows(run_dir):
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("multihost")
     one, spread, resumed = (str(base / name) for name in ("one", "spread", "resumed"))
-    original = cli.make_env
-    cli.make_env = lambda name, backend: PendulumEnv()
-    try:
-        assert cli.main(["--out", one, *FLAGS]) == 0
-    finally:
-        cli.make_env = original
+    assert cli_main_on_pendulum(["--out", one, *FLAGS]) == 0
     full = two_processes(["--out", spread, *FLAGS])
     stopped = two_processes(["--out", resumed, *FLAGS], stop_after_first_save=True)
     continued = two_processes(["--resume", resumed, "--no-progress"])

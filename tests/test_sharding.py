@@ -8,7 +8,7 @@ import textwrap
 import pytest
 
 from experiments import cli
-from tests.pendulum_env import PendulumEnv
+from tests.pendulum_env import cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 FLAGS = ["--seeds", "4", "--algo", "sac", "--steps", "800", "--warmup", "400", "--eval-every", "400",
@@ -41,12 +41,7 @@ def rows(run_dir):
 @pytest.fixture(scope="module")
 def one_device(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("sharding") / "one")
-    original = cli.make_env
-    cli.make_env = lambda name, backend: PendulumEnv()
-    try:
-        assert cli.main(["--out", out, *FLAGS]) == 0
-    finally:
-        cli.make_env = original
+    assert cli_main_on_pendulum(["--out", out, *FLAGS]) == 0
     return rows(out)
 
 

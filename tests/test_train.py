@@ -11,7 +11,7 @@ import pytest
 
 from dspear_jax import checkpoint
 from experiments import cli, report
-from tests.pendulum_env import PendulumEnv
+from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
          "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend", "mjx"]
@@ -31,9 +31,7 @@ def rows(run_dir, name="metrics.csv"):
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("runs") / "reference")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
-        assert cli.main(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL]) == 0
+    assert cli_main_on_pendulum(["--seeds", "2", "--algo", "dspear", "--out", out, *SMALL]) == 0
     return out
 
 
