@@ -26,16 +26,9 @@ def write_report(path, args, results) -> None:
 
 def physics(variant: str):
     """``envs.scene.PhysicsConfig`` from ``"field=value,..."`` overrides ("" is the default config)."""
-    import dataclasses
-
     from envs.scene import PhysicsConfig
 
-    fields = {f.name: f.type for f in dataclasses.fields(PhysicsConfig)}
-    overrides = {}
-    for item in filter(None, variant.split(",")):
-        name, _, value = item.partition("=")
-        if name not in fields or not value:
-            raise SystemExit(f"bad physics override {item!r}; use field=value with field in {', '.join(fields)}")
-        default = getattr(PhysicsConfig(), name)
-        overrides[name] = type(default)(value)
-    return PhysicsConfig(**overrides)
+    try:
+        return PhysicsConfig.parse(variant)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None

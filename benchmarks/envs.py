@@ -4,7 +4,7 @@
                               [--robosuite-steps 200] [--no-mjx] [--no-robosuite]
                               [--physics "iterations=5,ls_iterations=8;..."] [--out FILE]
 
-MJX: ``jit(vmap(step))`` over N envs with fresh uniform random actions each step, timed after a
+MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform random actions each step, timed after a
 compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
 process CPU) time of one batched control step. robosuite: one env in a host loop, both robosuite's own ``env.step``
 and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
@@ -46,13 +46,16 @@ def bench_mjx(task: str, n_envs: int, steps: int, variant: str = "") -> dict:
     from envs import make
 
     env = make(task, backend="mjx", physics=physics(variant))
+    # One env is stepped unbatched: the latency a single env has (on a CPU, XLA runs MJX's vmapped while
+    # loops and scatters of a batch of one hundreds of times slower than the unbatched step).
+    batch = () if n_envs == 1 else (n_envs,)
     keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
-    states = jax.jit(jax.vmap(env.reset))(keys)
-    vstep = jax.vmap(env.step)
+    states = jax.jit(env.reset)(keys[0]) if n_envs == 1 else jax.jit(jax.vmap(env.reset))(keys)
+    env_step = env.step if n_envs == 1 else jax.vmap(env.step)
 
     @jax.jit
     def step(states, key):
-        return vstep(states, jax.random.uniform(key, (n_envs, env.action_size), minval=-1.0, maxval=1.0))
+        return env_step(states, jax.random.uniform(key, batch + (env.action_size,), minval=-1.0, maxval=1.0))
 
     key = jax.random.PRNGKey(1)
     start = time.perf_counter()

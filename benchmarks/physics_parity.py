@@ -6,14 +6,18 @@
 A variant is a list of ``envs.scene.PhysicsConfig`` overrides (``benchmarks.common.physics``); the
 empty variant is the default. For each task and variant: the largest end-effector and object
 difference from robosuite over 50 random control steps (seeds 1 and 2; gate 1 cm) and whether the
-scripted policy succeeds closed-loop on MJX within 200 steps. ``benchmarks.envs --physics`` measures
-the speed of the same variants. Runs on the CPU (robosuite is on the host either way).
+scripted policy succeeds closed-loop on MJX within 200 steps; and a stress gate for what 50 steps cannot
+show: ``--stress-episodes`` whole episodes (500 steps) of uniform random actions on MJX alone, every
+observation finite and the object never faster than 3 m/s (the arm moves the hand at most 1 m/s; a cube
+falling off the table reaches 1.5 m/s; a blown-up contact sends it at hundreds). ``benchmarks.envs --physics``
+measures the speed of the same variants. Runs on the CPU (robosuite is on the host either way).
 """
 from __future__ import annotations
 
 import argparse
 import pathlib
 
+import jax
 import numpy as np
 
 from benchmarks.common import physics, write_report
@@ -21,18 +25,44 @@ from envs import parity
 from envs.robosuite_env import RobosuiteConfig
 
 GATE_M = 0.01
+MAX_OBJECT_SPEED = 3.0  # m/s
+CONTROL_DT = 0.05  # 20 Hz
 
 
-def gates(task: str, variant: str) -> dict:
+def stress(backends: parity.Backends, episodes: int) -> dict:
+    """Largest object speed (m/s) and whether every observation stayed finite over random-action episodes."""
+    env, step = backends.mjx, backends.mjx_step
+    reset = jax.jit(env.reset)
+    top_speed, finite = 0.0, True
+    for e in range(episodes):
+        key = jax.random.PRNGKey(100 + e)
+        state = reset(key)
+        actions = np.asarray(jax.random.uniform(key, (env.horizon, env.action_size), minval=-1.0, maxval=1.0))
+        positions = [parity.observe(backends.task, np.asarray(state.obs))["object"]]
+        for action in actions:
+            state = step(state, action)
+            obs = np.asarray(state.obs)
+            finite &= bool(np.isfinite(obs).all())
+            positions.append(parity.observe(backends.task, obs)["object"])
+        # The last step auto-resets: its observation is the next episode's, so it is left out.
+        moved = np.linalg.norm(np.diff(np.stack(positions[:-1]), axis=0), axis=-1)
+        top_speed = max(top_speed, float(np.nanmax(moved)) / CONTROL_DT)
+    return dict(max_object_speed=top_speed, finite=finite)
+
+
+def gates(task: str, variant: str, stress_episodes: int) -> dict:
     backends = parity.Backends(task, RobosuiteConfig(hard_reset=False), physics=physics(variant))
     errors = [parity.run(backends, steps=50, policy="random", seed=seed).errors() for seed in (1, 2)]
     eef = max(float(e["eef"].max()) for e in errors)
     obj = max(float(e["object"].max()) for e in errors)
     success = parity.scripted_closed_loop(backends, steps=200)
     first = int(np.argmax(success)) if success.any() else None
+    stressed = stress(backends, stress_episodes)
+    stable = stressed["finite"] and stressed["max_object_speed"] < MAX_OBJECT_SPEED
     return dict(task=task, variant=variant or "default", eef_cm=100 * eef, object_cm=100 * obj,
                 scripted_success=bool(success[-1] == 1.0), first_success_step=first,
-                passes=bool(eef < GATE_M and obj < GATE_M and success[-1] == 1.0))
+                stress_episodes=stress_episodes, **stressed,
+                passes=bool(eef < GATE_M and obj < GATE_M and success[-1] == 1.0 and stable))
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -40,18 +70,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
     parser.add_argument("--variants", default=";iterations=5,ls_iterations=8",
                         help="semicolon-separated PhysicsConfig overrides, e.g. 'iterations=5,ls_iterations=8'")
+    parser.add_argument("--stress-episodes", type=int, default=4, help="random-action episodes per variant")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/out/physics_parity.json"))
     args = parser.parse_args(argv)
     variants = args.variants.split(";")
     for variant in variants:
         physics(variant)  # fail on a bad variant before minutes of compiling
-    print(f"{'task':<6}{'variant':<52}{'eef cm':>8}{'obj cm':>8}{'scripted':>10}{'gates':>7}")
+    print(f"{'task':<6}{'variant':<52}{'eef cm':>8} {'obj cm':>8}{'scripted':>10}{'obj m/s':>9}{'gates':>7}")
     results = []
     for task in args.tasks.split(","):
         for variant in variants:
-            row = gates(task, variant)
-            print(f"{task:<6}{row['variant']:<52}{row['eef_cm']:>8.3f}{row['object_cm']:>8.3f}"
-                  f"{str(row['first_success_step']):>10}{'pass' if row['passes'] else 'FAIL':>7}", flush=True)
+            row = gates(task, variant, args.stress_episodes)
+            speed = f"{row['max_object_speed']:.2f}" if row["finite"] else "nan"
+            print(f"{task:<6}{row['variant']:<52}{row['eef_cm']:>8.3f} {row['object_cm']:>8.3f}"
+                  f"{str(row['first_success_step']):>10}{speed:>9}{'pass' if row['passes'] else 'FAIL':>7}",
+                  flush=True)
             results.append(row)
     write_report(args.out, args, results)
     return results

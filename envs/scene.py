@@ -61,6 +61,7 @@ DOOR_DIET = _GRIPPER_GEOMS + (
     GeomEdit("Door_l_frame", FRAME, shape=("capsule", (0.03, 0.3))),
 )
 DIETS = {"Lift": LIFT_DIET, "Door": DOOR_DIET}
+CONTROL_DT = 0.05  # s: robosuite's 20 Hz control
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +71,7 @@ class PhysicsConfig:
     Fields:
       timestep: physics step in seconds (robosuite: 0.002).
       substeps: physics steps per control step (robosuite at 20 Hz: 25).
-      solver: "newton", "cg" or "pgs" (MJX JAX supports newton and cg).
+      solver: "newton" or "cg" (those MJX's JAX backend supports).
       iterations: constraint solver iterations (robosuite: 100). 5 with 8 line-search iterations keeps
         the parity gates and is 1.3x (1 env) to 2.4x (4096 envs) faster than 10 / 50 on an H100; 2 / 4
         lets Lift's cube blow up (benchmarks/NOTES.md §6, ``python -m benchmarks.physics_parity``).
@@ -90,6 +91,32 @@ class PhysicsConfig:
     tolerance: float = 1e-8
     cone: str = "elliptic"
     cube_half_size: float = 0.021
+
+    def __post_init__(self):
+        control_dt = self.timestep * self.substeps
+        if self.timestep <= 0 or self.substeps < 1 or abs(control_dt - CONTROL_DT) > 1e-9:
+            raise ValueError(f"timestep × substeps must be the 20 Hz control step ({CONTROL_DT} s) the tasks and "
+                             f"the controller assume; got {self.timestep} × {self.substeps}")
+        if self.solver not in _SOLVERS or self.cone not in _CONES:
+            raise ValueError(f"solver must be one of {sorted(_SOLVERS)} and cone one of {sorted(_CONES)}; got "
+                             f"{self.solver!r}, {self.cone!r}")
+        if self.iterations < 1 or self.ls_iterations < 1:
+            raise ValueError(f"iterations and ls_iterations must be >= 1; got {self.iterations}, "
+                             f"{self.ls_iterations}")
+
+    @classmethod
+    def parse(cls, overrides: str) -> "PhysicsConfig":
+        """A config from ``"field=value,..."`` overrides of the defaults ("" is the default config)."""
+        types = {f.name: type(getattr(cls(), f.name)) for f in dataclasses.fields(cls)}
+        values = {}
+        for item in filter(None, overrides.split(",")):
+            name, _, value = item.partition("=")
+            try:
+                values[name] = types[name](value)
+            except (KeyError, ValueError):
+                raise ValueError(f"bad physics override {item!r}: use field=value with field one of "
+                                 f"{', '.join(types)}") from None
+        return cls(**values)
 
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}

@@ -23,6 +23,7 @@ import numpy as np
 import tyro
 
 from dspear_jax import algorithms, checkpoint, host_loop, multihost, replay, train
+from envs.scene import PhysicsConfig
 from experiments import logs, report
 
 CHECKPOINT_DIR = "checkpoint"
@@ -67,6 +68,10 @@ class RunArgs:
     """Simulator for training: mjx (fused into the compiled program), robosuite (stepped on the host around
     compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
     ~6x slower than robosuite there)."""
+    physics: str = ""
+    """MJX simulation overrides, "field=value,..." of envs.scene.PhysicsConfig (default: 5 ms × 10 substeps,
+    5 solver / 8 line-search iterations, gated by parity with robosuite); "timestep=0.002,substeps=25" is
+    robosuite's own timing (slower)."""
     act_ahead: bool = False
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
@@ -150,6 +155,13 @@ class RunArgs:
             self.train_config()
         except ValueError as err:
             raise UsageError(str(err)) from None
+        if self.physics:
+            if self.resolved_backend() != "mjx":
+                raise UsageError("--physics sets the MJX simulation; the robosuite backend uses robosuite's own")
+            try:
+                PhysicsConfig.parse(self.physics)
+            except ValueError as err:
+                raise UsageError(f"--physics {self.physics!r}: {err}") from None
         if self.act_ahead and self.resolved_backend() == "mjx":
             raise UsageError("--act-ahead applies to the robosuite backend (host-stepped envs) only")
         if self.distributed and self.resolved_backend() != "mjx":
@@ -183,9 +195,11 @@ class RunArgs:
         return self.resume or self.out or os.path.join("runs", self.env.lower())
 
 
-def make_env(name: str, backend: str):
+def make_env(name: str, backend: str, physics: str = ""):
     import envs
 
+    if backend == "mjx":
+        return envs.make(name, backend=backend, physics=PhysicsConfig.parse(physics))
     return envs.make(name, backend=backend)
 
 
@@ -203,7 +217,7 @@ class Program:
         tc = args.train_config()
         backend = args.resolved_backend()
         self.host = backend != "mjx"
-        env = make_env(args.env, backend)
+        env = make_env(args.env, backend, args.physics)
         self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
                          for a in self.algos}
         field, values = args.sweep()

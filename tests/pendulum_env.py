@@ -53,5 +53,5 @@ def cli_main_on_pendulum(argv) -> int:
     from experiments import cli
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
+        mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
         return cli.main(argv)

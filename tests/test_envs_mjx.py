@@ -238,3 +238,17 @@ def test_step_jit_vmap_over_two_envs_and_auto_reset(cls):
     second = step(first, actions)
     assert np.all(np.asarray(second.truncated) == 1) and np.all(np.asarray(second.info["steps"]) == 0)
     assert np.all(np.abs(np.asarray(second.info["final_obs"] - second.obs)).max(1) > 1e-4)
+
+
+def test_physics_config_parses_overrides_and_keeps_the_20hz_control_step():
+    from envs.scene import PhysicsConfig
+
+    config = PhysicsConfig.parse("timestep=0.002,substeps=25,iterations=10")
+    assert (config.timestep, config.substeps, config.iterations) == (0.002, 25, 10)
+    assert PhysicsConfig.parse("") == PhysicsConfig()
+    with pytest.raises(ValueError, match="20 Hz"):
+        PhysicsConfig.parse("timestep=0.004,substeps=10")
+    with pytest.raises(ValueError, match="field one of timestep"):
+        PhysicsConfig.parse("dt=0.001")
+    with pytest.raises(ValueError, match="solver must be one of"):
+        PhysicsConfig(solver="pgs")

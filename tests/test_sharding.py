@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent("""
     from experiments import cli
     from tests.pendulum_env import PendulumEnv
 
-    cli.make_env = lambda name, backend: PendulumEnv()
+    cli.make_env = lambda name, backend, physics="": PendulumEnv()
     real_chunk = cli.Program.chunk
 
     def chunk(self, runs, start_step):

@@ -20,7 +20,7 @@ SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-ep
 
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend: PendulumEnv())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
 
 
 def rows(run_dir, name="metrics.csv"):
@@ -186,7 +186,7 @@ class PoisonedPendulum(PendulumEnv):
 
 
 def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend: PoisonedPendulum())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PoisonedPendulum())
     out = str(tmp_path / "nan")
     code = cli.main(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL])
     assert code == 1
@@ -209,6 +209,9 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--replay-sweep", "lambda_min=0.5,1.5"], "lambda_min"),
     (["--replay-sweep", "lambda_min=0.5,0.5"], "twice"),
     (["--time-budget", "-1"], "--time-budget"),
+    (["--physics", "timestep=0.004,substeps=10", "--backend", "mjx"], "20 Hz control step"),
+    (["--physics", "substepz=10", "--backend", "mjx"], "field one of timestep"),
+    (["--physics", "timestep=0.002,substeps=25", "--backend", "robosuite"], "robosuite's own"),
 ])
 def test_bad_flags_fail_with_one_line(flags, expected, capsys):
     assert cli.main(flags) == 2
@@ -251,7 +254,7 @@ def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
     run_dir = str(tmp_path / "copy")
     shutil.copytree(reference_run, run_dir)
     # The host-stepped check path, exercised with the pendulum standing in for robosuite.
-    monkeypatch.setattr(envs, "make", lambda name, backend: PendulumEnv())
+    monkeypatch.setattr(envs, "make", lambda name, backend, physics="": PendulumEnv())
     assert evaluate.main([run_dir, "--backend", "robosuite", "--episodes", "2"]) == 0
     episodes = rows(run_dir, "robosuite_eval.csv")
     assert len(episodes) == 2 * 2 and {r["step"] for r in episodes} == {"1200"}
