@@ -8,9 +8,10 @@ empty variant is the default. For each task and variant: the largest end-effecto
 difference from robosuite over 50 random control steps (seeds 1 and 2; gate 1 cm) and whether the
 scripted policy succeeds closed-loop on MJX within 200 steps; and a stress gate for what 50 steps cannot
 show: ``--stress-episodes`` whole episodes (500 steps) of uniform random actions on MJX alone, every
-observation finite and the object never faster than 3 m/s (the arm moves the hand at most 1 m/s; a cube
-falling off the table reaches 1.5 m/s; a blown-up contact sends it at hundreds). ``benchmarks.envs --physics``
-measures the speed of the same variants. Runs on the CPU (robosuite is on the host either way).
+observation finite and the object never rising faster than 1.2 m/s. Only the hand lifts it, and OSC moves the
+hand at most 5 cm per 50 ms step (1 m/s); a contact that pops launches it faster (a blown-up one at
+hundreds). ``benchmarks.envs --physics`` measures the speed of the same variants. Runs on the CPU
+(robosuite is on the host either way).
 """
 from __future__ import annotations
 
@@ -23,17 +24,18 @@ import numpy as np
 from benchmarks.common import physics, write_report
 from envs import parity
 from envs.robosuite_env import RobosuiteConfig
+from envs.scene import CONTROL_DT
 
 GATE_M = 0.01
-MAX_OBJECT_SPEED = 3.0  # m/s
-CONTROL_DT = 0.05  # 20 Hz
+MAX_RISE_SPEED = 1.2  # m/s
 
 
 def stress(backends: parity.Backends, episodes: int) -> dict:
-    """Largest object speed (m/s) and whether every observation stayed finite over random-action episodes."""
+    """Largest object speed and rise speed (m/s), and whether every observation stayed finite, over
+    random-action episodes."""
     env, step = backends.mjx, backends.mjx_step
     reset = jax.jit(env.reset)
-    top_speed, finite = 0.0, True
+    top_speed, top_rise, finite = 0.0, 0.0, True
     for e in range(episodes):
         key = jax.random.PRNGKey(100 + e)
         state = reset(key)
@@ -45,9 +47,10 @@ def stress(backends: parity.Backends, episodes: int) -> dict:
             finite &= bool(np.isfinite(obs).all())
             positions.append(parity.observe(backends.task, obs)["object"])
         # The last step auto-resets: its observation is the next episode's, so it is left out.
-        moved = np.linalg.norm(np.diff(np.stack(positions[:-1]), axis=0), axis=-1)
-        top_speed = max(top_speed, float(np.nanmax(moved)) / CONTROL_DT)
-    return dict(max_object_speed=top_speed, finite=finite)
+        moved = np.diff(np.stack(positions[:-1]), axis=0)
+        top_speed = max(top_speed, float(np.nanmax(np.linalg.norm(moved, axis=-1))) / CONTROL_DT)
+        top_rise = max(top_rise, float(np.nanmax(moved[:, 2])) / CONTROL_DT)
+    return dict(max_object_speed=top_speed, max_object_rise=top_rise, finite=finite)
 
 
 def gates(task: str, variant: str, stress_episodes: int) -> dict:
@@ -58,7 +61,7 @@ def gates(task: str, variant: str, stress_episodes: int) -> dict:
     success = parity.scripted_closed_loop(backends, steps=200)
     first = int(np.argmax(success)) if success.any() else None
     stressed = stress(backends, stress_episodes)
-    stable = stressed["finite"] and stressed["max_object_speed"] < MAX_OBJECT_SPEED
+    stable = stressed["finite"] and stressed["max_object_rise"] < MAX_RISE_SPEED
     return dict(task=task, variant=variant or "default", eef_cm=100 * eef, object_cm=100 * obj,
                 scripted_success=bool(success[-1] == 1.0), first_success_step=first,
                 stress_episodes=stress_episodes, **stressed,
@@ -76,14 +79,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     variants = args.variants.split(";")
     for variant in variants:
         physics(variant)  # fail on a bad variant before minutes of compiling
-    print(f"{'task':<6}{'variant':<52}{'eef cm':>8} {'obj cm':>8}{'scripted':>10}{'obj m/s':>9}{'gates':>7}")
+    print(f"{'task':<6}{'variant':<52}{'eef cm':>8} {'obj cm':>8}{'scripted':>10}{'obj m/s':>9}{'rise m/s':>9}"
+          f"{'gates':>7}")
     results = []
     for task in args.tasks.split(","):
         for variant in variants:
             row = gates(task, variant, args.stress_episodes)
-            speed = f"{row['max_object_speed']:.2f}" if row["finite"] else "nan"
+            speed, rise = (f"{row[k]:.2f}" if row["finite"] else "nan" for k in ("max_object_speed", "max_object_rise"))
             print(f"{task:<6}{row['variant']:<52}{row['eef_cm']:>8.3f} {row['object_cm']:>8.3f}"
-                  f"{str(row['first_success_step']):>10}{speed:>9}{'pass' if row['passes'] else 'FAIL':>7}",
+                  f"{str(row['first_success_step']):>10}{speed:>9}{rise:>9}{'pass' if row['passes'] else 'FAIL':>7}",
                   flush=True)
             results.append(row)
     write_report(args.out, args, results)
