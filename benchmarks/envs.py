@@ -4,14 +4,14 @@
                               [--robosuite-steps 200] [--no-mjx] [--no-robosuite]
                               [--physics "iterations=5,ls_iterations=8;..."] [--out FILE]
 
-MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform random actions each step, timed after a
-compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
+MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform random actions each step,
+timed after a compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
 process CPU) time of one batched control step. robosuite: one env in a host loop, both robosuite's own ``env.step``
 and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
 writes JSON (default benchmarks/out/envs.json). ``--physics`` lists ``envs.scene.PhysicsConfig`` variants
 (semicolon-separated overrides, "" = default; ``benchmarks.physics_parity`` checks the same variants
-against robosuite); each MJX row names its variant and the ``XLA_FLAGS`` it ran under. Run it with ``-m`` from the repository root: as a
-script, this file's own name would shadow the ``envs`` package.
+against robosuite); each MJX row names its variant and the ``XLA_FLAGS`` it ran under. Run it with ``-m`` from
+the repository root: as a script, this file's own name would shadow the ``envs`` package.
 """
 from __future__ import annotations
 

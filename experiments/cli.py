@@ -69,9 +69,10 @@ class RunArgs:
     compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
     ~6x slower than robosuite there)."""
     physics: str = ""
-    """MJX simulation overrides, "field=value,..." of envs.scene.PhysicsConfig (default: 5 ms × 10 substeps,
-    5 solver / 8 line-search iterations, gated by parity with robosuite); "timestep=0.002,substeps=25" is
-    robosuite's own timing (slower)."""
+    """MJX simulation overrides, "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
+    substeps with 5 solver / 8 line-search iterations). "timestep=0.0025,substeps=20" passes every parity gate
+    and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster but fails the contact stress gate
+    (benchmarks/NOTES.md §6)."""
     act_ahead: bool = False
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
@@ -243,10 +244,10 @@ class Program:
         run = np.arange(n_runs)
         seeds = args.seed + np.where(run < used, run % args.seeds, run)  # every value trains the same seeds
         self._keys = self._place(np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))))
-        sweep = self._place(np.asarray([values[min(r // args.seeds, len(values) - 1)] for r in run], np.float32)
-                            if field else np.zeros(n_runs, np.float32))
+        sweep = (self._place(np.asarray([values[min(r // args.seeds, len(values) - 1)] for r in run], np.float32))
+                 if field else None)
 
-        def init(keys, sweep):
+        def init(keys, sweep):  # sweep: float32[n_runs] values of the swept field, or None
             runs = {}
             for a, t in self.trainers.items():
                 r = jax.vmap(t.init)(keys)
@@ -261,6 +262,11 @@ class Program:
             lambda runs, start: {a: jax.vmap(t.chunk, in_axes=(0, None))(runs[a], start)
                                  for a, t in self.trainers.items()},
             out_shardings=self.run_sharding, donate_argnums=0)
+
+    @classmethod
+    def restoring(cls, args: RunArgs, ckpt_dir: str) -> "Program":
+        """The program of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
+        return cls(args, checkpoint.read_host(ckpt_dir).get("runs", args.seeds))
 
     def _place(self, array: np.ndarray) -> jax.Array:
         """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
@@ -329,7 +335,7 @@ def run(args: RunArgs) -> tuple[str, int]:
         os.makedirs(out, exist_ok=True)
     multihost.barrier("output-directory")
     tc = args.train_config()
-    program = Program(args, checkpoint.read_host(ckpt_dir).get("runs", args.seeds) if args.resume else None)
+    program = Program.restoring(args, ckpt_dir) if args.resume else Program(args)
 
     if args.resume:
         runs, host = checkpoint.restore(ckpt_dir, program.template())

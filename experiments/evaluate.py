@@ -28,8 +28,7 @@ def load_policies(run_dir: str):
     with open(os.path.join(run_dir, "config.json")) as f:
         args = cli.RunArgs(**json.load(f)["args"])
     ckpt_dir = os.path.join(run_dir, cli.CHECKPOINT_DIR)
-    program = cli.Program(dataclasses.replace(args, backend="mjx", devices=0),
-                          checkpoint.read_host(ckpt_dir).get("runs", args.seeds))
+    program = cli.Program.restoring(dataclasses.replace(args, backend="mjx", devices=0), ckpt_dir)
     runs, host = checkpoint.restore(ckpt_dir, program.template())
     return args, program, runs, host["chunks_done"] * args.eval_every
 
