@@ -5,7 +5,7 @@
     python -m experiments.lift --resume runs/lift              # continue a stopped run
 
 ``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
-eval_episodes.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png, stability.png).
+eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png, stability.png).
 """
 from __future__ import annotations
 
@@ -263,6 +263,11 @@ class Program:
                                  for a, t in self.trainers.items()},
             out_shardings=self.run_sharding, donate_argnums=0)
 
+    @property
+    def n_logged_runs(self) -> int:
+        """Runs that are logged: seeds × algorithms × swept values (padding runs excluded)."""
+        return len(self.groups) * self.args.seeds
+
     @classmethod
     def restoring(cls, args: RunArgs, ckpt_dir: str) -> "Program":
         """The program of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
@@ -352,7 +357,7 @@ def run(args: RunArgs) -> tuple[str, int]:
                            "jax": jax.__version__}, f, indent=2)
     writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every) if writer_process else None
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
-                        enabled=args.progress and writer_process)
+                        enabled=args.progress and writer_process, lines=writer_process)
     deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else math.inf
     chunk_s, chunks_done, saved_chunks = 0.0, done_chunks, done_chunks
     try:
@@ -368,6 +373,8 @@ def run(args: RunArgs) -> tuple[str, int]:
                 if writer:
                     writer.write(algo, args.seed, log)
             chunk_s = time.perf_counter() - t0
+            if writer:
+                writer.write_timing((c + 1) * tc.eval_every, chunk_s, tc.eval_every * program.n_logged_runs)
             bar.update(tc.eval_every, chunk_s, {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
             chunks_done = c + 1
             if chunks_done % args.checkpoint_every == 0 or chunks_done == tc.n_chunks:

@@ -9,6 +9,8 @@ import numpy as np
 METRICS_CSV = "metrics.csv"
 EPISODES_CSV = "eval_episodes.csv"
 EPISODE_FIELDS = ["step", "algo", "seed", "episode", "return"]
+TIMING_CSV = "timing.csv"
+TIMING_FIELDS = ["step", "chunk_s", "seed_env_steps_per_s"]
 
 
 def _keep_rows_up_to(path: str, step: int) -> None:
@@ -26,7 +28,8 @@ def _keep_rows_up_to(path: str, step: int) -> None:
 
 
 class RunLogger:
-    """Appends one row per (chunk, algo, seed) to metrics.csv and one per evaluation episode to eval_episodes.csv.
+    """Appends one row per (chunk, algo, seed) to metrics.csv, one per evaluation episode to eval_episodes.csv and
+    one per chunk to timing.csv.
 
     metrics.csv columns: step, algo, seed, eval_return (mean over the evaluation's episodes), train_return, one
     ``eval_<m>`` per environment metric (mean over episode steps, averaged over episodes), then every learner
@@ -36,7 +39,8 @@ class RunLogger:
     def __init__(self, out: str, truncate_after_step: int):
         self.metrics_path = os.path.join(out, METRICS_CSV)
         self.episodes_path = os.path.join(out, EPISODES_CSV)
-        for path in (self.metrics_path, self.episodes_path):
+        self.timing_path = os.path.join(out, TIMING_CSV)
+        for path in (self.metrics_path, self.episodes_path, self.timing_path):
             _keep_rows_up_to(path, truncate_after_step)
         from tensorboardX import SummaryWriter
 
@@ -61,6 +65,12 @@ class RunLogger:
             if values.size and np.isfinite(values).any():  # entropy is NaN for deterministic actors
                 self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean(values)), step)
 
+    def write_timing(self, step: int, chunk_s: float, seed_env_steps: int) -> None:
+        """The chunk ending at ``step``: its wall-clock (a launch's first chunk includes compilation) and the
+        environment steps per second summed over every run in the program (seeds × algorithms, padding excluded)."""
+        self._append(self.timing_path, TIMING_FIELDS, [{"step": step, "chunk_s": round(chunk_s, 3),
+                                                        "seed_env_steps_per_s": round(seed_env_steps / chunk_s, 1)}])
+
     @staticmethod
     def _append(path, fields, rows):
         new = not os.path.exists(path) or os.path.getsize(path) == 0
@@ -77,12 +87,19 @@ class RunLogger:
 class Progress:
     """A tqdm bar over environment steps per run, with steps/s, ETA and the latest evaluation per algorithm."""
 
-    def __init__(self, total: int, initial: int, enabled: bool):
+    def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False):
+        """``enabled``: the bar; ``lines``: instead, one plain line per chunk (for logs of batch jobs)."""
         from tqdm import tqdm
 
         self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True)
+        self.lines, self.done, self.total = lines and not enabled, initial, total
 
     def update(self, steps: int, seconds: float, eval_returns: dict[str, float]):
+        self.done += steps
+        if self.lines:
+            returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items())
+            print(f"step {self.done:,}/{self.total:,}: {seconds:.1f} s, {steps / max(seconds, 1e-9):.0f} steps/s "
+                  f"per run; eval {returns}", flush=True)
         self.bar.set_postfix({"steps/s": f"{steps / max(seconds, 1e-9):.0f}",
                               **{a: f"{r:.1f}" for a, r in eval_returns.items()}})
         self.bar.update(steps)

@@ -47,6 +47,10 @@ def test_smoke_run_writes_every_output(reference_run):
         assert all(np.isfinite(float(r[key])) for r in metrics), key
     assert len(rows(reference_run, "eval_episodes.csv")) == 3 * 2 * 2
     assert "| dspear (ours) | dspear (paper) |" in open(os.path.join(reference_run, "table.md")).read()
+    timing = rows(reference_run, "timing.csv")
+    assert [int(r["step"]) for r in timing] == [400, 800, 1200]
+    for r in timing:  # 2 logged runs x 400 steps per chunk
+        assert float(r["seed_env_steps_per_s"]) == pytest.approx(800 / float(r["chunk_s"]), rel=0.01)
     # Seeds differ.
     assert metrics[-1]["critic_loss"] != metrics[-2]["critic_loss"]
 
@@ -75,6 +79,7 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
     kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *SMALL], monkeypatch)
     assert rows(out) == rows(reference_run)
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
+    assert [r["step"] for r in rows(out, "timing.csv")] == ["400", "800", "1200"]  # re-timed chunk not doubled
 
 
 def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch,
