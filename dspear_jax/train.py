@@ -6,7 +6,8 @@
     trainer.chunk(run_state, start_step)  -> (RunState, ChunkLog)   # eval_every env steps, then an evaluation
 
 Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are
-``jax.vmap(trainer.chunk, in_axes=(0, None))``; ``start_step`` is shared and unbatched, so the warm-up test stays a
+``jax.vmap(trainer.chunk, in_axes=(0, None))``; several algorithms' batches of runs are one ``Group``, whose
+chunk steps all their environments as one batch; ``start_step`` is shared and unbatched, so the warm-up test stays a
 real branch (``lax.cond``) under vmap instead of a select that would run the updates anyway. Host work (logging,
 checkpoints, progress) happens only between chunks (``experiments/`` drives them).
 
@@ -21,10 +22,11 @@ The environment is any object with ``reset(key)``, ``step(state, action)``, ``ob
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from dspear_jax import learners, replay
@@ -139,17 +141,32 @@ class Outcome:
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """The compiled-program pieces of one run; see the module docstring."""
+    """The compiled-program pieces of one run; see the module docstring. ``chunk``, ``train_steps`` and
+    ``evaluate`` are those of a ``Group`` of this one run."""
 
     learner_config: learners.LearnerConfig
     train_config: TrainConfig
+    env: Env
     init: Callable[[jax.Array], RunState]
-    chunk: Callable[[RunState, jax.Array], tuple[RunState, ChunkLog]]
-    train_steps: Callable[..., tuple[RunState, dict, tuple]]  # (run, start_step, n_steps static)
-    choose_action: Callable[..., tuple[RunState, jax.Array]]  # host-stepped envs: (run, obs, step)
-    record: Callable[..., tuple[RunState, tuple]]  # host-stepped envs: (run, action, Outcome, step)
-    evaluate: Callable[[learners.TrainState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
-    act: Callable[..., jax.Array]
+    choose_action: Callable[..., tuple[RunState, jax.Array]]  # (run, obs, step) -> (run, K actions)
+    record: Callable[..., tuple[RunState, tuple]]  # (run, action, Outcome, step): store K transitions, K updates
+    act: Callable[..., jax.Array]  # (learner, obs, key, deterministic) -> actions
+
+    def chunk(self, run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
+        runs, logs = Group({"": self}).chunk({"": _one(run)}, start_step)
+        return _only(runs[""]), _only(logs[""])
+
+    def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
+        """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
+
+        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns).
+        """
+        runs, metrics, returns = Group({"": self}).train_steps({"": _one(run)}, start_step, n_steps)
+        return _only(runs[""]), _only(metrics[""]), _only(returns[""])
+
+    def evaluate(self, ts: learners.TrainState, key: jax.Array):
+        """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
+        return _only(Group({"": self}).evaluate({"": _one(ts)}, {"": key[None]})[""])
 
 
 def _check_env(env) -> None:
@@ -240,54 +257,133 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
                           episode_return=episode_return * (1.0 - done))
         return run, (metrics, ~warm, finished)
 
-    def iteration(run: RunState, step: jax.Array):
-        run, action = choose_action(run, current_obs(run), step)
-        env_state = step_many(run.env_state, action)
-        run, stats = record(run, action, Outcome.of(env_state), step)
-        return run.replace(env_state=env_state), stats
+    return Trainer(learner_config=learner_config, train_config=cfg, env=env, init=init,
+                   choose_action=choose_action, record=record, act=act)
 
-    def evaluate(ts: learners.TrainState, key: jax.Array):
-        """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
-        state = reset_many(jax.random.split(key, cfg.eval_episodes))
+
+def _one(tree):
+    return jax.tree.map(lambda x: x[None], tree)
+
+
+def _only(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Several algorithms' batches of runs on one environment as ONE program.
+
+    ``runs`` maps each algorithm to its runs batched on a leading axis (any size per algorithm). Every iteration
+    each algorithm chooses its actions, then all environments of all runs of all algorithms step as one batch,
+    then each algorithm stores and updates: on a GPU a small batch of MJX environments costs nearly what one
+    does (the step is latency-bound), so stepping the algorithms' environments together instead of one
+    algorithm after the other divides the environment time by the number of algorithms; evaluation likewise.
+    Per run the result is that of the run alone (``Trainer.chunk`` is the group of one algorithm's one run).
+    """
+
+    trainers: Mapping[str, Trainer]
+
+    def __post_init__(self):
+        first = next(iter(self.trainers.values()), None)
+        if first is None:
+            raise ValueError("Group: no trainers")
+        for name, t in self.trainers.items():
+            if t.train_config != first.train_config or t.env is not first.env:
+                raise ValueError(f"Group: {name!r} has another train config or environment than the first "
+                                 "trainer; a group shares both")
+
+    @property
+    def _cfg(self) -> TrainConfig:
+        return next(iter(self.trainers.values())).train_config
+
+    @property
+    def _env(self) -> Env:
+        return next(iter(self.trainers.values())).env
+
+    def _step_together(self, env_states: dict, actions: dict) -> dict:
+        """One ``env.step`` over every (algorithm, run, env) at once; each algorithm's new states back."""
+        names = list(self.trainers)
+        sizes = [jax.tree.leaves(env_states[a])[0].shape[0] for a in names]
+        step = jax.vmap(jax.vmap(self._env.step))  # over runs, then K envs
+        if len(names) == 1:
+            return {names[0]: step(env_states[names[0]], actions[names[0]])}
+        if len(set(sizes)) == 1:
+            # Stacked on a new leading axis, so each algorithm's run axis keeps its sharding over devices
+            # (concatenating sharded run axes would move runs between devices every step).
+            stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
+            stepped = jax.vmap(step)(stack([env_states[a] for a in names]), stack([actions[a] for a in names]))
+            return {a: jax.tree.map(lambda x, i=i: x[i], stepped) for i, a in enumerate(names)}
+        concat = lambda trees: jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)  # noqa: E731
+        stepped = step(concat([env_states[a] for a in names]), concat([actions[a] for a in names]))
+        offsets = np.cumsum([0] + sizes)
+        return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
+                for a, o, n in zip(names, offsets[:-1], sizes)}
+
+    def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
+        """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed
+        by its update. Returns (runs, {algo: metrics averaged over each run's updates [runs]},
+        {algo: (sum, count) of each run's finished training-episode returns})."""
+        k_envs = self._cfg.envs_per_seed
+
+        def iteration(runs, step):
+            acted = {a: jax.vmap(t.choose_action, in_axes=(0, 0, None))(runs[a], runs[a].env_state.obs, step)
+                     for a, t in self.trainers.items()}
+            actions = {a: action for a, (_, action) in acted.items()}
+            env_states = self._step_together({a: run.env_state for a, (run, _) in acted.items()}, actions)
+            out = {a: jax.vmap(t.record, in_axes=(0, 0, 0, None))(acted[a][0], actions[a],
+                                                                  Outcome.of(env_states[a]), step)
+                   for a, t in self.trainers.items()}
+            return {a: run.replace(env_state=env_states[a]) for a, (run, _) in out.items()}, \
+                {a: stats for a, (_, stats) in out.items()}
+
+        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
+        runs, stats = jax.lax.scan(iteration, runs, steps)
+        metrics, returns = {}, {}
+        for a, (m, trained, (ret_sum, ret_count)) in stats.items():  # leading axes [iterations, runs]
+            weight = trained.astype(jnp.float32)
+            metrics[a] = jax.tree.map(lambda x: jnp.sum(x * weight, 0) / jnp.maximum(jnp.sum(weight, 0), 1.0), m)
+            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0))
+        return runs, metrics, returns
+
+    def evaluate(self, learners_: dict, keys: dict) -> dict:
+        """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, all runs' episodes stepped
+        together: {algo: (returns [runs, episodes], {metric: per-episode mean [runs, episodes]})}."""
+        cfg, env = self._cfg, self._env
+        episodes = cfg.eval_episodes
+        reset = jax.vmap(jax.vmap(env.reset))
+        states = {a: reset(jax.vmap(lambda k: jax.random.split(k, episodes))(keys[a])) for a in self.trainers}
+        act = {a: jax.vmap(lambda ts, obs, k, t=t: t.act(ts, obs, k, True)) for a, t in self.trainers.items()}
+        ones = {a: jnp.ones(keys[a].shape[:1] + (episodes,)) for a in self.trainers}
 
         def one(carry, _):
-            state, alive, total = carry
-            action = act(ts, state.obs, key, True)
-            state = step_many(state, action)
-            total = total + alive * state.reward
-            alive = alive * (1.0 - state.done.astype(jnp.float32))
-            return (state, alive, total), (state.metrics, alive)
+            states, alive, total = carry
+            actions = {a: act[a](learners_[a], states[a].obs, keys[a]) for a in self.trainers}
+            states = self._step_together(states, actions)
+            total = {a: total[a] + alive[a] * states[a].reward for a in self.trainers}
+            alive = {a: alive[a] * (1.0 - states[a].done.astype(jnp.float32)) for a in self.trainers}
+            return (states, alive, total), ({a: s.metrics for a, s in states.items()}, alive)
 
-        ones = jnp.ones(cfg.eval_episodes)
-        (_, _, returns), (metrics, alive) = jax.lax.scan(one, (state, ones, jnp.zeros(cfg.eval_episodes)), None,
-                                                         length=env.horizon)
-        # Mean of each metric over the steps of each episode (alive shifted: the final step counts).
-        was_alive = jnp.concatenate([ones[None], alive[:-1]], axis=0)
-        means = jax.tree.map(lambda m: jnp.sum(m * was_alive, 0) / jnp.sum(was_alive, 0), metrics)
-        return returns, means
+        zeros = jax.tree.map(jnp.zeros_like, ones)
+        (_, _, returns), (metrics, alive) = jax.lax.scan(one, (states, ones, zeros), None, length=env.horizon)
+        out = {}
+        for a in self.trainers:
+            # Mean of each metric over the steps of each episode (alive shifted: the final step counts).
+            was_alive = jnp.concatenate([ones[a][None], alive[a][:-1]], axis=0)
+            out[a] = (returns[a], jax.tree.map(lambda m, w=was_alive: jnp.sum(m * w, 0) / jnp.sum(w, 0), metrics[a]))
+        return out
 
-    def train_steps(run: RunState, start_step: jax.Array, n_steps: int):
-        """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
-
-        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns).
-        """
-        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
-        run, (metrics, trained, (ret_sum, ret_count)) = jax.lax.scan(iteration, run, steps)
-        weight = trained.astype(jnp.float32)
-        metrics = jax.tree.map(lambda m: jnp.sum(m * weight) / jnp.maximum(jnp.sum(weight), 1.0), metrics)
-        return run, metrics, (jnp.sum(ret_sum), jnp.sum(ret_count))
-
-    def chunk(run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
-        run, metrics, (ret_sum, count) = train_steps(run, start_step, cfg.eval_every)
-        k_eval, k_next = jax.random.split(run.key)
-        eval_returns, eval_metrics = evaluate(run.learner, k_eval)
-        params = (run.learner.actor_params, run.learner.critic_params)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)]))
-        log = ChunkLog(step=run.step, eval_returns=eval_returns, eval_metrics=eval_metrics,
-                       train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
-                       metrics=metrics, finite=finite)
-        return run.replace(key=k_next), log
-
-    return Trainer(learner_config=learner_config, train_config=cfg, init=init, chunk=chunk,
-                   train_steps=train_steps, choose_action=choose_action, record=record, evaluate=evaluate,
-                   act=act)
+    def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict]:
+        """``eval_every`` steps of every run, then an evaluation: (runs, {algo: ChunkLog batched over runs})."""
+        runs, metrics, returns = self.train_steps(runs, start_step, self._cfg.eval_every)
+        split = {a: jax.vmap(jax.random.split)(run.key) for a, run in runs.items()}
+        evaluated = self.evaluate({a: run.learner for a, run in runs.items()}, {a: k[:, 0] for a, k in split.items()})
+        logs = {}
+        for a, run in runs.items():
+            ret_sum, count = returns[a]
+            params = (run.learner.actor_params, run.learner.critic_params)
+            finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
+                                        for x in jax.tree.leaves(params)]), axis=0)
+            logs[a] = ChunkLog(step=run.step, eval_returns=evaluated[a][0], eval_metrics=evaluated[a][1],
+                               train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
+                               metrics=metrics[a], finite=finite)
+        return {a: run.replace(key=split[a][:, 1]) for a, run in runs.items()}, logs

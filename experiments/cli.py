@@ -258,10 +258,9 @@ class Program:
 
         self._init = jax.jit(init, out_shardings=self.run_sharding)
         self._sweep = sweep
-        self._chunk = jax.jit(
-            lambda runs, start: {a: jax.vmap(t.chunk, in_axes=(0, None))(runs[a], start)
-                                 for a, t in self.trainers.items()},
-            out_shardings=self.run_sharding, donate_argnums=0)
+        # All algorithms' environments step as one batch (train.Group): on a GPU that costs about one
+        # algorithm's step, where one algorithm after another cost each of theirs.
+        self._chunk = jax.jit(train.Group(self.trainers).chunk, out_shardings=self.run_sharding, donate_argnums=0)
 
     @property
     def n_logged_runs(self) -> int:
@@ -303,10 +302,9 @@ class Program:
 
     def chunk(self, runs, start_step: int):
         """(runs, logs): both dicts keyed by algorithm."""
-        if self.host:
-            out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
-        else:
-            out = self._chunk(runs, jnp.int32(start_step))
+        if not self.host:
+            return self._chunk(runs, jnp.int32(start_step))
+        out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
         return {a: r for a, (r, _) in out.items()}, {a: log for a, (_, log) in out.items()}
 
 

@@ -1,0 +1,93 @@
+"""train.Group: several algorithms' runs stepped as one environment batch give each run its result alone."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dspear_jax import algorithms, train
+from tests.pendulum_env import PendulumEnv
+
+ENV = PendulumEnv()
+TC = train.TrainConfig(total_steps=400, warmup_steps=64, envs_per_seed=2, eval_every=100, eval_episodes=3)
+
+
+def trainer(algo: str, tc: train.TrainConfig = TC, env=ENV) -> train.Trainer:
+    config = algorithms.get(algo)
+    config = dataclasses.replace(config, hidden=(16, 16),
+                                 replay=dataclasses.replace(config.replay, batch_size=32))
+    return train.make_train(config, tc, env)
+
+
+TRAINERS = {"dspear": trainer("dspear"), "ddpg": trainer("ddpg")}
+
+
+def init(t: train.Trainer, seeds: list[int]):
+    return jax.vmap(t.init)(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+
+
+def alone_and_together(n_runs: dict[str, int], n_steps: int):
+    runs = {a: init(t, list(range(10 * i, 10 * i + n_runs[a]))) for i, (a, t) in enumerate(TRAINERS.items())}
+    group = train.Group(TRAINERS)
+    together = jax.jit(group.train_steps, static_argnums=2)(runs, jnp.int32(0), n_steps)
+    alone = {a: jax.jit(jax.vmap(lambda r, s, t=t: t.train_steps(r, s, n_steps), in_axes=(0, None)))(runs[a],
+                                                                                                    jnp.int32(0))
+             for a, t in TRAINERS.items()}
+    return alone, together
+
+
+@pytest.mark.parametrize("n_runs", [{"dspear": 2, "ddpg": 2}, {"dspear": 1, "ddpg": 3}],
+                         ids=["stacked", "concatenated"])
+def test_warmup_steps_together_equal_each_algorithm_alone_exactly(n_runs):
+    """All warm-up: actions and env resets depend on the keys alone, so actions and the physics state match bit
+    for bit (observations, cos/sin of the angle, to rounding: XLA vectorises them by batch size)."""
+    alone, (runs, _, returns) = alone_and_together(n_runs, TC.warmup_steps)
+    for a in TRAINERS:
+        run_alone, _, returns_alone = alone[a]
+        np.testing.assert_array_equal(run_alone.buffer.data.action, runs[a].buffer.data.action)
+        for x, y in zip(jax.tree.leaves(run_alone.env_state.physics), jax.tree.leaves(runs[a].env_state.physics)):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_allclose(run_alone.buffer.data.obs, runs[a].buffer.data.obs, rtol=1e-6, atol=1e-7)
+        np.testing.assert_array_equal(returns_alone[1], returns[a][1])
+        assert runs[a].step.shape == (n_runs[a],)
+
+
+def test_updates_together_match_each_algorithm_alone():
+    """Past warm-up a few updates each: the same learners to float rounding (vmapped matmuls round differently)."""
+    alone, (runs, metrics, _) = alone_and_together({"dspear": 2, "ddpg": 2}, TC.warmup_steps + 8)
+    for a in TRAINERS:
+        run_alone, metrics_alone, _ = alone[a]
+        for x, y in zip(jax.tree.leaves(run_alone.learner.actor_params), jax.tree.leaves(runs[a].learner.actor_params)):
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(metrics_alone["critic_loss"], metrics[a]["critic_loss"], rtol=1e-4)
+        assert float(jnp.max(jnp.abs(metrics[a]["critic_loss"]))) > 0  # updates did happen
+
+
+def test_evaluate_together_equals_each_alone():
+    runs = {a: init(t, [1, 2]) for a, t in TRAINERS.items()}
+    keys = {a: jax.random.split(jax.random.PRNGKey(7), 2) for a in TRAINERS}
+    together = train.Group(TRAINERS).evaluate({a: r.learner for a, r in runs.items()}, keys)
+    for a, t in TRAINERS.items():
+        returns, metrics = jax.vmap(t.evaluate)(runs[a].learner, keys[a])
+        np.testing.assert_allclose(returns, together[a][0], rtol=1e-5)
+        np.testing.assert_allclose(metrics["upright"], together[a][1]["upright"], rtol=1e-5)
+        assert together[a][0].shape == (2, TC.eval_episodes)
+
+
+def test_chunk_logs_every_algorithm_batched_over_its_runs():
+    runs = {a: init(t, [0, 1, 2]) for a, t in TRAINERS.items()}
+    runs, logs = jax.jit(train.Group(TRAINERS).chunk)(runs, jnp.int32(0))
+    for a in TRAINERS:
+        assert logs[a].eval_returns.shape == (3, TC.eval_episodes)
+        assert logs[a].finite.shape == (3,) and bool(jnp.all(logs[a].finite))
+        np.testing.assert_array_equal(logs[a].step, [TC.eval_every] * 3)
+
+
+def test_group_needs_one_train_config_and_one_env():
+    with pytest.raises(ValueError, match="another train config or environment"):
+        train.Group({"a": trainer("sac"), "b": trainer("sac", dataclasses.replace(TC, eval_episodes=2))})
+    with pytest.raises(ValueError, match="another train config or environment"):
+        train.Group({"a": trainer("sac"), "b": trainer("sac", env=PendulumEnv())})
+    with pytest.raises(ValueError, match="no trainers"):
+        train.Group({})
