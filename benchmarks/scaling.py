@@ -28,12 +28,12 @@ def measure(args, n_devices: int) -> dict:
     run_args.validate()
     program = cli.Program(run_args)
     t0 = time.perf_counter()
-    runs, logs = program.chunk(program.init(), 0)
+    runs, logs, _ = program.chunk(program.init(), 0)
     jax.block_until_ready(logs)
     first_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     for c in range(1, args.repeats + 1):
-        runs, logs = program.chunk(runs, c * args.chunk)
+        runs, logs, _ = program.chunk(runs, c * args.chunk)
     jax.block_until_ready(logs)
     chunk_s = (time.perf_counter() - t0) / args.repeats
     runs_counted = len(program.algos) * args.seeds

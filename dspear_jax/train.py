@@ -110,18 +110,45 @@ class RunState:
     key: jax.Array
     step: jax.Array  # int32, environment steps taken
     episode_return: jax.Array  # float32[K], return of each env's current training episode
+    evals: Any = None  # EvalLanes: the evaluations in flight (None when the envs are host-stepped)
 
 
 @struct.dataclass
 class ChunkLog:
     """What a chunk reports to the host. ``metrics`` are learner metrics averaged over the chunk's updates."""
 
-    step: jax.Array  # int32, environment steps at the end of the chunk
+    step: jax.Array  # int32, environment steps at the end of the chunk (0: no chunk, an empty pipeline slot)
     eval_returns: jax.Array  # float32[eval_episodes]
     eval_metrics: dict[str, jax.Array]  # per-episode mean of each env metric (e.g. success), [eval_episodes]
     train_return: jax.Array  # float32, mean return of training episodes finished in the chunk (NaN if none)
     metrics: dict[str, jax.Array]
     finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
+
+
+@struct.dataclass
+class EvalLanes:
+    """The fused program's evaluations in flight: ``L`` lanes of ``eval_episodes`` environments each.
+
+    An evaluation is ``horizon`` sequential environment steps: on a GPU, where a step's latency barely depends
+    on the batch, running them after each chunk would cost as much as hundreds of training iterations. So the
+    evaluation that follows chunk c is started in a lane and advanced one step per training iteration, in the same
+    batched environment step as the training envs; ``L = ceil(horizon / iterations per chunk)`` lanes suffice,
+    and the log of chunk c is complete, and reported, at the end of chunk c + L (``Group.drain`` finishes the
+    last ones). Each lane holds the policy as it was when its chunk ended, so its episodes are those the
+    sequential evaluation would run (``Group.evaluate``, to float rounding).
+
+    Leading axis L on every field; ``pending`` is the log of the chunk the lane evaluates (step 0: empty lane).
+    """
+
+    actor_params: Any  # the policy when the lane's chunk ended
+    env_state: Any  # [L, eval_episodes] environment states
+    key: jax.Array  # [L] the evaluation key (the sequential evaluation's)
+    steps: jax.Array  # int32[L], environment steps taken (the lane is done at ``horizon``)
+    alive: jax.Array  # float32[L, eval_episodes], 1 until the episode's first ``done``
+    total: jax.Array  # float32[L, eval_episodes], return so far
+    metric_sums: dict[str, jax.Array]  # float32[L, eval_episodes] per env metric, summed over the alive steps
+    alive_steps: jax.Array  # float32[L, eval_episodes], the steps counted in ``metric_sums``
+    pending: ChunkLog  # [L] the lane's chunk's log; its evaluation fields are filled when the lane is done
 
 
 @struct.dataclass
@@ -151,9 +178,17 @@ class Trainer:
     choose_action: Callable[..., tuple[RunState, jax.Array]]  # (run, obs, step) -> (run, K actions)
     record: Callable[..., tuple[RunState, tuple]]  # (run, action, Outcome, step): store K transitions, K updates
     act: Callable[..., jax.Array]  # (learner, obs, key, deterministic) -> actions
+    lanes: int  # evaluation lanes L (EvalLanes)
 
-    def chunk(self, run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog]:
-        runs, logs = Group({"": self}).chunk({"": _one(run)}, start_step)
+    def chunk(self, run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog, ChunkLog]:
+        """(run, the log completed by this chunk (of the chunk L earlier; step 0 if none), this chunk's log
+        without its evaluation)."""
+        runs, done, current = Group({"": self}).chunk({"": _one(run)}, start_step)
+        return _only(runs[""]), _only(done[""]), _only(current[""])
+
+    def drain(self, run: RunState) -> tuple[RunState, ChunkLog]:
+        """Finish the evaluations in flight: (run, their L logs, leading axis L, step 0 where a lane was empty)."""
+        runs, logs = Group({"": self}).drain({"": _one(run)})
         return _only(runs[""]), _only(logs[""])
 
     def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
@@ -198,16 +233,37 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
     obs_size, action_size = env.observation_size, env.action_size
     reset_many, step_many = jax.vmap(env.reset), jax.vmap(env.step)
 
-    def init(key: jax.Array) -> RunState:
-        k_learner, k_env, k_run = jax.random.split(key, 3)
-        ts = learners.init_train_state(learner_config, obs_size, action_size, k_learner)
+    # Enough evaluation lanes that each evaluation's horizon steps fit in the iterations of L chunks.
+    lanes = -(-env.horizon // (cfg.eval_every // k_envs))
+
+    def init_learner(key: jax.Array):
+        ts = learners.init_train_state(learner_config, obs_size, action_size, key)
         example = Transition(obs=jnp.zeros(obs_size), action=jnp.zeros(action_size), reward=jnp.float32(0),
                              next_obs=jnp.zeros(obs_size), terminal=jnp.float32(0), truncated=jnp.float32(0))
+        return ts, replay.init(learner_config.replay, example)
+
+    def init(key: jax.Array) -> RunState:
+        k_learner, k_env, k_run = jax.random.split(key, 3)
+        ts, rs = init_learner(k_learner)
         env_state = (jnp.zeros((k_envs, obs_size)) if host_stepped
                      else reset_many(jax.random.split(k_env, k_envs)))
-        return RunState(learner=ts, buffer=replay.init(learner_config.replay, example),
-                        env_state=env_state, key=k_run, step=jnp.int32(0),
-                        episode_return=jnp.zeros(k_envs))
+        return RunState(learner=ts, buffer=rs, env_state=env_state, key=k_run, step=jnp.int32(0),
+                        episode_return=jnp.zeros(k_envs), evals=None if host_stepped else empty_lanes(ts, k_env))
+
+    def empty_lanes(ts: learners.TrainState, key: jax.Array) -> EvalLanes:
+        shape = (lanes, cfg.eval_episodes)
+        env_state = jax.vmap(reset_many)(jax.random.split(key, shape[0] * shape[1]).reshape(shape + key.shape))
+        zeros = jnp.zeros(shape)
+        pending = ChunkLog(step=jnp.int32(0), eval_returns=jnp.zeros(cfg.eval_episodes),
+                           eval_metrics={m: jnp.zeros(cfg.eval_episodes) for m in env_state.metrics},
+                           train_return=jnp.float32(jnp.nan),
+                           metrics=jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes),
+                           finite=jnp.bool_(True))
+        return EvalLanes(actor_params=jax.tree.map(lambda p: jnp.zeros((lanes,) + p.shape, p.dtype), ts.actor_params),
+                         env_state=env_state, key=jax.random.split(key, lanes),
+                         steps=jnp.full(lanes, env.horizon, jnp.int32), alive=zeros, total=zeros,
+                         metric_sums={m: zeros for m in env_state.metrics}, alive_steps=zeros,
+                         pending=jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes,) + x.shape), pending))
 
     def learn(ts, rs, key):
         """K updates (one per environment step of this iteration); metrics averaged over them."""
@@ -220,8 +276,7 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         return ts, rs, jax.tree.map(jnp.mean, metrics)
 
     # Shapes of the metrics, for the warm-up branch that does no update.
-    metric_shapes = jax.eval_shape(lambda run, key: learn(run.learner, run.buffer, key)[2],
-                                   jax.eval_shape(init, jax.random.key(0)), jax.random.key(0))
+    metric_shapes = jax.eval_shape(lambda key: learn(*init_learner(key), key)[2], jax.random.PRNGKey(0))
 
     def choose_action(run: RunState, obs: jax.Array, step: jax.Array):
         """The K actions for ``obs``: uniform-random during warm-up, else the exploring policy's."""
@@ -258,7 +313,7 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         return run, (metrics, ~warm, finished)
 
     return Trainer(learner_config=learner_config, train_config=cfg, env=env, init=init,
-                   choose_action=choose_action, record=record, act=act)
+                   choose_action=choose_action, record=record, act=act, lanes=lanes)
 
 
 def _one(tree):
@@ -300,6 +355,10 @@ class Group:
     def _env(self) -> Env:
         return next(iter(self.trainers.values())).env
 
+    @property
+    def _lanes(self) -> int:
+        return next(iter(self.trainers.values())).lanes
+
     def _step_together(self, env_states: dict, actions: dict) -> dict:
         """One ``env.step`` over every (algorithm, run, env) at once; each algorithm's new states back."""
         names = list(self.trainers)
@@ -319,22 +378,52 @@ class Group:
         return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
                 for a, o, n in zip(names, offsets[:-1], sizes)}
 
+    def _lane_actions(self, runs: dict) -> dict:
+        """Each lane's deterministic actions from its own policy snapshot: {algo: [runs, L, episodes, A]}."""
+        def of_run(t, run):
+            ev = run.evals
+            return jax.vmap(lambda p, obs, k: t.act(run.learner.replace(actor_params=p), obs, k, True))(
+                ev.actor_params, ev.env_state.obs, ev.key)
+
+        return {a: jax.vmap(lambda run, t=t: of_run(t, run))(runs[a]) for a, t in self.trainers.items()}
+
+    def _advance_lanes(self, evals: EvalLanes, stepped) -> EvalLanes:
+        """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping."""
+        counted = evals.alive * (evals.steps < self._env.horizon)[:, None]
+        return evals.replace(
+            env_state=stepped, steps=jnp.minimum(evals.steps + 1, self._env.horizon),
+            total=evals.total + counted * stepped.reward,
+            metric_sums={m: v + counted * stepped.metrics[m] for m, v in evals.metric_sums.items()},
+            alive_steps=evals.alive_steps + counted,
+            alive=evals.alive * (1.0 - counted * stepped.done.astype(jnp.float32)))
+
     def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed
-        by its update. Returns (runs, {algo: metrics averaged over each run's updates [runs]},
-        {algo: (sum, count) of each run's finished training-episode returns})."""
-        k_envs = self._cfg.envs_per_seed
+        by its update, the evaluation lanes advancing one step in the same environment batch. Returns (runs,
+        {algo: metrics averaged over each run's updates [runs]}, {algo: (sum, count) of each run's finished
+        training-episode returns})."""
+        k_envs, lanes, episodes = self._cfg.envs_per_seed, self._lanes, self._cfg.eval_episodes
 
         def iteration(runs, step):
             acted = {a: jax.vmap(t.choose_action, in_axes=(0, 0, None))(runs[a], runs[a].env_state.obs, step)
                      for a, t in self.trainers.items()}
-            actions = {a: action for a, (_, action) in acted.items()}
-            env_states = self._step_together({a: run.env_state for a, (run, _) in acted.items()}, actions)
-            out = {a: jax.vmap(t.record, in_axes=(0, 0, 0, None))(acted[a][0], actions[a],
-                                                                  Outcome.of(env_states[a]), step)
-                   for a, t in self.trainers.items()}
-            return {a: run.replace(env_state=env_states[a]) for a, (run, _) in out.items()}, \
-                {a: stats for a, (_, stats) in out.items()}
+            lane_actions = self._lane_actions(runs)
+            flat = lambda x: x.reshape(x.shape[:1] + (lanes * episodes,) + x.shape[3:])  # noqa: E731
+            join = lambda train, lane: jnp.concatenate([train, flat(lane)], axis=1)  # noqa: E731
+            # Per run, the K training envs then the L x episodes evaluation envs: one batch.
+            stepped = self._step_together(
+                {a: jax.tree.map(join, run.env_state, run.evals.env_state) for a, (run, _) in acted.items()},
+                {a: join(action, lane_actions[a]) for a, (_, action) in acted.items()})
+            out = {}
+            for a, t in self.trainers.items():
+                run, action = acted[a]
+                train_state = jax.tree.map(lambda x: x[:, :k_envs], stepped[a])
+                lane_state = jax.tree.map(lambda x: x[:, k_envs:].reshape(x.shape[:1] + (lanes, episodes)
+                                                                          + x.shape[2:]), stepped[a])
+                run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
+                evals = jax.vmap(self._advance_lanes)(run.evals, lane_state)
+                out[a] = (run.replace(env_state=train_state, evals=evals), stats)
+            return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}
 
         steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
         runs, stats = jax.lax.scan(iteration, runs, steps)
@@ -372,18 +461,72 @@ class Group:
             out[a] = (returns[a], jax.tree.map(lambda m, w=was_alive: jnp.sum(m * w, 0) / jnp.sum(w, 0), metrics[a]))
         return out
 
-    def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict]:
-        """``eval_every`` steps of every run, then an evaluation: (runs, {algo: ChunkLog batched over runs})."""
-        runs, metrics, returns = self.train_steps(runs, start_step, self._cfg.eval_every)
-        split = {a: jax.vmap(jax.random.split)(run.key) for a, run in runs.items()}
-        evaluated = self.evaluate({a: run.learner for a, run in runs.items()}, {a: k[:, 0] for a, k in split.items()})
-        logs = {}
-        for a, run in runs.items():
+    @staticmethod
+    def _completed(evals: EvalLanes) -> ChunkLog:
+        """Every lane's pending log with its evaluation filled in (leading axis L)."""
+        means = {m: v / jnp.maximum(evals.alive_steps, 1.0) for m, v in evals.metric_sums.items()}
+        return evals.pending.replace(eval_returns=evals.total, eval_metrics=means)
+
+    def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict, dict]:
+        """``eval_every`` steps of every run; then this chunk's evaluation starts in a lane.
+
+        Returns (runs, {algo: the log this chunk completed, that of the chunk L earlier, step 0 while the pipeline
+        fills}, {algo: this chunk's log without its evaluation, for checks that must not wait}), logs batched
+        over runs.
+        """
+        cfg = self._cfg
+        runs, metrics, returns = self.train_steps(runs, start_step, cfg.eval_every)
+        # The lane of chunk c is c mod L: the lane it reuses was started L chunks ago and has finished.
+        lane = (start_step // cfg.eval_every) % self._lanes
+        done, current, out = {}, {}, {}
+        for a, t in self.trainers.items():
+            run = runs[a]
             ret_sum, count = returns[a]
             params = (run.learner.actor_params, run.learner.critic_params)
             finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
                                         for x in jax.tree.leaves(params)]), axis=0)
-            logs[a] = ChunkLog(step=run.step, eval_returns=evaluated[a][0], eval_metrics=evaluated[a][1],
-                               train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
-                               metrics=metrics[a], finite=finite)
-        return {a: run.replace(key=split[a][:, 1]) for a, run in runs.items()}, logs
+            no_eval = jnp.zeros((run.step.shape[0], cfg.eval_episodes))  # [runs, episodes]
+            current[a] = ChunkLog(step=run.step, eval_returns=no_eval,
+                                  eval_metrics={m: no_eval for m in run.evals.metric_sums},
+                                  train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
+                                  metrics=metrics[a], finite=finite)
+            done[a] = jax.tree.map(lambda x: x[:, lane], jax.vmap(self._completed)(run.evals))
+            out[a] = jax.vmap(lambda r, log, t=t: self._start_lane(t, r, log, lane))(run, current[a])
+        return out, done, current
+
+    def _start_lane(self, t: Trainer, run: RunState, log: ChunkLog, lane: jax.Array) -> RunState:
+        """One run: its evaluation of the policy as it is now starts in ``lane`` (the sequential evaluation's
+        keys: split from the run's key)."""
+        k_eval, k_next = jax.random.split(run.key)
+        ev = run.evals
+        fresh = jax.vmap(t.env.reset)(jax.random.split(k_eval, self._cfg.eval_episodes))
+        put = lambda field, value: jax.tree.map(lambda f, v: f.at[lane].set(v), field, value)  # noqa: E731
+        ones = jnp.ones(self._cfg.eval_episodes)
+        evals = ev.replace(actor_params=put(ev.actor_params, run.learner.actor_params),
+                           env_state=put(ev.env_state, fresh), key=ev.key.at[lane].set(k_eval),
+                           steps=ev.steps.at[lane].set(0), alive=put(ev.alive, ones), total=put(ev.total, 0 * ones),
+                           metric_sums={m: put(v, 0 * ones) for m, v in ev.metric_sums.items()},
+                           alive_steps=put(ev.alive_steps, 0 * ones), pending=put(ev.pending, log))
+        return run.replace(key=k_next, evals=evals)
+
+    def drain(self, runs: dict) -> tuple[dict, dict]:
+        """Finish every evaluation in flight (``horizon`` more steps of the lanes alone, no training): (runs
+        with empty lanes, {algo: ChunkLog [runs, L], step 0 where a lane was empty}). Order by ``step``."""
+        lanes, episodes = self._lanes, self._cfg.eval_episodes
+        flat = lambda x: x.reshape(x.shape[:1] + (lanes * episodes,) + x.shape[3:])  # noqa: E731
+
+        def one(runs, _):
+            actions = self._lane_actions(runs)
+            stepped = self._step_together({a: jax.tree.map(flat, run.evals.env_state) for a, run in runs.items()},
+                                          {a: flat(x) for a, x in actions.items()})
+            return {a: run.replace(evals=jax.vmap(self._advance_lanes)(
+                run.evals, jax.tree.map(lambda x: x.reshape(x.shape[:1] + (lanes, episodes) + x.shape[2:]),
+                                        stepped[a])))
+                    for a, run in runs.items()}, None
+
+        runs, _ = jax.lax.scan(one, runs, None, length=self._env.horizon)
+        logs = {a: jax.vmap(self._completed)(run.evals) for a, run in runs.items()}
+        emptied = {a: run.replace(evals=run.evals.replace(
+            pending=run.evals.pending.replace(step=jnp.zeros_like(run.evals.pending.step))))
+            for a, run in runs.items()}
+        return emptied, logs

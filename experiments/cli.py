@@ -260,7 +260,11 @@ class Program:
         self._sweep = sweep
         # All algorithms' environments step as one batch (train.Group): on a GPU that costs about one
         # algorithm's step, where one algorithm after another cost each of theirs.
-        self._chunk = jax.jit(train.Group(self.trainers).chunk, out_shardings=self.run_sharding, donate_argnums=0)
+        group = train.Group(self.trainers)
+        self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
+        self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
+        # Chunks whose log is still waiting for its pipelined evaluation (train.EvalLanes) after a chunk.
+        self.lag = 0 if self.host else next(iter(self.trainers.values())).lanes
 
     @property
     def n_logged_runs(self) -> int:
@@ -301,11 +305,25 @@ class Program:
         return jax.eval_shape(self._init, self._keys, self._sweep)
 
     def chunk(self, runs, start_step: int):
-        """(runs, logs): both dicts keyed by algorithm."""
+        """(runs, completed logs, this chunk's logs), dicts keyed by algorithm. The fused program completes the
+        log of the chunk ``lag`` chunks earlier (its evaluation ran during the chunks since; step 0: none yet);
+        this chunk's log lacks its evaluation. Host-stepped envs evaluate at once: both are this chunk's."""
         if not self.host:
             return self._chunk(runs, jnp.int32(start_step))
         out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
-        return {a: r for a, (r, _) in out.items()}, {a: log for a, (_, log) in out.items()}
+        logs = {a: log for a, (_, log) in out.items()}
+        return {a: r for a, (r, _) in out.items()}, logs, logs
+
+    def drain(self, runs):
+        """(runs, [logs]): the evaluations still in flight finished, their logs in step order (after the last
+        chunk)."""
+        if self.host:
+            return runs, []
+        runs, logs = self._drain(runs)
+        logs = multihost.gather(logs)
+        steps = np.asarray(next(iter(logs.values())).step)[0]  # [lanes]; every run's chunks end together
+        return runs, [{a: jax.tree.map(lambda x, i=i: x[:, i], log) for a, log in logs.items()}
+                      for i in np.argsort(steps) if steps[i] > 0]
 
 
 def finished(run_dir: str) -> bool:
@@ -353,7 +371,10 @@ def run(args: RunArgs) -> tuple[str, int]:
                            "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
                            "devices": len(program.mesh.devices), "processes": jax.process_count(),
                            "jax": jax.__version__}, f, indent=2)
-    writer = logs.RunLogger(out, truncate_after_step=done_chunks * tc.eval_every) if writer_process else None
+    # Logs run behind the chunks by program.lag (the pipelined evaluation); a finished run has drained them all.
+    logged_chunks = done_chunks if done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
+    writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
+                             timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
                         enabled=args.progress and writer_process, lines=writer_process)
     deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else math.inf
@@ -364,16 +385,25 @@ def run(args: RunArgs) -> tuple[str, int]:
             if c > done_chunks and multihost.agree(time.monotonic() + chunk_s > deadline):
                 break
             t0 = time.perf_counter()
-            runs, chunk_logs = program.chunk(runs, c * tc.eval_every)
-            chunk_logs = program.split_logs(multihost.gather(chunk_logs))
-            for algo, log in chunk_logs.items():
-                check_finite(algo, log, args.seed)
-                if writer:
-                    writer.write(algo, args.seed, log)
+            runs, completed, current = program.chunk(runs, c * tc.eval_every)
+            for algo, log in program.split_logs(multihost.gather(current)).items():
+                check_finite(algo, log, args.seed)  # now, before this chunk's parameters are checkpointed
+            completed = [multihost.gather(completed)]
+            if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
+                runs, drained = program.drain(runs)
+                completed += drained
+            evaluated = {}
+            for chunk_logs in completed:
+                if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
+                    continue  # the pipeline is still filling
+                for algo, log in program.split_logs(chunk_logs).items():
+                    if writer:
+                        writer.write(algo, args.seed, log)
+                    evaluated[algo] = float(np.mean(log.eval_returns))
             chunk_s = time.perf_counter() - t0
             if writer:
                 writer.write_timing((c + 1) * tc.eval_every, chunk_s, tc.eval_every * program.n_logged_runs)
-            bar.update(tc.eval_every, chunk_s, {a: float(np.mean(l.eval_returns)) for a, l in chunk_logs.items()})
+            bar.update(tc.eval_every, chunk_s, evaluated)
             chunks_done = c + 1
             if chunks_done % args.checkpoint_every == 0 or chunks_done == tc.n_chunks:
                 checkpoint.save(ckpt_dir, runs, {"chunks_done": chunks_done, "runs": program.n_runs})

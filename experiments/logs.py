@@ -36,12 +36,16 @@ class RunLogger:
     metric (averaged over the chunk's updates).
     """
 
-    def __init__(self, out: str, truncate_after_step: int):
+    def __init__(self, out: str, truncate_after_step: int, timing_after_step: int | None = None):
+        """A resumed run first drops the rows logged after its checkpoint: metrics and episodes after
+        ``truncate_after_step``, timings after ``timing_after_step`` (default the same; the fused program's
+        metrics lag its chunks by the evaluations in flight)."""
         self.metrics_path = os.path.join(out, METRICS_CSV)
         self.episodes_path = os.path.join(out, EPISODES_CSV)
         self.timing_path = os.path.join(out, TIMING_CSV)
-        for path in (self.metrics_path, self.episodes_path, self.timing_path):
+        for path in (self.metrics_path, self.episodes_path):
             _keep_rows_up_to(path, truncate_after_step)
+        _keep_rows_up_to(self.timing_path, truncate_after_step if timing_after_step is None else timing_after_step)
         from tensorboardX import SummaryWriter
 
         self.tb = SummaryWriter(os.path.join(out, "tb"))

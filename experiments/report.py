@@ -143,7 +143,10 @@ def collect(run_dirs: list[str]):
 
 
 def write_report(run_dir: str) -> None:
-    """table.md, curves.png and stability.png of one run directory, into it."""
+    """table.md, curves.png and stability.png of one run directory, into it (nothing before its first
+    evaluated chunk is logged: a run stopped that early has no report yet)."""
+    if not os.path.exists(os.path.join(run_dir, EPISODES_CSV)):
+        return
     ours, robosuite = collect([run_dir])
     with open(os.path.join(run_dir, "table.md"), "w") as f:
         f.write(table_markdown(ours, robosuite or None))

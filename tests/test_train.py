@@ -90,9 +90,22 @@ def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(referenc
     assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
     assert "stopped by --time-budget at step 400 of 1,200" in capsys.readouterr().err
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1  # saved on stopping
-    assert len(rows(out)) == 2 and os.path.exists(os.path.join(out, "table.md"))
+    # Chunk 1's evaluation runs during chunk 2 (train.EvalLanes): nothing is logged but its timing yet.
+    assert not os.path.exists(os.path.join(out, "metrics.csv")) and len(rows(out, "timing.csv")) == 1
     assert cli.main(["--resume", out, "--no-progress"]) == 0
     assert rows(out) == rows(reference_run)
+
+
+def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, monkeypatch):
+    """K=8: 50 iterations a chunk, so an evaluation (horizon 100) spans 2 chunks; a run killed after its second
+    checkpoint (one chunk logged) and resumed logs what the uninterrupted run logs, every chunk included."""
+    flags = ["--seeds", "2", "--algo", "sac", "--envs-per-seed", "8", *SMALL]
+    whole, resumed = str(tmp_path / "whole"), str(tmp_path / "resumed")
+    assert cli.main(["--out", whole, *flags]) == 0
+    assert [int(r["step"]) for r in rows(whole)] == [400, 400, 800, 800, 1200, 1200]
+    kill_on_third_chunk_then_resume(resumed, flags, monkeypatch)
+    assert rows(resumed) == rows(whole)
+    assert rows(resumed, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
 
 
 def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
