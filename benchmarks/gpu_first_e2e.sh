@@ -11,8 +11,9 @@ timeout ${T_E2E:-300} python3 -m experiments.lift --backend mjx --algo dspear --
   --steps ${E2E_STEPS:-10000} --warmup 5000 --eval-every 5000 --eval-episodes 10 --time-budget ${E2E_MINUTES:-1} \
   --no-progress --out /tmp/e2e 2>&1 | F | tee $OUT/e2e.log
 echo "e2e exit ${PIPESTATUS[0]} after $(( $(date +%s) - start )) s" | tee -a $OUT/e2e.log
+cp /tmp/e2e/*.csv /tmp/e2e/config.json $OUT/ 2>/dev/null
 timeout ${T_ENVS:-200} python3 -m benchmarks.envs --tasks ${TASKS:-Door,Lift} --envs ${ENVS:-4096,1} --steps 10 --no-robosuite \
   --out $OUT/envs.json 2>&1 | F | tee $OUT/envs.log
 [ -n "${VARIANT:-}" ] && timeout 60 python3 -m benchmarks.envs --tasks Lift --envs 1 --steps 10 --no-robosuite \
   --physics "$VARIANT" --out $OUT/envs_variant.json 2>&1 | F | tee -a $OUT/envs.log
-cp /tmp/e2e/*.csv /tmp/e2e/config.json $OUT/ 2>/dev/null; ls $OUT
+ls $OUT
