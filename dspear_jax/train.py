@@ -332,8 +332,9 @@ class Group:
     each algorithm chooses its actions, then all environments of all runs of all algorithms step as one batch,
     then each algorithm stores and updates: on a GPU a small batch of MJX environments costs nearly what one
     does (the step is latency-bound), so stepping the algorithms' environments together instead of one
-    algorithm after the other divides the environment time by the number of algorithms; evaluation likewise.
-    Per run the result is that of the run alone (``Trainer.chunk`` is the group of one algorithm's one run).
+    algorithm after the other divides the environment time by the number of algorithms. The evaluations in
+    flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
+    is the group of one algorithm's one run); ``evaluate`` is the sequential evaluation the lanes reproduce.
     """
 
     trainers: Mapping[str, Trainer]

@@ -77,11 +77,41 @@ def test_evaluate_together_equals_each_alone():
 
 def test_chunk_logs_every_algorithm_batched_over_its_runs():
     runs = {a: init(t, [0, 1, 2]) for a, t in TRAINERS.items()}
-    runs, logs = jax.jit(train.Group(TRAINERS).chunk)(runs, jnp.int32(0))
+    runs, done, current = jax.jit(train.Group(TRAINERS).chunk)(runs, jnp.int32(0))
     for a in TRAINERS:
-        assert logs[a].eval_returns.shape == (3, TC.eval_episodes)
-        assert logs[a].finite.shape == (3,) and bool(jnp.all(logs[a].finite))
-        np.testing.assert_array_equal(logs[a].step, [TC.eval_every] * 3)
+        assert current[a].eval_returns.shape == (3, TC.eval_episodes)
+        assert current[a].finite.shape == (3,) and bool(jnp.all(current[a].finite))
+        np.testing.assert_array_equal(current[a].step, [TC.eval_every] * 3)
+        np.testing.assert_array_equal(done[a].step, [0] * 3)  # no evaluation has finished yet
+
+
+def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_rest():
+    """K=2: 50 iterations a chunk, horizon 100, so L=2 lanes. Chunk 0's evaluation, run in a lane during chunks 1
+    and 2, returns what the sequential evaluation of the policy after chunk 0 returns; drain finishes 1 and 2."""
+    t = trainer("sac")
+    assert t.lanes == 2
+    chunk, evaluate = jax.jit(t.chunk), jax.jit(t.evaluate)
+    run = t.init(jax.random.PRNGKey(5))
+    reference, logged = {}, {}
+    for c in range(3):
+        run, done, current = chunk(run, jnp.int32(c * TC.eval_every))
+        lane = c % t.lanes  # the lane chunk c's evaluation started in: the policy now, the lane's key
+        reference[int(current.step)] = evaluate(run.learner, run.evals.key[lane])
+        if int(done.step):
+            logged[int(done.step)] = done
+    assert list(logged) == [100]  # chunk 0's, completed at the end of chunk 2
+    run, drained = jax.jit(t.drain)(run)
+    assert sorted(int(s) for s in drained.step) == [200, 300]
+    for i in range(t.lanes):
+        logged[int(drained.step[i])] = jax.tree.map(lambda x, i=i: x[i], drained)
+    for step, (returns, metrics) in reference.items():
+        np.testing.assert_allclose(logged[step].eval_returns, returns, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(logged[step].eval_metrics["upright"], metrics["upright"], rtol=1e-5, atol=1e-6)
+        assert float(jnp.std(returns)) > 0  # distinct episodes, not one repeated
+    # The learner side of each log is its own chunk's, kept while its evaluation ran.
+    assert np.isfinite(float(logged[300].metrics["critic_loss"])) and float(logged[300].metrics["critic_loss"]) > 0
+    run, again = jax.jit(t.drain)(run)
+    np.testing.assert_array_equal(again.step, [0, 0])  # drained lanes are empty
 
 
 def test_group_needs_one_train_config_and_one_env():
