@@ -3,7 +3,11 @@
 ``make_train(learner_config, train_config, env)`` returns a ``Trainer`` of pure functions for ONE run (seed):
 
     trainer.init(key)                     -> RunState
-    trainer.chunk(run_state, start_step)  -> (RunState, ChunkLog)   # eval_every env steps, then an evaluation
+    trainer.chunk(run_state, start_step)  -> (RunState, completed ChunkLog, this chunk's ChunkLog)
+    trainer.drain(run_state)              -> (RunState, the last L ChunkLogs)
+
+A chunk is ``eval_every`` environment steps; its evaluation then runs in a lane during the next chunks
+(``EvalLanes``), so a chunk completes the log of the chunk L earlier and ``drain`` the last ones.
 
 Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are
 ``jax.vmap(trainer.chunk, in_axes=(0, None))``; several algorithms' batches of runs are one ``Group``, whose
