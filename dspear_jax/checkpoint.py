@@ -11,6 +11,7 @@ Restored arrays take the template's shardings, so they come back split over the 
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -35,8 +36,20 @@ def _storable(leaves):
     return {str(i): (jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves) if np.size(x) > 0}
 
 
+class LayoutError(ValueError):
+    """The checkpoint holds a state of another structure than the template (another version or settings)."""
+
+
+def _layout(state: Any) -> str:
+    """A fingerprint of the pytree's structure, shapes and dtypes, saved with the state and checked on restore."""
+    leaves, treedef = jax.tree.flatten(state)
+    text = repr(treedef) + repr([(tuple(np.shape(x)), str(x.dtype)) for x in leaves])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def save(directory: str, state: Any, host: dict) -> None:
     """Write ``state`` (pytree of arrays) and ``host`` (JSON-able dict) to ``directory``, replacing what was there."""
+    host = {**host, "layout": _layout(state)}
     directory = os.path.abspath(directory)
     tmp = directory + ".saving"
     if multihost.is_writer():
@@ -67,6 +80,10 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
     """(state, host) from ``directory``; ``template`` is a state of the same structure, shapes and dtypes."""
     if not exists(directory):
         raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
+    if read_host(directory).get("layout") != _layout(template):
+        raise LayoutError(f"the checkpoint in {directory!r} holds a training state of another layout than this "
+                          "program builds (written by another version of dspear-jax, or with other settings); "
+                          "resume it with the version that wrote it, or start a new run in another directory")
     leaves, treedef = jax.tree.flatten(template)
     target = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype, sharding=getattr(v, "sharding", None))
               for k, v in _storable(leaves).items()}

@@ -431,7 +431,7 @@ def main(argv=None, env: str | None = None) -> int:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
         out, steps_done = run(args)
-    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError) as err:
+    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
     if steps_done < args.steps:

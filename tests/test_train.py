@@ -108,6 +108,21 @@ def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, mo
     assert rows(resumed, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
 
 
+def test_resume_of_a_checkpoint_with_another_layout_fails_in_one_line(reference_run, tmp_path, capsys):
+    """A checkpoint whose state does not match the program (another version, say) is refused before orbax is
+    asked to fill the template, with what to do."""
+    import shutil
+
+    out = str(tmp_path / "other")
+    shutil.copytree(reference_run, out)
+    host_path = os.path.join(out, "checkpoint", "host.json")
+    host = json.load(open(host_path))
+    json.dump({**host, "layout": "0" * 16}, open(host_path, "w"))
+    assert cli.main(["--resume", out, "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "another layout" in err and "start a new run" in err and "Traceback" not in err
+
+
 def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     from experiments import sweep
 
