@@ -101,7 +101,7 @@ class Progress:
     def update(self, steps: int, seconds: float, eval_returns: dict[str, float]):
         self.done += steps
         if self.lines:
-            returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items())
+            returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items()) or "still running"
             print(f"step {self.done:,}/{self.total:,}: {seconds:.1f} s, {steps / max(seconds, 1e-9):.0f} steps/s "
                   f"per run; eval {returns}", flush=True)
         self.bar.set_postfix({"steps/s": f"{steps / max(seconds, 1e-9):.0f}",
