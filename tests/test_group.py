@@ -121,3 +121,27 @@ def test_group_needs_one_train_config_and_one_env():
         train.Group({"a": trainer("sac"), "b": trainer("sac", env=PendulumEnv())})
     with pytest.raises(ValueError, match="no trainers"):
         train.Group({})
+
+
+class CountingEnv(PendulumEnv):
+    """The pendulum, counting how often its ``step`` is traced into a program."""
+
+    traced = 0
+
+    def step(self, state, action):
+        CountingEnv.traced += 1
+        return super().step(state, action)
+
+
+def test_a_chunk_of_several_algorithms_traces_one_env_step():
+    """The structure the speed rests on: one (batched) env step per iteration for every algorithm, evaluation
+    lanes included, and none after the iterations (before: one per algorithm, and again per evaluation)."""
+    env = CountingEnv()
+    group = train.Group({a: trainer(a, env=env) for a in ("dspear", "sac", "td3")})
+    runs = {a: jax.eval_shape(lambda t=t: init(t, [0, 1])) for a, t in group.trainers.items()}
+    CountingEnv.traced = 0
+    jax.jit(group.chunk).lower(runs, jnp.int32(0))
+    assert CountingEnv.traced == 1
+    CountingEnv.traced = 0
+    jax.jit(group.drain).lower(runs)
+    assert CountingEnv.traced == 1
