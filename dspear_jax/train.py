@@ -251,8 +251,9 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         ts, rs = init_learner(k_learner)
         env_state = (jnp.zeros((k_envs, obs_size)) if host_stepped
                      else reset_many(jax.random.split(k_env, k_envs)))
+        evals = None if host_stepped else empty_lanes(ts, jax.random.fold_in(k_env, 1))
         return RunState(learner=ts, buffer=rs, env_state=env_state, key=k_run, step=jnp.int32(0),
-                        episode_return=jnp.zeros(k_envs), evals=None if host_stepped else empty_lanes(ts, k_env))
+                        episode_return=jnp.zeros(k_envs), evals=evals)
 
     def empty_lanes(ts: learners.TrainState, key: jax.Array) -> EvalLanes:
         shape = (lanes, cfg.eval_episodes)
@@ -393,14 +394,16 @@ class Group:
         return {a: jax.vmap(lambda run, t=t: of_run(t, run))(runs[a]) for a, t in self.trainers.items()}
 
     def _advance_lanes(self, evals: EvalLanes, stepped) -> EvalLanes:
-        """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping."""
-        counted = evals.alive * (evals.steps < self._env.horizon)[:, None]
+        """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping.
+        Selected with ``where``, not multiplied by a mask, so nothing a done lane's envs do reaches its result."""
+        counted = (evals.alive > 0) & (evals.steps < self._env.horizon)[:, None]
+        add = lambda total, x: jnp.where(counted, total + x, total)  # noqa: E731
         return evals.replace(
             env_state=stepped, steps=jnp.minimum(evals.steps + 1, self._env.horizon),
-            total=evals.total + counted * stepped.reward,
-            metric_sums={m: v + counted * stepped.metrics[m] for m, v in evals.metric_sums.items()},
-            alive_steps=evals.alive_steps + counted,
-            alive=evals.alive * (1.0 - counted * stepped.done.astype(jnp.float32)))
+            total=add(evals.total, stepped.reward),
+            metric_sums={m: add(v, stepped.metrics[m]) for m, v in evals.metric_sums.items()},
+            alive_steps=add(evals.alive_steps, 1.0),
+            alive=jnp.where(counted & (stepped.done > 0), 0.0, evals.alive))
 
     def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed

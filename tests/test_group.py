@@ -145,3 +145,16 @@ def test_a_chunk_of_several_algorithms_traces_one_env_step():
     CountingEnv.traced = 0
     jax.jit(group.drain).lower(runs)
     assert CountingEnv.traced == 1
+
+
+def test_a_done_lane_ignores_what_its_envs_do_after_its_horizon():
+    t = trainer("sac")
+    evals = t.init(jax.random.PRNGKey(0)).evals  # every lane empty: done
+    evals = evals.replace(steps=evals.steps.at[0].set(0), alive=evals.alive.at[0].set(1.0))  # lane 0 running
+    nan = evals.env_state.replace(reward=jnp.full_like(evals.env_state.reward, jnp.nan),
+                                  metrics={m: jnp.full_like(v, jnp.nan) for m, v in evals.env_state.metrics.items()})
+    out = train.Group({"sac": t})._advance_lanes(evals, nan)
+    assert bool(jnp.all(jnp.isnan(out.total[0])))  # a running lane counts its step
+    for field in (out.total, out.alive_steps, out.metric_sums["upright"]):
+        np.testing.assert_array_equal(field[1:], 0.0)  # done lanes: untouched
+    np.testing.assert_array_equal(out.steps, [1] + [t.env.horizon] * (t.lanes - 1))
