@@ -139,7 +139,7 @@ class EvalLanes:
     batched environment step as the training envs; ``L = ceil(horizon / iterations per chunk)`` lanes suffice,
     and the log of chunk c is complete, and reported, at the end of chunk c + L (``Group.drain`` finishes the
     last ones). Each lane holds the policy as it was when its chunk ended, so its episodes are those the
-    sequential evaluation would run (``Group.evaluate``, to float rounding).
+    sequential evaluation would run (to float rounding; ``Group.evaluate`` is one lane run alone).
 
     Leading axis L on every field; ``pending`` is the log of the chunk the lane evaluates (step 0: empty lane).
     """
@@ -235,7 +235,7 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
     update = learners.make_update(learner_config)
     act = learners.make_policy(learner_config)
     obs_size, action_size = env.observation_size, env.action_size
-    reset_many, step_many = jax.vmap(env.reset), jax.vmap(env.step)
+    reset_many = jax.vmap(env.reset)
 
     # Enough evaluation lanes that each evaluation's horizon steps fit in the iterations of L chunks.
     lanes = -(-env.horizon // (cfg.eval_every // k_envs))
@@ -256,19 +256,15 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
                         episode_return=jnp.zeros(k_envs), evals=evals)
 
     def empty_lanes(ts: learners.TrainState, key: jax.Array) -> EvalLanes:
-        shape = (lanes, cfg.eval_episodes)
-        env_state = jax.vmap(reset_many)(jax.random.split(key, shape[0] * shape[1]).reshape(shape + key.shape))
-        zeros = jnp.zeros(shape)
-        pending = ChunkLog(step=jnp.int32(0), eval_returns=jnp.zeros(cfg.eval_episodes),
-                           eval_metrics={m: jnp.zeros(cfg.eval_episodes) for m in env_state.metrics},
+        """L lanes marked done (so they never count) holding an empty log (step 0)."""
+        done = jax.vmap(lambda k: _fresh_lane(env, cfg.eval_episodes, ts.actor_params, k).replace(
+            steps=jnp.int32(env.horizon)))(jax.random.split(key, lanes))
+        no_eval = jnp.zeros(cfg.eval_episodes)
+        pending = ChunkLog(step=jnp.int32(0), eval_returns=no_eval, eval_metrics={m: no_eval for m in done.metric_sums},
                            train_return=jnp.float32(jnp.nan),
                            metrics=jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes),
                            finite=jnp.bool_(True))
-        return EvalLanes(actor_params=jax.tree.map(lambda p: jnp.zeros((lanes,) + p.shape, p.dtype), ts.actor_params),
-                         env_state=env_state, key=jax.random.split(key, lanes),
-                         steps=jnp.full(lanes, env.horizon, jnp.int32), alive=zeros, total=zeros,
-                         metric_sums={m: zeros for m in env_state.metrics}, alive_steps=zeros,
-                         pending=jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes,) + x.shape), pending))
+        return done.replace(pending=jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes,) + x.shape), pending))
 
     def learn(ts, rs, key):
         """K updates (one per environment step of this iteration); metrics averaged over them."""
@@ -321,6 +317,21 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
                    choose_action=choose_action, record=record, act=act, lanes=lanes)
 
 
+def _fresh_lane(env: Env, episodes: int, actor_params, key: jax.Array) -> EvalLanes:
+    """One lane (no leading L axis, no pending log) about to evaluate ``actor_params``: ``episodes`` envs reset
+    from ``key`` (the sequential evaluation's keys), nothing counted yet."""
+    states = jax.vmap(env.reset)(jax.random.split(key, episodes))
+    zeros = jnp.zeros(episodes)
+    return EvalLanes(actor_params=actor_params, env_state=states, key=key, steps=jnp.int32(0),
+                     alive=jnp.ones(episodes), total=zeros, metric_sums={m: zeros for m in states.metrics},
+                     alive_steps=zeros, pending=None)
+
+
+def _means(evals: EvalLanes) -> dict[str, jax.Array]:
+    """Each metric's mean over the counted steps of each episode."""
+    return {m: v / jnp.maximum(evals.alive_steps, 1.0) for m, v in evals.metric_sums.items()}
+
+
 def _one(tree):
     return jax.tree.map(lambda x: x[None], tree)
 
@@ -339,7 +350,7 @@ class Group:
     does (the step is latency-bound), so stepping the algorithms' environments together instead of one
     algorithm after the other divides the environment time by the number of algorithms. The evaluations in
     flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
-    is the group of one algorithm's one run); ``evaluate`` is the sequential evaluation the lanes reproduce.
+    is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
     """
 
     trainers: Mapping[str, Trainer]
@@ -370,7 +381,7 @@ class Group:
         names = list(self.trainers)
         sizes = [jax.tree.leaves(env_states[a])[0].shape[0] for a in names]
         step = jax.vmap(jax.vmap(self._env.step))  # over runs, then K envs
-        if len(names) == 1:
+        if len(names) == 1:  # nothing to join: no stacked copy of the states
             return {names[0]: step(env_states[names[0]], actions[names[0]])}
         if len(set(sizes)) == 1:
             # Stacked on a new leading axis, so each algorithm's run axis keeps its sharding over devices
@@ -384,14 +395,34 @@ class Group:
         return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
                 for a, o, n in zip(names, offsets[:-1], sizes)}
 
-    def _lane_actions(self, runs: dict) -> dict:
+    def _lane_actions(self, learners_: dict, evals: dict) -> dict:
         """Each lane's deterministic actions from its own policy snapshot: {algo: [runs, L, episodes, A]}."""
-        def of_run(t, run):
-            ev = run.evals
-            return jax.vmap(lambda p, obs, k: t.act(run.learner.replace(actor_params=p), obs, k, True))(
+        def of_run(t, ts, ev):
+            return jax.vmap(lambda p, obs, k: t.act(ts.replace(actor_params=p), obs, k, True))(
                 ev.actor_params, ev.env_state.obs, ev.key)
 
-        return {a: jax.vmap(lambda run, t=t: of_run(t, run))(runs[a]) for a, t in self.trainers.items()}
+        return {a: jax.vmap(lambda ts, ev, t=t: of_run(t, ts, ev))(learners_[a], evals[a])
+                for a, t in self.trainers.items()}
+
+    @staticmethod
+    def _flat(x: jax.Array) -> jax.Array:
+        """[runs, L, episodes, ...] -> [runs, L * episodes, ...]: lanes as envs of one batch."""
+        return x.reshape(x.shape[:1] + (-1,) + x.shape[3:])
+
+    @staticmethod
+    def _unflat(x: jax.Array, lanes: int) -> jax.Array:
+        return x.reshape(x.shape[:1] + (lanes, -1) + x.shape[2:])
+
+    def _step_lanes(self, learners_: dict, evals: dict, n_steps: int) -> dict:
+        """``n_steps`` steps of the lanes alone (no training envs), all algorithms' as one batch."""
+        def one(evals, _):
+            actions = self._lane_actions(learners_, evals)
+            stepped = self._step_together({a: jax.tree.map(self._flat, ev.env_state) for a, ev in evals.items()},
+                                          {a: self._flat(x) for a, x in actions.items()})
+            return {a: jax.vmap(self._advance_lanes)(ev, jax.tree.map(
+                lambda x, n=ev.steps.shape[1]: self._unflat(x, n), stepped[a])) for a, ev in evals.items()}, None
+
+        return jax.lax.scan(one, evals, None, length=n_steps)[0]
 
     def _advance_lanes(self, evals: EvalLanes, stepped) -> EvalLanes:
         """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping.
@@ -410,14 +441,14 @@ class Group:
         by its update, the evaluation lanes advancing one step in the same environment batch. Returns (runs,
         {algo: metrics averaged over each run's updates [runs]}, {algo: (sum, count) of each run's finished
         training-episode returns})."""
-        k_envs, lanes, episodes = self._cfg.envs_per_seed, self._lanes, self._cfg.eval_episodes
+        k_envs, lanes = self._cfg.envs_per_seed, self._lanes
 
         def iteration(runs, step):
             acted = {a: jax.vmap(t.choose_action, in_axes=(0, 0, None))(runs[a], runs[a].env_state.obs, step)
                      for a, t in self.trainers.items()}
-            lane_actions = self._lane_actions(runs)
-            flat = lambda x: x.reshape(x.shape[:1] + (lanes * episodes,) + x.shape[3:])  # noqa: E731
-            join = lambda train, lane: jnp.concatenate([train, flat(lane)], axis=1)  # noqa: E731
+            lane_actions = self._lane_actions({a: r.learner for a, r in runs.items()},
+                                              {a: r.evals for a, r in runs.items()})
+            join = lambda train, lane: jnp.concatenate([train, self._flat(lane)], axis=1)  # noqa: E731
             # Per run, the K training envs then the L x episodes evaluation envs: one batch.
             stepped = self._step_together(
                 {a: jax.tree.map(join, run.env_state, run.evals.env_state) for a, (run, _) in acted.items()},
@@ -426,8 +457,7 @@ class Group:
             for a, t in self.trainers.items():
                 run, action = acted[a]
                 train_state = jax.tree.map(lambda x: x[:, :k_envs], stepped[a])
-                lane_state = jax.tree.map(lambda x: x[:, k_envs:].reshape(x.shape[:1] + (lanes, episodes)
-                                                                          + x.shape[2:]), stepped[a])
+                lane_state = jax.tree.map(lambda x: self._unflat(x[:, k_envs:], lanes), stepped[a])
                 run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
                 evals = jax.vmap(self._advance_lanes)(run.evals, lane_state)
                 out[a] = (run.replace(env_state=train_state, evals=evals), stats)
@@ -443,37 +473,18 @@ class Group:
         return runs, metrics, returns
 
     def evaluate(self, learners_: dict, keys: dict) -> dict:
-        """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, all runs' episodes stepped
-        together: {algo: (returns [runs, episodes], {metric: per-episode mean [runs, episodes]})}."""
+        """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, at once (one lane each), all
+        runs' episodes stepped together: {algo: (returns [runs, episodes], {metric: per-episode mean})}."""
         cfg, env = self._cfg, self._env
-        episodes = cfg.eval_episodes
-        reset = jax.vmap(jax.vmap(env.reset))
-        states = {a: reset(jax.vmap(lambda k: jax.random.split(k, episodes))(keys[a])) for a in self.trainers}
-        act = {a: jax.vmap(lambda ts, obs, k, t=t: t.act(ts, obs, k, True)) for a, t in self.trainers.items()}
-        ones = {a: jnp.ones(keys[a].shape[:1] + (episodes,)) for a in self.trainers}
-
-        def one(carry, _):
-            states, alive, total = carry
-            actions = {a: act[a](learners_[a], states[a].obs, keys[a]) for a in self.trainers}
-            states = self._step_together(states, actions)
-            total = {a: total[a] + alive[a] * states[a].reward for a in self.trainers}
-            alive = {a: alive[a] * (1.0 - states[a].done.astype(jnp.float32)) for a in self.trainers}
-            return (states, alive, total), ({a: s.metrics for a, s in states.items()}, alive)
-
-        zeros = jax.tree.map(jnp.zeros_like, ones)
-        (_, _, returns), (metrics, alive) = jax.lax.scan(one, (states, ones, zeros), None, length=env.horizon)
-        out = {}
-        for a in self.trainers:
-            # Mean of each metric over the steps of each episode (alive shifted: the final step counts).
-            was_alive = jnp.concatenate([ones[a][None], alive[a][:-1]], axis=0)
-            out[a] = (returns[a], jax.tree.map(lambda m, w=was_alive: jnp.sum(m * w, 0) / jnp.sum(w, 0), metrics[a]))
-        return out
+        lane = lambda ts, k: _one(_fresh_lane(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
+        evals = {a: jax.vmap(lane)(learners_[a], keys[a]) for a in self.trainers}
+        evals = self._step_lanes(learners_, evals, env.horizon)
+        return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], _means(ev))) for a, ev in evals.items()}
 
     @staticmethod
     def _completed(evals: EvalLanes) -> ChunkLog:
         """Every lane's pending log with its evaluation filled in (leading axis L)."""
-        means = {m: v / jnp.maximum(evals.alive_steps, 1.0) for m, v in evals.metric_sums.items()}
-        return evals.pending.replace(eval_returns=evals.total, eval_metrics=means)
+        return evals.pending.replace(eval_returns=evals.total, eval_metrics=_means(evals))
 
     def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict, dict]:
         """``eval_every`` steps of every run; then this chunk's evaluation starts in a lane.
@@ -506,33 +517,15 @@ class Group:
         """One run: its evaluation of the policy as it is now starts in ``lane`` (the sequential evaluation's
         keys: split from the run's key)."""
         k_eval, k_next = jax.random.split(run.key)
-        ev = run.evals
-        fresh = jax.vmap(t.env.reset)(jax.random.split(k_eval, self._cfg.eval_episodes))
-        put = lambda field, value: jax.tree.map(lambda f, v: f.at[lane].set(v), field, value)  # noqa: E731
-        ones = jnp.ones(self._cfg.eval_episodes)
-        evals = ev.replace(actor_params=put(ev.actor_params, run.learner.actor_params),
-                           env_state=put(ev.env_state, fresh), key=ev.key.at[lane].set(k_eval),
-                           steps=ev.steps.at[lane].set(0), alive=put(ev.alive, ones), total=put(ev.total, 0 * ones),
-                           metric_sums={m: put(v, 0 * ones) for m, v in ev.metric_sums.items()},
-                           alive_steps=put(ev.alive_steps, 0 * ones), pending=put(ev.pending, log))
-        return run.replace(key=k_next, evals=evals)
+        fresh = _fresh_lane(t.env, self._cfg.eval_episodes, run.learner.actor_params, k_eval).replace(pending=log)
+        return run.replace(key=k_next, evals=jax.tree.map(lambda f, v: f.at[lane].set(v), run.evals, fresh))
 
     def drain(self, runs: dict) -> tuple[dict, dict]:
         """Finish every evaluation in flight (``horizon`` more steps of the lanes alone, no training): (runs
         with empty lanes, {algo: ChunkLog [runs, L], step 0 where a lane was empty}). Order by ``step``."""
-        lanes, episodes = self._lanes, self._cfg.eval_episodes
-        flat = lambda x: x.reshape(x.shape[:1] + (lanes * episodes,) + x.shape[3:])  # noqa: E731
-
-        def one(runs, _):
-            actions = self._lane_actions(runs)
-            stepped = self._step_together({a: jax.tree.map(flat, run.evals.env_state) for a, run in runs.items()},
-                                          {a: flat(x) for a, x in actions.items()})
-            return {a: run.replace(evals=jax.vmap(self._advance_lanes)(
-                run.evals, jax.tree.map(lambda x: x.reshape(x.shape[:1] + (lanes, episodes) + x.shape[2:]),
-                                        stepped[a])))
-                    for a, run in runs.items()}, None
-
-        runs, _ = jax.lax.scan(one, runs, None, length=self._env.horizon)
+        evals = self._step_lanes({a: r.learner for a, r in runs.items()}, {a: r.evals for a, r in runs.items()},
+                                 self._env.horizon)
+        runs = {a: run.replace(evals=evals[a]) for a, run in runs.items()}
         logs = {a: jax.vmap(self._completed)(run.evals) for a, run in runs.items()}
         emptied = {a: run.replace(evals=run.evals.replace(
             pending=run.evals.pending.replace(step=jnp.zeros_like(run.evals.pending.step))))

@@ -5,7 +5,8 @@
     python -m experiments.lift --resume runs/lift              # continue a stopped run
 
 ``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
-eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png, stability.png).
+eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png,
+stability.png).
 """
 from __future__ import annotations
 
@@ -71,8 +72,8 @@ class RunArgs:
     physics: str = ""
     """MJX simulation overrides, "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
     substeps with 5 solver / 8 line-search iterations). "timestep=0.0025,substeps=20" passes every parity gate
-    and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster but fails the contact stress gate
-    (benchmarks/NOTES.md §6)."""
+    and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster (one env, CPU) but fails the contact
+    stress gate (benchmarks/NOTES.md §6)."""
     act_ahead: bool = False
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper

@@ -23,6 +23,22 @@ def trainer(algo: str, tc: train.TrainConfig = TC, env=ENV) -> train.Trainer:
 TRAINERS = {"dspear": trainer("dspear"), "ddpg": trainer("ddpg")}
 
 
+def sequential_evaluation(t: train.Trainer, ts, key):
+    """The oracle, written apart from the library's lanes: ``eval_episodes`` deterministic episodes stepped
+    ``horizon`` times after each other; (returns, per-episode mean of each metric over the alive steps)."""
+    episodes = t.train_config.eval_episodes
+    state = jax.vmap(t.env.reset)(jax.random.split(key, episodes))
+
+    def one(carry, _):
+        state, alive, total = carry
+        state = jax.vmap(t.env.step)(state, t.act(ts, state.obs, key, True))
+        return (state, alive * (1.0 - state.done), total + alive * state.reward), (state.metrics, alive)
+
+    ones = jnp.ones(episodes)
+    (_, _, returns), (metrics, was_alive) = jax.lax.scan(one, (state, ones, 0 * ones), None, length=t.env.horizon)
+    return returns, jax.tree.map(lambda m: jnp.sum(m * was_alive, 0) / jnp.sum(was_alive, 0), metrics)
+
+
 def init(t: train.Trainer, seeds: list[int]):
     return jax.vmap(t.init)(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
 
@@ -64,14 +80,15 @@ def test_updates_together_match_each_algorithm_alone():
         assert float(jnp.max(jnp.abs(metrics[a]["critic_loss"]))) > 0  # updates did happen
 
 
-def test_evaluate_together_equals_each_alone():
+def test_evaluate_together_equals_each_alone_and_the_sequential_oracle():
     runs = {a: init(t, [1, 2]) for a, t in TRAINERS.items()}
     keys = {a: jax.random.split(jax.random.PRNGKey(7), 2) for a in TRAINERS}
     together = train.Group(TRAINERS).evaluate({a: r.learner for a, r in runs.items()}, keys)
     for a, t in TRAINERS.items():
-        returns, metrics = jax.vmap(t.evaluate)(runs[a].learner, keys[a])
-        np.testing.assert_allclose(returns, together[a][0], rtol=1e-5)
-        np.testing.assert_allclose(metrics["upright"], together[a][1]["upright"], rtol=1e-5)
+        oracle = jax.vmap(lambda ts, k, t=t: sequential_evaluation(t, ts, k))
+        for returns, metrics in (jax.vmap(t.evaluate)(runs[a].learner, keys[a]), oracle(runs[a].learner, keys[a])):
+            np.testing.assert_allclose(returns, together[a][0], rtol=1e-5)
+            np.testing.assert_allclose(metrics["upright"], together[a][1]["upright"], rtol=1e-5)
         assert together[a][0].shape == (2, TC.eval_episodes)
 
 
@@ -90,7 +107,7 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
     and 2, returns what the sequential evaluation of the policy after chunk 0 returns; drain finishes 1 and 2."""
     t = trainer("sac")
     assert t.lanes == 2
-    chunk, evaluate = jax.jit(t.chunk), jax.jit(t.evaluate)
+    chunk, evaluate = jax.jit(t.chunk), jax.jit(lambda ts, k: sequential_evaluation(t, ts, k))
     run = t.init(jax.random.PRNGKey(5))
     reference, logged = {}, {}
     for c in range(3):
