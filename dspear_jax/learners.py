@@ -33,7 +33,9 @@ Metrics = dict[str, jax.Array]
 
 @dataclasses.dataclass(frozen=True)
 class LearnerConfig:
-    """One algorithm: its replay modes, networks, losses and optimisation settings (SPEC.md defaults).
+    """One algorithm: its replay modes, networks, losses and optimisation settings.
+
+    Defaults: docs/design.md, "Settings of every algorithm".
 
     Attributes:
       replay: how the critic and actor batches are drawn (see ``replay.ReplayConfig``); its capacity is set by

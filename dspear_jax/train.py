@@ -407,11 +407,12 @@ class Group:
     @staticmethod
     def _flat(x: jax.Array) -> jax.Array:
         """[runs, L, episodes, ...] -> [runs, L * episodes, ...]: lanes as envs of one batch."""
-        return x.reshape(x.shape[:1] + (-1,) + x.shape[3:])
+        # Sizes spelled out, not -1: MJX states hold zero-size arrays, for which -1 is undefined.
+        return x.reshape(x.shape[:1] + (x.shape[1] * x.shape[2],) + x.shape[3:])
 
     @staticmethod
     def _unflat(x: jax.Array, lanes: int) -> jax.Array:
-        return x.reshape(x.shape[:1] + (lanes, -1) + x.shape[2:])
+        return x.reshape(x.shape[:1] + (lanes, x.shape[1] // lanes) + x.shape[2:])
 
     def _step_lanes(self, learners_: dict, evals: dict, n_steps: int) -> dict:
         """``n_steps`` steps of the lanes alone (no training envs), all algorithms' as one batch."""

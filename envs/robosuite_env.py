@@ -29,7 +29,7 @@ TASKS = ("Lift", "Door")
 
 @dataclasses.dataclass(frozen=True)
 class RobosuiteConfig:
-    """robosuite settings of the check path (defaults: the paper's protocol, SPEC.md).
+    """robosuite settings of the check path (defaults: the paper's protocol, docs/design.md).
 
     Fields:
       horizon: control steps per episode; reaching it truncates (not a terminal).
@@ -58,7 +58,7 @@ class RobosuiteConfig:
 def osc_position_config() -> dict:
     """Panda's composite controller with OSC_POSITION on the arm and robosuite's GRIP gripper.
 
-    SPEC.md: changing only ``type`` of the BASIC config keeps OSC_POSE's 6-value output limits and
+    In robosuite 1.5.1, changing only ``type`` of the BASIC config keeps OSC_POSE's 6-value output limits and
     crashes on the first step, so the whole arm part is replaced by robosuite's OSC_POSITION default.
     Only the ``right`` part is kept: a Panda has no others (robosuite warns at every reset otherwise).
     """

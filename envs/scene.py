@@ -23,7 +23,7 @@ LATCH = dict(contype=0, conaffinity=2 | 4)   # latch parts: gripper, and the fra
 FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
 
-HAND_CAPSULE = (0.04, 0.06)  # radius, half-length (m): the Panda hand mesh as one capsule (SPEC.md)
+HAND_CAPSULE = (0.04, 0.06)  # radius, half-length (m): the Panda hand mesh as one capsule (docs/scene_diet.md)
 LATCH_TIP_BOX = (0.025, 0.025, 0.0125)  # the latch-tip cylinder (r 0.025, half-height 0.0125) as a box
 
 
@@ -66,7 +66,7 @@ CONTROL_DT = 0.05  # s: robosuite's 20 Hz control
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    """Simulation settings of the MJX scene (the speed levers; defaults validated for parity in SPEC.md).
+    """Simulation settings of the MJX scene (speed levers; defaults pass the parity gates: benchmarks/NOTES.md §6).
 
     Fields:
       timestep: physics step in seconds (robosuite: 0.002).

@@ -57,6 +57,10 @@ class RunArgs:
     """Steps between deterministic evaluations (one compiled chunk each)."""
     eval_episodes: int = 10
     """Evaluation episodes per evaluation (a batch of parallel envs)."""
+    capacity: int = 0
+    """Replay slots per run (0 = --steps: no transition is ever overwritten, as in the paper). The program's
+    shapes depend on it, not on --steps, so a short run with the capacity of a long one compiles the same
+    program (a smoke test that fills the compilation cache)."""
     hidden: str = "256,256"
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
@@ -93,6 +97,13 @@ class RunArgs:
     devices: int = 0
     """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
     the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
+    dry_run: bool = False
+    """Check every flag, build the program (environments, learners, replay, evaluation lanes), trace and lower
+    one chunk and the drain without compiling or running them, print the plan (iterations, env batch width,
+    replay and state bytes, parameters, devices, predicted device memory) and exit 0."""
+    lower: bool = True
+    """With --dry-run: trace and lower the fused program (minutes for MJX on a CPU); --no-lower stops after
+    building it."""
     distributed: bool = False
     """Join a multi-process (multi-host) run: every process runs the same command, the runs are split over all
     processes' devices, process 0 writes the outputs (a directory all processes share). The processes find each
@@ -150,6 +161,8 @@ class RunArgs:
             raise UsageError("--devices with --distributed: a multi-process run uses every process's devices")
         if self.time_budget < 0:
             raise UsageError(f"--time-budget must be >= 0 minutes, got {self.time_budget}")
+        if self.capacity < 0:
+            raise UsageError(f"--capacity must be >= 0 (0 = --steps), got {self.capacity}")
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -182,11 +195,13 @@ class RunArgs:
         with open(os.path.join(self.resume, "config.json")) as f:
             saved = json.load(f)["args"]
         return dataclasses.replace(RunArgs(**saved), resume=self.resume, progress=self.progress,
-                                   time_budget=self.time_budget, devices=self.devices, distributed=self.distributed)
+                                   time_budget=self.time_budget, devices=self.devices, distributed=self.distributed,
+                                   dry_run=self.dry_run, lower=self.lower)
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
-                                 eval_every=self.eval_every, eval_episodes=self.eval_episodes)
+                                 eval_every=self.eval_every, eval_episodes=self.eval_episodes,
+                                 capacity=self.capacity or None)
 
     def resolved_backend(self) -> str:
         if self.backend != "auto":
@@ -276,6 +291,43 @@ class Program:
     def restoring(cls, args: RunArgs, ckpt_dir: str) -> "Program":
         """The program of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
         return cls(args, checkpoint.read_host(ckpt_dir).get("runs", args.seeds))
+
+    def plan(self, lower: bool = True) -> dict:
+        """What this program will do and hold, without compiling or running it (``--dry-run``): iterations,
+        the width of the batched env step, replay/state bytes, parameters, devices; with ``lower``, the chunk and
+        the drain traced and lowered (every shape and every function checked) and the seconds that took."""
+        tc = self.args.train_config()
+        template = self.template()
+        nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
+        one = {a: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), r)  # one run of each
+               for a, r in template.items()}
+        n_algos, k = len(self.algos), tc.envs_per_seed
+        lane_envs = 0 if self.host else self.lag * tc.eval_episodes
+        plan = {
+            "backend": "robosuite (host-stepped)" if self.host else "mjx (fused)",
+            "algorithms": list(self.algos), "runs_per_algorithm": self.n_runs, "logged_runs": self.n_logged_runs,
+            "devices": f"{len(self.mesh.devices)} x {jax.devices()[0].device_kind}",
+            "chunks": tc.n_chunks, "iterations_per_chunk": tc.eval_every // k,
+            "iterations": tc.n_chunks * (tc.eval_every // k),
+            "env_batch": {"training": n_algos * self.n_runs * k, "evaluation_lanes": n_algos * self.n_runs * lane_envs,
+                          "total": n_algos * self.n_runs * (k + lane_envs)},
+            "replay_capacity": tc.buffer_capacity,
+            "replay_bytes_per_run": {a: nbytes(r.buffer) for a, r in one.items()},
+            "parameters_per_run": {a: sum(x.size for x in jax.tree.leaves(
+                (r.learner.actor_params, r.learner.critic_params))) for a, r in one.items()},
+            "state_bytes": nbytes(template),
+        }
+        if not self.host:
+            # Device memory: the state (donated, so held once) plus one batched env step's transients, which in
+            # MJX are a few times the env state they update (4x is a rough, conservative multiple).
+            env_bytes = sum(nbytes(r.env_state) + nbytes(r.evals.env_state) for r in template.values())
+            plan["predicted_device_bytes"] = plan["state_bytes"] + 4 * env_bytes
+        if lower and not self.host:
+            t0 = time.perf_counter()
+            self._chunk.lower(template, jax.ShapeDtypeStruct((), jnp.int32))
+            self._drain.lower(template)
+            plan["lowered_s"] = round(time.perf_counter() - t0, 1)
+        return plan
 
     def _place(self, array: np.ndarray) -> jax.Array:
         """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
@@ -420,6 +472,20 @@ def run(args: RunArgs) -> tuple[str, int]:
     return out, chunks_done * tc.eval_every
 
 
+def print_plan(program: Program, args: RunArgs) -> None:
+    """``--dry-run``'s report: the plan, one line per quantity, bytes in MiB/GiB."""
+    def size(n):
+        return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
+
+    plan = program.plan(lower=args.lower)
+    print(f"dry run of {args.env} into {args.out_dir()}{' (resumed)' if args.resume else ''}: nothing was compiled "
+          "or run")
+    for name, value in plan.items():
+        if name.endswith("bytes") or name.endswith("bytes_per_run"):
+            value = ({a: size(v) for a, v in value.items()} if isinstance(value, dict) else size(value))
+        print(f"  {name.replace('_', ' ')}: {value}")
+
+
 def main(argv=None, env: str | None = None) -> int:
     """Entry point: parse flags (``env`` fixes the task for experiments.lift/door), run, exit status."""
     defaults = RunArgs(env=env) if env else RunArgs()
@@ -431,6 +497,10 @@ def main(argv=None, env: str | None = None) -> int:
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
+        if args.dry_run:
+            print_plan(Program.restoring(args, os.path.join(args.resume, CHECKPOINT_DIR)) if args.resume
+                       else Program(args), args)
+            return 0
         out, steps_done = run(args)
     except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -1,24 +1,29 @@
 """Evaluate a run's trained policies (its last checkpoint) in robosuite itself, and add that column to table.md.
 
-    python -m experiments.evaluate RUN_DIR --backend robosuite [--episodes 10]
+    python -m experiments.evaluate RUN_DIR --backend robosuite [--episodes 10] [--workers N]
 
 Each algorithm's every seed plays ``--episodes`` deterministic episodes; returns go to RUN_DIR/robosuite_eval.csv
-(same layout as eval_episodes.csv) and the report is rewritten with a "(robosuite)" column beside ours.
+(same layout as eval_episodes.csv) and the report is rewritten with a "(robosuite)" column beside ours. The
+(algorithm, seed) pairs are spread over ``--workers`` processes (default: every core), each with its own
+robosuite and JAX on the CPU, so a GPU machine's CPU cores evaluate a table while its GPU stays free.
 ``--backend mjx`` replays the same evaluation in MJX (a check of the checkpoint) and prints it.
+The run may have been trained on either backend: its checkpoint is read with the program that wrote it.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import concurrent.futures
 import csv
+import dataclasses
 import json
+import multiprocessing
 import os
 import sys
 
 import jax
 import numpy as np
 
-from dspear_jax import checkpoint
+from dspear_jax import checkpoint, learners
 from experiments import cli, report
 from experiments.logs import EPISODE_FIELDS
 
@@ -28,7 +33,10 @@ def load_policies(run_dir: str):
     with open(os.path.join(run_dir, "config.json")) as f:
         args = cli.RunArgs(**json.load(f)["args"])
     ckpt_dir = os.path.join(run_dir, cli.CHECKPOINT_DIR)
-    program = cli.Program.restoring(dataclasses.replace(args, backend="mjx", devices=0), ckpt_dir)
+    # The backend that trained the run (config.json's, "auto" resolved then): the checkpoint's layout is its.
+    with open(os.path.join(run_dir, "config.json")) as f:
+        backend = json.load(f).get("backend", "mjx")
+    program = cli.Program.restoring(dataclasses.replace(args, backend=backend, devices=0), ckpt_dir)
     runs, host = checkpoint.restore(ckpt_dir, program.template())
     return args, program, runs, host["chunks_done"] * args.eval_every
 
@@ -49,32 +57,58 @@ def robosuite_returns(env, act, learner, episodes: int, seed: int) -> list[float
     return returns
 
 
+def _cpu_worker() -> None:
+    """A worker's JAX runs on the CPU: the policies are small, and the GPU belongs to the parent (or nobody)."""
+    jax.config.update("jax_platforms", "cpu")
+
+
+def _robosuite_job(job) -> list[float]:
+    """One (algorithm, seed): its policy's returns over ``episodes`` robosuite episodes (in a worker process)."""
+    env_name, config, learner, episodes, seed = job
+    import envs
+
+    return robosuite_returns(envs.make(env_name, backend="robosuite"), learners.make_policy(config), learner,
+                             episodes, seed)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir")
     parser.add_argument("--backend", choices=("robosuite", "mjx"), default="robosuite")
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=0,
+                        help="processes for the robosuite episodes (0 = one per core, 1 = in this process)")
     a = parser.parse_args(argv)
+    if a.episodes < 1 or a.workers < 0:
+        print(f"error: --episodes must be >= 1 and --workers >= 0, got {a.episodes} and {a.workers}",
+              file=sys.stderr)
+        return 2
     if not checkpoint.exists(os.path.join(a.run_dir, cli.CHECKPOINT_DIR)):
         print(f"error: {a.run_dir} has no checkpoint to evaluate", file=sys.stderr)
         return 2
     args, program, runs, step = load_policies(a.run_dir)
-    rows = []
+    pairs = [(label, algo, first + i, args.seed + i) for label, (algo, first) in program.groups.items()
+             for i in range(args.seeds)]
     if a.backend == "robosuite":
-        import envs
-
-        env = envs.make(args.env, backend="robosuite")
-    for label, (algo, first) in program.groups.items():
-        trainer = program.trainers[algo]
-        for i in range(args.seeds):
-            learner = jax.tree.map(lambda x: x[first + i], runs[algo].learner)
-            if a.backend == "robosuite":
-                returns = robosuite_returns(env, trainer.act, learner, a.episodes, args.seed + i)
-            else:
-                returns = np.asarray(jax.jit(trainer.evaluate)(learner, jax.random.PRNGKey(args.seed + i))[0])
-            rows += [{"step": step, "algo": label, "seed": args.seed + i, "episode": e, "return": float(r)}
-                     for e, r in enumerate(returns)]
-            print(f"{a.backend} {label} seed {args.seed + i}: mean return {np.mean(returns):.2f}")
+        jobs = [(args.env, program.trainers[algo].learner_config,
+                 jax.device_get(jax.tree.map(lambda x, r=run: x[r], runs[algo].learner)), a.episodes, seed)
+                for _, algo, run, seed in pairs]
+        workers = min(a.workers or os.cpu_count() or 1, len(jobs))
+        if workers == 1:
+            results = [_robosuite_job(job) for job in jobs]
+        else:
+            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                                        initializer=_cpu_worker) as pool:
+                results = list(pool.map(_robosuite_job, jobs))
+    else:
+        results = [np.asarray(jax.jit(program.trainers[algo].evaluate)(
+            jax.tree.map(lambda x, r=run: x[r], runs[algo].learner), jax.random.PRNGKey(seed))[0])
+            for _, algo, run, seed in pairs]
+    rows = []
+    for (label, _, _, seed), returns in zip(pairs, results):
+        rows += [{"step": step, "algo": label, "seed": seed, "episode": e, "return": float(r)}
+                 for e, r in enumerate(returns)]
+        print(f"{a.backend} {label} seed {seed}: mean return {np.mean(returns):.2f}")
     if a.backend == "robosuite":
         with open(os.path.join(a.run_dir, report.ROBOSUITE_CSV), "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)

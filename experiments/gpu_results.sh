@@ -1,21 +1,82 @@
 #!/usr/bin/env bash
-# One device call of a results run: start (or, on a machine still warm from the last call, resume) a sweep within
-# the call's time limit, then copy its small outputs (CSVs, config, tables, figures; not the checkpoints, which
-# hold the replays) under $OUT/<name>. Exit status 3: stopped by the time budget, call again to continue.
-# Usage there (carry .whl, built here by `python tools/device_bundle.py`):
-#   SWEEP_ARGS="--envs Lift --algos dspear,sac,td3,ddpg --seeds 5 --envs-per-seed 64" MINUTES=8 \
-#     bash experiments/gpu_results.sh table
-# then, here: copy $OUT/<name>/<env> to experiments/results/<name>/<env> and run python -m experiments.paper.
-source tools/device_setup.sh || exit 1
-NAME=${1:?name of the results folder: table, ablation or envs_per_seed/k<K>}
-DIR=/tmp/results/$NAME
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
-RESUME=""
-[ -d "$DIR" ] && RESUME=--resume
-python3 -m experiments.sweep --out "$DIR" ${SWEEP_ARGS:-} --time-budget "${MINUTES:-8}" --no-progress $RESUME \
-  2>&1 | grep -v -i -e warn -e "robosuite INFO" | tee "$OUT/sweep.log"
-code=${PIPESTATUS[0]}
-mkdir -p "$OUT/$NAME"
-tar -C "$DIR" --exclude=checkpoint --exclude=tb -cf - . | tar -C "$OUT/$NAME" -xf -
-echo "sweep exit status $code (3: stopped by the time budget; call again while the machine is warm)"
-exit $code
+# One call of a results program on a GPU machine (docs/results.md):
+#
+#   bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]
+#
+# OUT: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
+# figures; never checkpoints). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
+# BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
+# Environment: MINUTES (this whole call, default 9), WORK (runs and checkpoints on that machine, default
+# /tmp/dspear-work), SITE (where a bundle is installed, default /tmp/dspear-site), DRY_RUN=1 (check the program's
+# flags and print the commands, run nothing), EVALUATE=1 (once the program has finished: evaluate its policies
+# in robosuite itself on the machine's CPU cores, the table's robosuite column).
+#
+# The first call on a machine installs, checks the imports, runs the program's smoke (the same program for two
+# chunks: it compiles what the full run compiles, into the persistent cache; a failure stops the call here with a
+# clear message), then starts the program, stopped by its time budget. A later call on the same warm machine
+# resumes it. Exit status: 0 finished, 3 stopped by the budget (call again at once, the machine idles out in
+# ~30 s), 2 bad arguments, 1 failed.
+set -uo pipefail
+OUT=${1:?usage: bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]}
+PROGRAM=${2:?usage: bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]}
+BUNDLE=${3:-}
+MINUTES=${MINUTES:-9} WORK=${WORK:-/tmp/dspear-work} SITE=${SITE:-/tmp/dspear-site}
+started=$(date +%s)
+mkdir -p "$OUT" || exit 1
+exec > >(tee -a "$OUT/call.log") 2>&1
+if [ -n "$BUNDLE" ]; then
+  source tools/offline_env.sh "$BUNDLE" "$SITE" || { echo "error: installing $BUNDLE failed"; exit 1; }
+fi
+python3 -m experiments.programs check "$PROGRAM" || exit 2
+GROUP=$WORK/$(dirname "$PROGRAM")  # experiments.sweep writes GROUP/<task>
+RUN=$WORK/$PROGRAM
+SMOKE=$WORK/smoke/$(dirname "$PROGRAM")
+read -r -a FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM")"
+read -r -a SMOKE_FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM" --smoke)"
+minutes_left() { python3 -c "print(round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2))"; }
+if [ "${DRY_RUN:-0}" = 1 ]; then
+  echo "smoke: python3 -m experiments.sweep ${SMOKE_FLAGS[*]} --out $SMOKE"
+  echo "run:   python3 -m experiments.sweep ${FLAGS[*]} --out $GROUP --time-budget M [--resume]"
+  echo "evaluate: python3 -m experiments.evaluate $RUN --backend robosuite"
+  exit 0
+fi
+if command -v nvidia-smi >/dev/null; then nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"; fi
+python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplotlib, tqdm, tensorboardX, tyro
+print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
+quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
+  -e "RuntimeWarning" -e "c_arg = "; }
+bring_back() {  # the program's small outputs into OUT (at most a few MB)
+  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT/results.tgz" "$(basename "$RUN")"
+}
+code=0
+PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine compiled and ran the program's smoke
+if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ] && [ -d "$RUN/checkpoint" ]; then
+  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" --resume 2>&1 | quiet
+  code=${PIPESTATUS[0]}
+else
+  if [ ! -f "$PASSED" ]; then
+    rm -rf "$SMOKE"
+    echo "smoke: $PROGRAM for 2 chunks (compiles the full program)"
+    python3 -m experiments.sweep "${SMOKE_FLAGS[@]}" --out "$SMOKE" 2>&1 | quiet
+    smoke_code=${PIPESTATUS[0]}
+    tar -C "$SMOKE" --exclude=checkpoint --exclude=tb -czf "$OUT/smoke.tgz" . 2>/dev/null
+    if [ "$smoke_code" != 0 ]; then
+      echo "error: the smoke of $PROGRAM failed (above, exit status $smoke_code); nothing was started"
+      exit 1
+    fi
+    rm -rf "$SMOKE" && mkdir -p "$(dirname "$PASSED")" && touch "$PASSED"
+    echo "smoke passed after $(( $(date +%s) - started )) s"
+  fi
+  rm -rf "$RUN"  # a start that never checkpointed
+  echo "starting $PROGRAM"
+  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" 2>&1 | quiet
+  code=${PIPESTATUS[0]}
+fi
+bring_back
+if [ "$code" = 0 ] && [ "${EVALUATE:-0}" = 1 ]; then
+  python3 -m experiments.evaluate "$RUN" --backend robosuite 2>&1 | quiet
+  code=${PIPESTATUS[0]}
+  bring_back
+fi
+echo "gpu_results $PROGRAM: exit status $code after $(( $(date +%s) - started )) s (3: stopped by its budget, call again)"
+exit "$code"

@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         code = cli.main(flags + rest)
         if code:
             return code
-    if not multihost.is_writer():  # a --distributed sweep: process 0 writes the combined report
+    if "--dry-run" in rest or not multihost.is_writer():  # nothing ran; a --distributed sweep: process 0 writes
         return 0
     ours, robosuite = report.collect(run_dirs)
     with open(os.path.join(args.out, "table.md"), "w") as f:

@@ -1,4 +1,4 @@
-"""The algorithm registry: every name maps to exactly the settings SPEC.md defines, and configs validate."""
+"""The algorithm registry: every name maps to exactly the settings docs/design.md defines, and configs validate."""
 import dataclasses
 
 import pytest
@@ -31,7 +31,7 @@ def test_each_algorithm_has_exactly_its_settings(name):
     got = (r.critic_stream, r.actor_stream, r.anchor, r.candidates, c.critic_loss, c.actor, c.n_critics,
            c.policy_delay, c.target_noise)
     assert got == EXPECTED[name]
-    # Shared settings of every algorithm (SPEC.md "Shared settings" and the paper's Table II).
+    # Shared settings of every algorithm (docs/design.md "Settings of every algorithm" and the paper's Table II).
     assert (c.hidden, c.actor_lr, c.critic_lr, c.alpha_lr, c.gamma, c.tau) == ((256, 256), 3e-4, 3e-4, 3e-4, 0.99, 0.005)
     assert (r.batch_size, r.alpha_critic, r.beta_actor, r.lambda_min, r.n_cv, r.eps) == (256, 1.0, 1.0, 0.5, 1000, 1e-6)
     assert c.huber_delta == 0.1 and not r.importance_weights

@@ -175,3 +175,27 @@ def test_a_done_lane_ignores_what_its_envs_do_after_its_horizon():
     for field in (out.total, out.alive_steps, out.metric_sums["upright"]):
         np.testing.assert_array_equal(field[1:], 0.0)  # done lanes: untouched
     np.testing.assert_array_equal(out.steps, [1] + [t.env.horizon] * (t.lanes - 1))
+
+
+class PendulumWithEmptyArrays(PendulumEnv):
+    """The pendulum whose state, like MJX's, carries zero-size arrays (MJX data has several)."""
+
+    def reset(self, key):
+        state = super().reset(key)
+        return state.replace(info={**state.info, "empty": jnp.zeros((3, 0))})
+
+    def step(self, state, action):
+        state = super().step(state, action)
+        return state.replace(info={**state.info, "empty": jnp.zeros((3, 0))})
+
+
+def test_a_chunk_with_lanes_handles_zero_size_state_arrays():
+    """Regression: joining the lanes to the training envs reshaped with -1, undefined for a zero-size array, so
+    the fused program could not even be traced for MJX Lift (found by --dry-run)."""
+    env = PendulumWithEmptyArrays()
+    t = trainer("dspear", env=env)
+    runs = {"dspear": init(t, [0, 1])}
+    runs, _, log = jax.jit(train.Group({"dspear": t}).chunk)(runs, jnp.int32(0))
+    assert runs["dspear"].env_state.info["empty"].shape == (2, TC.envs_per_seed, 3, 0)
+    assert runs["dspear"].evals.env_state.info["empty"].shape == (2, t.lanes, TC.eval_episodes, 3, 0)
+    assert np.all(np.asarray(log["dspear"].step) == TC.eval_every)

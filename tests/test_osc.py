@@ -10,7 +10,7 @@ robosuite = pytest.importorskip("robosuite")
 
 
 def _osc_lift():
-    """robosuite Lift with OSC_POSITION set as SPEC.md says (BASIC composite, right arm replaced)."""
+    """robosuite Lift with OSC_POSITION set as docs/design.md says (BASIC composite, right arm replaced)."""
     from robosuite.controllers import load_composite_controller_config, load_part_controller_config
 
     config = load_composite_controller_config(controller="BASIC", robot="Panda")

@@ -1,0 +1,96 @@
+"""The results folder's programs as named command lines, so that a GPU call names a program and never spells flags.
+
+    python -m experiments.programs list                  # the names
+    python -m experiments.programs argv table/lift       # the experiments.sweep flags of one (--smoke: its smoke)
+    python -m experiments.programs check [NAME ...]      # validate every flag of each (and of its smoke); exit 2 if bad
+
+A program is one task's runs for one results folder (``experiments/results/<name>``): the algorithms side by side,
+5 seeds, the paper's 250,000 steps and evaluation protocol, on MJX with ``ENVS_PER_SEED`` environments per seed
+(docs/results.md says why that K). Its smoke is the same program, same shapes (the replay capacity is fixed, not
+derived from the steps), for two chunks only: it compiles exactly what the full run compiles, so on a machine with
+a persistent compilation cache the full run then starts without compiling, and a program that fails, fails in
+the smoke within minutes.
+"""
+from __future__ import annotations
+
+import sys
+
+import tyro
+
+from experiments import cli
+
+ENVS_PER_SEED = 100
+STEPS = 250_000
+EVAL_EVERY = 5_000
+BASELINES = "dspear,sac,td3,ddpg"
+ABLATIONS = "dspear,no-dual-stream,no-low-actor,no-high-critic,fixed-anchor,mse,global"
+
+# Flags shared by every program: the paper's protocol on MJX, checkpoints every 10 chunks (each holds every
+# run's replay, ~2 GB for a table).
+COMMON = ("--backend", "mjx", "--seeds", "5", "--steps", str(STEPS), "--capacity", str(STEPS),
+          "--eval-every", str(EVAL_EVERY), "--eval-episodes", "10", "--envs-per-seed", str(ENVS_PER_SEED),
+          "--checkpoint-every", "10", "--no-progress")
+
+# A few minutes on any CPU (robosuite itself, small networks): proves a machine's install and the GPU script's
+# whole path (smoke, start, stop by the budget, resume, outputs) without a GPU. Not a result.
+CHECK = ("--backend", "robosuite", "--seeds", "1", "--steps", "1800", "--capacity", "1800", "--warmup", "300",
+         "--eval-every", "600", "--eval-episodes", "1", "--hidden", "32,32", "--batch-size", "32", "--no-progress")
+
+PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algorithms, training flags)
+    "table/lift": ("Lift", BASELINES, COMMON),
+    "table/door": ("Door", BASELINES, COMMON),
+    "ablation/lift": ("Lift", ABLATIONS, COMMON),
+    "ablation/door": ("Door", ABLATIONS, COMMON),
+    "check/lift": ("Lift", "dspear,sac", CHECK),
+}
+
+
+def _training_flags(flags: tuple[str, ...], smoke: bool) -> list[str]:
+    flags = list(flags)
+    if smoke:  # two chunks
+        flags[flags.index("--steps") + 1] = str(2 * int(flags[flags.index("--eval-every") + 1]))
+    return flags
+
+
+def _lookup(name: str) -> tuple[str, str, tuple[str, ...]]:
+    if name not in PROGRAMS:
+        raise cli.UsageError(f"unknown program {name!r}; choose from: {', '.join(PROGRAMS)}")
+    return PROGRAMS[name]
+
+
+def argv(name: str, smoke: bool = False) -> list[str]:
+    """The ``experiments.sweep`` flags of program ``name`` (without --out, --time-budget, --resume)."""
+    task, algos, flags = _lookup(name)
+    return ["--envs", task, "--algos", algos, *_training_flags(flags, smoke)]
+
+
+def check(name: str) -> None:
+    """Validate every training flag of ``name`` and of its smoke, exactly as the CLI would (no program is built)."""
+    task, algos, flags = _lookup(name)
+    for smoke in (False, True):
+        args = tyro.cli(cli.RunArgs, args=["--env", task, "--algo", algos, *_training_flags(flags, smoke)])
+        args.validate()
+
+
+def main(argv_: list[str] | None = None) -> int:
+    argv_ = sys.argv[1:] if argv_ is None else argv_
+    verb, names = (argv_[0], argv_[1:]) if argv_ else ("list", [])
+    try:
+        if verb == "list":
+            print("\n".join(PROGRAMS))
+        elif verb == "argv" and len([n for n in names if n != "--smoke"]) == 1:
+            print(" ".join(argv([n for n in names if n != "--smoke"][0], smoke="--smoke" in names)))
+        elif verb == "check":
+            for name in names or PROGRAMS:
+                check(name)
+                print(f"{name}: flags ok")
+        else:
+            raise cli.UsageError("usage: python -m experiments.programs list | argv NAME [--smoke] | check [NAME ...]")
+    except cli.UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

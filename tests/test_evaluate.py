@@ -1,0 +1,46 @@
+"""experiments.evaluate on runs of either backend, in this process and over worker processes."""
+import csv
+import os
+
+import numpy as np
+import pytest
+
+from experiments import cli, evaluate
+from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
+
+SMALL = ["--steps", "400", "--warmup", "200", "--eval-every", "200", "--eval-episodes", "2", "--hidden", "16,16",
+         "--batch-size", "16", "--no-progress", "--seeds", "2", "--algo", "dspear,sac"]
+
+
+@pytest.fixture(autouse=True)
+def pendulum(monkeypatch):
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+
+
+@pytest.mark.parametrize("backend", ["robosuite", "mjx"])
+def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys):
+    """Regression: evaluate rebuilt every run's program with the fused (mjx) layout, so a run trained on the CPU's
+    default host-stepped backend could never be read back."""
+    out = str(tmp_path / backend)
+    assert cli_main_on_pendulum([*SMALL, "--backend", backend, "--out", out]) == 0
+    assert evaluate.main([out, "--backend", "mjx"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("mjx ")]
+    assert sorted(line.split(":")[0] for line in lines) == [f"mjx {a} seed {s}" for a in ("dspear", "sac")
+                                                           for s in (0, 1)]
+    assert all(np.isfinite(float(line.rsplit(" ", 1)[1])) for line in lines)
+
+
+def test_robosuite_column_is_the_same_over_workers_as_in_process(tmp_path, monkeypatch):
+    """The host-env evaluation (here the pendulum stands in for robosuite) spread over 2 processes writes exactly
+    the episodes one process does."""
+    import envs
+
+    monkeypatch.setattr(envs, "make", lambda name, backend="mjx", **kw: PendulumEnv())
+    out = str(tmp_path / "run")
+    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
+    tables = []
+    for workers in ("1", "2"):
+        assert evaluate.main([out, "--backend", "robosuite", "--workers", workers, "--episodes", "2"]) == 0
+        with open(os.path.join(out, "robosuite_eval.csv")) as f:
+            tables.append(list(csv.DictReader(f)))
+    assert len(tables[0]) == 2 * 2 * 2 and tables[0] == tables[1]

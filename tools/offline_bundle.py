@@ -1,0 +1,87 @@
+"""Bundle what an offline machine (a GPU machine with JAX, flax, optax and chex but no package index) lacks.
+
+    python tools/offline_bundle.py BUNDLE_DIR [--python 3.12]
+
+Writes into BUNDLE_DIR:
+- ``*.whl``: the packages of ``REQUIRED`` at the versions installed here (the project's pins), for that Python on
+  manylinux x86_64, installed there always;
+- ``optional/*.whl``: packages such an image usually has (``OPTIONAL``, keyed by their import name), installed
+  there only where the import fails, so the image's own versions are never shadowed;
+- ``robosuite_trimmed.tar.xz``: robosuite's wheel (150 MB, every robot's meshes) is too large to carry, so this is
+  the installed package's code and only the asset files the Lift and Door scenes reference (read from the models'
+  own XML).
+
+``source tools/offline_env.sh BUNDLE_DIR SITE_DIR`` installs the bundle on the offline machine.
+"""
+import argparse
+import importlib.metadata
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tarfile
+
+REQUIRED = ("mujoco", "mujoco-mjx", "glfw", "pyopengl", "trimesh", "termcolor", "tyro", "docstring_parser",
+            "typeguard", "tensorboardX", "flashbax", "cpprb", "pynput", "python-xlib", "mink")
+# import name -> distributions (that import first, then what it needs); 'optional/<import>.txt' lists them.
+OPTIONAL = {"tqdm": ("tqdm",), "gymnasium": ("gymnasium", "cloudpickle", "farama-notifications"), "h5py": ("h5py",),
+            "matplotlib": ("matplotlib", "contourpy", "cycler", "fonttools", "kiwisolver", "pyparsing",
+                           "python-dateutil")}
+PLATFORMS = ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64",
+             "manylinux_2_5_x86_64", "manylinux1_x86_64", "any")
+
+
+def download(names, dest: str, python: str) -> list[str]:
+    pins = [f"{name}=={importlib.metadata.version(name)}" for name in names]
+    subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--only-binary=:all:", "--python-version", python,
+                    "--implementation", "cp", "--no-deps", "-d", dest, *[f"--platform={p}" for p in PLATFORMS],
+                    *pins], check=True)
+    return pins
+
+
+def trimmed_robosuite(dest: str) -> int:
+    """robosuite's code and the assets Lift and Door use, as ``dest/robosuite_trimmed.tar.xz``; returns the asset
+    count."""
+    import robosuite
+
+    from envs.robosuite_env import RobosuiteConfig, RobosuiteEnv
+
+    root = os.path.dirname(robosuite.__file__)
+    used = set()
+    for task in ("Lift", "Door"):
+        xml = RobosuiteEnv(task, RobosuiteConfig()).raw.model.get_xml()
+        used |= {os.path.realpath(p) for p in re.findall(r'file="([^"]+)"', xml)}
+    with tarfile.open(os.path.join(dest, "robosuite_trimmed.tar.xz"), "w:xz") as tar:
+        for dirpath, _, files in os.walk(root):
+            for name in files:
+                src = os.path.join(dirpath, name)
+                keep = (name.endswith((".py", ".xml", ".json", ".yaml", ".txt")) and "/demos/" not in src) \
+                    or os.path.realpath(src) in used
+                if keep and "__pycache__" not in src:
+                    tar.add(src, arcname=os.path.join("robosuite", os.path.relpath(src, root)))
+    return len(used)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("bundle_dir")
+    parser.add_argument("--python", default="3.12", help="the offline machine's Python version")
+    a = parser.parse_args()
+    if os.path.exists(a.bundle_dir) and os.listdir(a.bundle_dir):
+        print(f"error: {a.bundle_dir} is not empty; remove it or name a new folder", file=sys.stderr)
+        return 2
+    optional = os.path.join(a.bundle_dir, "optional")
+    os.makedirs(optional)
+    print("required:", ", ".join(download(REQUIRED, a.bundle_dir, a.python)))
+    for module, names in OPTIONAL.items():
+        print(f"optional ({module}):", ", ".join(download(names, optional, a.python)))
+        with open(os.path.join(optional, f"{module}.txt"), "w") as f:
+            f.write("\n".join(n.replace("-", "_").lower() for n in names) + "\n")
+    print(f"{trimmed_robosuite(a.bundle_dir)} referenced asset files; trimmed robosuite in "
+          f"{os.path.join(a.bundle_dir, 'robosuite_trimmed.tar.xz')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
