@@ -3,9 +3,10 @@
 One shared buffer of transitions plus a stored |δ| per slot. ``sample`` returns two index batches of the same static
 size N: the critic batch B_C = anchor ∪ critic stream and the actor batch B_A = anchor ∪ actor stream, where the
 first ``n_anchor = ⌊λN⌋`` positions of both are the same uniformly drawn anchor slots and λ adapts to the
-coefficient of variation of the stored |δ| (SPEC.md, "D-SPEAR, step by step"). The uniform-only (SAC/TD3/DDPG) and
-PER-only samplers and the ablations are modes of this module (``critic_stream``, ``actor_stream``, ``anchor``),
-not copies.
+coefficient of variation of the stored |δ|: λ = 1 − clip(CV, 0, 1 − λ_min), so the more the |δ| spread, the more
+of each batch comes from its prioritised stream (docs/design.md, "D-SPEAR, step by step", walks through it). The
+uniform-only (SAC/TD3/DDPG) and PER-only samplers and the ablations are modes of this module (``critic_stream``,
+``actor_stream``, ``anchor``), not copies.
 
 Usage::
 
@@ -15,15 +16,21 @@ Usage::
     out = sample(state, key)                   # jittable; vmap over a batch of states for several seeds
     state = set_priorities(state, out.critic_idx, td_abs)
 
-Everything is jittable and vmappable; sizes (capacity, batch, candidate count) are static.
+Everything is jittable and vmappable; sizes (capacity, batch, candidate count) are static. ``sample`` needs
+``size >= batch_size``: called on a concrete state it raises otherwise; under jit, where the size is traced, it
+returns a batch of the usual shapes with ``out.valid`` False, and ``can_sample(state)`` (a traced bool, as in
+flashbax) tells beforehand, e.g. to guard the update with ``jax.lax.cond``. Shapes and dtypes of the arguments are
+checked at trace time (chex), so a wrong one raises a one-line ValueError and costs nothing at run time.
 """
 from __future__ import annotations
 
 import dataclasses
 from typing import Any
 
+import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from dspear_jax import sumtree
@@ -149,6 +156,7 @@ class SampleBatch:
     actor: Any  # transitions at actor_idx
     critic_weight: jax.Array  # float32[N]
     actor_weight: jax.Array  # float32[N]
+    valid: jax.Array  # bool, can_sample(state) when drawn; if False the rows repeat the filled slots (slot 0 if none)
 
 
 def critic_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
@@ -157,6 +165,28 @@ def critic_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
 
 def actor_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
     return (td_abs + params.eps) ** (-params.beta_actor)
+
+
+def _shape(dims) -> str:
+    """A shape as Python prints a tuple, with names for free axes: (batch, 53), (batch,), ()."""
+    dims = [str(d) for d in dims]
+    return f"({dims[0]},)" if len(dims) == 1 else f"({', '.join(dims)})"
+
+
+def _expect_shape(fn: str, name: str, x, expected, hint: str = "") -> None:
+    """One-line ValueError unless ``x`` has shape ``expected`` (ints; a str names an axis of any length)."""
+    try:
+        chex.assert_shape(x, [None if isinstance(d, str) else d for d in expected])
+    except AssertionError:
+        raise ValueError(f"replay.{fn}: {name} has shape {_shape(jnp.shape(x))}, expected {_shape(expected)}"
+                         f"{hint}") from None
+
+
+def _expect_dtype(fn: str, name: str, x, kind: type, described: str) -> None:
+    try:
+        chex.assert_type(x, kind)
+    except AssertionError:
+        raise ValueError(f"replay.{fn}: {name} has dtype {jnp.result_type(x)}, expected {described}") from None
 
 
 def init(config: ReplayConfig, example: Any) -> ReplayState:
@@ -197,19 +227,22 @@ def _write_trees(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> Repla
 
 def add(state: ReplayState, transitions: Any) -> ReplayState:
     """Write a batch of transitions (leading axis K, static) at the insertion point, with priority ``max_td``."""
-    stored_struct = jax.tree_util.tree_structure(state.data)
-    if jax.tree_util.tree_structure(transitions) != stored_struct:
-        raise ValueError(f"replay.add: transitions have structure {jax.tree_util.tree_structure(transitions)}, "
-                         f"the buffer stores {stored_struct}")
-    batch_sizes = set()
-    for stored, new in zip(jax.tree_util.tree_leaves(state.data), jax.tree_util.tree_leaves(transitions)):
-        if jnp.ndim(new) != jnp.ndim(stored) or jnp.shape(new)[1:] != stored.shape[1:]:
-            raise ValueError(f"replay.add: got a leaf of shape {jnp.shape(new)}; expected (K,) + {stored.shape[1:]} "
-                             "(add takes a batch of transitions with a leading axis)")
-        batch_sizes.add(jnp.shape(new)[0])
-    if len(batch_sizes) != 1:
-        raise ValueError(f"replay.add: leaves disagree on the batch size: {sorted(batch_sizes)}")
-    (k,) = batch_sizes
+    stored, stored_struct = jax.tree_util.tree_flatten(state.data)
+    named, new_struct = jax.tree_util.tree_flatten_with_path(transitions)
+    if new_struct != stored_struct:
+        raise ValueError(f"replay.add: transitions have structure {new_struct}, the buffer stores {stored_struct}")
+    names = ["transitions" + jax.tree_util.keystr(path) for path, _ in named]
+    new = [x for _, x in named]
+    for name, buf, x in zip(names, stored, new):
+        _expect_shape("add", name, x, ("batch",) + buf.shape[1:],
+                      " (add takes a batch of transitions with a leading axis)")
+    try:
+        chex.assert_equal_shape_prefix(new, 1)
+    except AssertionError:
+        name, x = next((n, x) for n, x in zip(names, new) if jnp.shape(x)[0] != jnp.shape(new[0])[0])
+        raise ValueError(f"replay.add: {name} has {jnp.shape(x)[0]} rows, {names[0]} has {jnp.shape(new[0])[0]}; "
+                         "every leaf needs the same leading batch axis") from None
+    k = jnp.shape(new[0])[0]
     if k > state.config.capacity:
         raise ValueError(f"replay.add: batch of {k} exceeds capacity {state.config.capacity}")
 
@@ -229,11 +262,10 @@ def set_priorities(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> Rep
     """Store new |δ| for slots ``idx``. A slot named twice keeps its last value (as a sequential loop would)."""
     idx = jnp.asarray(idx)
     td_abs = jnp.asarray(td_abs)
-    if idx.ndim != 1 or td_abs.shape != idx.shape:
-        raise ValueError(f"replay.set_priorities: idx and td_abs must be 1-D of equal length, "
-                         f"got {idx.shape} and {td_abs.shape}")
-    if not jnp.issubdtype(idx.dtype, jnp.integer):
-        raise ValueError(f"replay.set_priorities: idx must be integer, got {idx.dtype}")
+    _expect_shape("set_priorities", "idx", idx, ("batch",))
+    _expect_shape("set_priorities", "td_abs", td_abs, idx.shape, " (idx and td_abs are 1-D of equal length)")
+    _expect_dtype("set_priorities", "idx", idx, int, "an integer dtype")
+    _expect_dtype("set_priorities", "td_abs", td_abs, float, "a float dtype")
     idx = idx.astype(jnp.int32)
     td_abs = jnp.abs(td_abs).astype(jnp.float32)
     keep = sumtree.last_writer_mask(idx)
@@ -242,14 +274,36 @@ def set_priorities(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> Rep
     return _write_trees(state, idx, td_abs)
 
 
+def can_sample(state: ReplayState) -> jax.Array:
+    """Whether ``sample`` draws valid batches: ``size >= batch_size``, as a bool array (jittable, vmappable).
+
+    flashbax's ``buffer.can_sample(state)``: under jit, guard the update with it (``jax.lax.cond``); a stack of
+    buffers gives one bool each. A full batch is also all the CV estimate and the candidate draws need (they draw
+    with replacement from the filled slots).
+    """
+    return state.size >= state.config.batch_size
+
+
 def _check_can_sample(state: ReplayState) -> None:
-    # Under jit the size is traced and cannot be checked; the training program guarantees it (warm-up >= N).
+    # Only a concrete size can be checked; a traced one is reported by ``SampleBatch.valid``. numpy reads a
+    # concrete array without staging an op (jnp would, inside jit), so a state closed over by a jitted function
+    # is checked at trace time instead of breaking the trace.
     if isinstance(state.size, jax.core.Tracer):
         return
-    size = int(jnp.min(state.size))
+    size = int(np.asarray(state.size))
     if size < state.config.batch_size:
         raise ValueError(f"replay.sample: the buffer holds {size} transitions, fewer than batch_size "
-                         f"{state.config.batch_size}; add more before sampling")
+                         f"{state.config.batch_size}; add more first (replay.can_sample tells under jit)")
+
+
+def _check_key(key) -> None:
+    hint = " (one key; vmap sample to draw with several)"
+    if jax.dtypes.issubdtype(jnp.result_type(key), jax.dtypes.prng_key):
+        _expect_shape("sample", "key", key, (), hint)
+        return
+    _expect_dtype("sample", "key", key, jnp.uint32, "a PRNG key (jax.random.key or a uint32 raw key)")
+    # A raw key is uint32[k] (k = 2 for the default threefry); its length is not checked, only that it is one key.
+    _expect_shape("sample", "key", key, (jnp.shape(key)[-1] if jnp.ndim(key) else 2,), hint)
 
 
 def uniform_slots(key: jax.Array, n: int, size: jax.Array) -> jax.Array:
@@ -287,12 +341,21 @@ def _draw_from_tree(key, tree, size, n):
 
 
 def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
-    """Draw the critic and actor batches (SPEC.md steps 1–5). Needs ``size >= batch_size`` (checked when eager)."""
+    """Draw the critic and actor batches: λ from the CV of the stored |δ|, ⌊λN⌋ shared uniform anchor slots, the
+    rest of each batch from its stream (docs/design.md, "D-SPEAR, step by step", steps 1–5).
+
+    Needs ``size >= batch_size``. With a concrete size (an eager call, or a state closed over by a jitted
+    function) a smaller buffer raises ValueError; with a traced one the batch keeps its static shapes, draws with
+    replacement from the filled slots (slot 0 if none; weights stay finite) and has ``valid`` False
+    (``can_sample`` tells beforehand).
+    """
+    _check_key(key)
     _check_can_sample(state)
     cfg, params = state.config, state.params
     n = cfg.batch_size
     k_cv, k_anchor, k_cand, k_critic, k_actor = jax.random.split(key, 5)
-    size = state.size
+    # At least 1 so that an empty buffer (only reachable traced, and flagged invalid) gives finite probabilities.
+    size = jnp.maximum(state.size, 1)
 
     # 1. CV of the stored |δ| from n_cv uniform slots; λ from it.
     td_cv = state.td_abs[uniform_slots(k_cv, cfg.n_cv, size)]
@@ -359,4 +422,5 @@ def sample(state: ReplayState, key: jax.Array) -> SampleBatch:
         actor=gather(actor_idx),
         critic_weight=weights(critic_prob),
         actor_weight=weights(actor_prob),
+        valid=can_sample(state),
     )

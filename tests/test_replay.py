@@ -244,3 +244,74 @@ def test_bad_calls_raise():
         replay.set_priorities(state, jnp.arange(3), jnp.ones(4))
     with pytest.raises(ValueError, match="integer"):
         replay.set_priorities(state, jnp.ones(3), jnp.ones(3))
+
+
+def filled_with(cfg, k):
+    return replay.add(replay.init(cfg, example()), batch_of(k)) if k else replay.init(cfg, example())
+
+
+@pytest.mark.parametrize("candidates", [4, 0])
+def test_sample_jits_and_vmaps_over_keys_with_a_closed_over_state(candidates):
+    # A closed-over state is a constant of the traced function: the eager size check must not trace it.
+    cfg = replay.ReplayConfig(capacity=CAPACITY, batch_size=N, candidates=candidates)
+    state = buffer_with(cfg, known_td())
+    keys = jax.random.split(jax.random.key(10), 3)
+    batched = jax.jit(jax.vmap(lambda k: replay.sample(state, k)))(keys)
+    alone = jax.jit(lambda k: replay.sample(state, k))(keys[1])
+    eager = replay.sample(state, keys[1])
+    for a, b, c in zip(*(jax.tree_util.tree_leaves(x) for x in (batched, alone, eager))):
+        np.testing.assert_allclose(np.asarray(a)[1], np.asarray(b), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(b), np.asarray(c), rtol=1e-6)
+
+
+def test_can_sample_is_traced_under_jit_and_vmap():
+    cfg = replay.ReplayConfig(capacity=CAPACITY, batch_size=N)
+    sizes = [0, 10, N - 1, N, FILLED]
+    states = jax.tree.map(lambda *x: jnp.stack(x), *(filled_with(cfg, k) for k in sizes))
+    got = jax.jit(jax.vmap(replay.can_sample))(states)
+    assert got.dtype == jnp.bool_ and got.shape == (len(sizes),)
+    np.testing.assert_array_equal(np.asarray(got), [k >= N for k in sizes])
+
+    @jax.jit
+    def grow(state, batch):  # the size is traced here: only a traced answer is possible
+        return replay.can_sample(state), replay.can_sample(replay.add(state, batch))
+
+    before, after = grow(filled_with(cfg, N - 4), batch_of(4))
+    assert not bool(before) and bool(after)
+    assert bool(replay.can_sample(filled_with(cfg, N))) and not bool(replay.can_sample(filled_with(cfg, 3)))
+
+
+@pytest.mark.parametrize("candidates", [4, 0])
+def test_jitted_sample_of_an_underfilled_buffer_is_flagged_invalid_and_finite(candidates):
+    cfg = replay.ReplayConfig(capacity=CAPACITY, batch_size=N, candidates=candidates, importance_weights=True)
+    sample = jax.jit(replay.sample)  # the state is an argument, so traced: no eager check can run
+    for k in (0, 10, N):
+        out = sample(filled_with(cfg, k), jax.random.key(11))
+        assert bool(out.valid) == (k >= N) and out.valid.dtype == jnp.bool_
+        assert out.critic_idx.shape == out.actor_idx.shape == (N,)
+        assert np.all(np.asarray(out.critic_idx) < max(k, 1)) and np.all(np.asarray(out.actor_idx) < max(k, 1))
+        for x in (out.critic_weight, out.actor_weight, out.lam, out.cv):
+            assert np.all(np.isfinite(np.asarray(x)))
+    assert bool(replay.sample(filled_with(cfg, N), jax.random.key(11)).valid)
+
+
+def test_eager_sample_of_an_underfilled_buffer_says_what_to_do():
+    cfg = replay.ReplayConfig(capacity=CAPACITY, batch_size=N)
+    state = filled_with(cfg, 10)
+    message = (f"replay.sample: the buffer holds 10 transitions, fewer than batch_size {N}; "
+               "add more first (replay.can_sample tells under jit)")
+    with pytest.raises(ValueError) as raised:
+        replay.sample(state, jax.random.key(0))
+    assert str(raised.value) == message
+    # A closed-over state is concrete, so the check still runs (at trace time) inside jit.
+    with pytest.raises(ValueError, match="holds 10 transitions"):
+        jax.jit(lambda k: replay.sample(state, k))(jax.random.key(0))
+    # Under vmap over a stack of buffers the size is traced: no error, one flag per buffer.
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), filled_with(cfg, FILLED), state)
+    out = jax.jit(jax.vmap(replay.sample))(stacked, jax.random.split(jax.random.key(0), 2))
+    np.testing.assert_array_equal(np.asarray(out.valid), [True, False])
+
+
+def test_docstrings_state_the_design_not_a_missing_spec():
+    for doc in (replay.__doc__, replay.sample.__doc__):
+        assert "SPEC.md" not in doc and "docs/design.md" in doc
