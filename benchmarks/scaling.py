@@ -3,7 +3,7 @@
     python -m benchmarks.scaling --env Lift --algos dspear,sac,td3,ddpg --seeds 5 --devices 1,2,4,8
     XLA_FLAGS=--xla_force_host_platform_device_count=4 python -m benchmarks.scaling --devices 1,2,4   # CPU check
 
-For each device count it builds the CLI's own ``Program`` (``experiments.cli``, ``--devices N``: the same code
+For each device count it builds the CLI's own runner (``experiments.cli.build_runner``, ``--devices N``: the same code
 a training run uses, seeds padded to fill every device), runs the first chunk (warm-up, and compilation), then
 times ``--repeats`` chunks of ``--chunk`` steps with one update per step. Rate = algorithms × seeds × steps /
 seconds (padding runs not counted). Prints a table with runs/s per device and the speed-up over the first row,
@@ -26,7 +26,7 @@ def measure(args, n_devices: int) -> dict:
                            warmup=args.chunk, envs_per_seed=args.k, eval_every=args.chunk,
                            eval_episodes=args.eval_episodes, backend="mjx", devices=n_devices, progress=False)
     run_args.validate()
-    program = cli.Program(run_args)
+    program = cli.build_runner(run_args)
     t0 = time.perf_counter()
     runs, logs, _ = program.chunk(program.init(), 0)
     jax.block_until_ready(logs)

@@ -12,18 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
-import time
 from typing import Literal
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 import tyro
 
-from dspear_jax import algorithms, checkpoint, host_loop, multihost, replay, train
+from dspear_jax import algorithms, checkpoint, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
 from experiments import logs, report
 
@@ -220,163 +216,25 @@ def make_env(name: str, backend: str, physics: str = ""):
     return envs.make(name, backend=backend)
 
 
-class Program:
-    """All algorithms' vmapped runs: one jitted program per chunk (MJX), or host-stepped envs around jitted
-    learner steps (robosuite, ``dspear_jax.host_loop``).
+def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
+    """The library runner of ``args``: fused (MJX) or host-stepped (robosuite). ``n_runs``: runs per algorithm
+    (a checkpoint's, whatever this machine's device count; default from seeds and devices)."""
+    backend = args.resolved_backend()
+    configs = {a: args.learner_config(a) for a in args.algos()}
+    field, values = args.sweep()
+    options = dict(sweep=runner.Sweep(field, values) if field else None, n_runs=n_runs,
+                   devices=jax.devices()[:args.devices or None])
+    seeds = range(args.seed, args.seed + args.seeds)
+    if backend == "mjx":
+        return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, args.physics), seeds,
+                                  **options)
+    return runner.HostSteppedRunner(configs, args.train_config(), lambda: make_env(args.env, backend), seeds,
+                                    act_ahead=args.act_ahead, **options)
 
-    Each algorithm's run axis holds, in order, the seeds of every --replay-sweep value (value-major), then any
-    padding runs; ``groups`` names the slice of each (algorithm, value)."""
 
-    def __init__(self, args: RunArgs, n_runs: int | None = None):
-        """``n_runs``: runs per algorithm (a resumed run's, from its checkpoint); default from seeds and devices."""
-        self.args = args
-        self.algos = args.algos()
-        tc = args.train_config()
-        backend = args.resolved_backend()
-        self.host = backend != "mjx"
-        env = make_env(args.env, backend, args.physics)
-        self.trainers = {a: train.make_train(args.learner_config(a), tc, env, host_stepped=self.host)
-                         for a in self.algos}
-        field, values = args.sweep()
-        # label -> (algorithm, first run): the runs [first, first + seeds) of that algorithm.
-        self.groups = {(f"{a}[{field}={v:g}]" if field else a): (a, i * args.seeds)
-                       for a in self.algos for i, v in enumerate(values)}
-        # Runs are independent, so the run axis is split over a mesh of all devices, every process's (one
-        # device: the same program on a 1-device mesh). Each device holds as many runs: the fused program pads
-        # the runs to a multiple of the device count (more vmapped runs per device cost little; idle devices
-        # cost all of theirs); host-stepped runs, which pay for every extra run on the host, take the most
-        # devices that divide the runs instead.
-        devices = jax.devices()[:args.devices or None]
-        used = args.seeds * len(values)
-        if n_runs is None:
-            n_runs = used if self.host else -(-used // len(devices)) * len(devices)
-        self.n_runs = n_runs
-        if self.host:
-            self.runners = {a: host_loop.HostRunner(t, lambda: make_env(args.env, backend), n_runs,
-                                                    act_ahead=args.act_ahead)
-                            for a, t in self.trainers.items()}
-        self.mesh = jax.sharding.Mesh(np.array(devices[:math.gcd(n_runs, len(devices))]), ("runs",))
-        self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
-        run = np.arange(n_runs)
-        seeds = args.seed + np.where(run < used, run % args.seeds, run)  # every value trains the same seeds
-        self._keys = self._place(np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))))
-        sweep = (self._place(np.asarray([values[min(r // args.seeds, len(values) - 1)] for r in run], np.float32))
-                 if field else None)
-
-        def init(keys, sweep):  # sweep: float32[n_runs] values of the swept field, or None
-            runs = {}
-            for a, t in self.trainers.items():
-                r = jax.vmap(t.init)(keys)
-                if field:  # the swept setting is an array of the replay state: one value per run
-                    r = r.replace(buffer=r.buffer.replace(params=r.buffer.params.replace(**{field: sweep})))
-                runs[a] = r
-            return runs
-
-        self._init = jax.jit(init, out_shardings=self.run_sharding)
-        self._sweep = sweep
-        # All algorithms' environments step as one batch (train.Group): on a GPU that costs about one
-        # algorithm's step, where one algorithm after another cost each of theirs.
-        group = train.Group(self.trainers)
-        self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
-        self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
-        # Chunks whose log is still waiting for its pipelined evaluation (train.EvalLanes) after a chunk.
-        self.lag = 0 if self.host else next(iter(self.trainers.values())).lanes
-
-    @property
-    def n_logged_runs(self) -> int:
-        """Runs that are logged: seeds × algorithms × swept values (padding runs excluded)."""
-        return len(self.groups) * self.args.seeds
-
-    @classmethod
-    def restoring(cls, args: RunArgs, ckpt_dir: str) -> "Program":
-        """The program of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
-        return cls(args, checkpoint.read_host(ckpt_dir).get("runs", args.seeds))
-
-    def plan(self, lower: bool = True) -> dict:
-        """What this program will do and hold, without compiling or running it (``--dry-run``): iterations,
-        the width of the batched env step, replay/state bytes, parameters, devices; with ``lower``, the chunk and
-        the drain traced and lowered (every shape and every function checked) and the seconds that took."""
-        tc = self.args.train_config()
-        template = self.template()
-        nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
-        one = {a: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), r)  # one run of each
-               for a, r in template.items()}
-        n_algos, k = len(self.algos), tc.envs_per_seed
-        lane_envs = 0 if self.host else self.lag * tc.eval_episodes
-        plan = {
-            "backend": "robosuite (host-stepped)" if self.host else "mjx (fused)",
-            "algorithms": list(self.algos), "runs_per_algorithm": self.n_runs, "logged_runs": self.n_logged_runs,
-            "devices": f"{len(self.mesh.devices)} x {jax.devices()[0].device_kind}",
-            "chunks": tc.n_chunks, "iterations_per_chunk": tc.eval_every // k,
-            "iterations": tc.n_chunks * (tc.eval_every // k),
-            "env_batch": {"training": n_algos * self.n_runs * k, "evaluation_lanes": n_algos * self.n_runs * lane_envs,
-                          "total": n_algos * self.n_runs * (k + lane_envs)},
-            "replay_capacity": tc.buffer_capacity,
-            "replay_bytes_per_run": {a: nbytes(r.buffer) for a, r in one.items()},
-            "parameters_per_run": {a: sum(x.size for x in jax.tree.leaves(
-                (r.learner.actor_params, r.learner.critic_params))) for a, r in one.items()},
-            "state_bytes": nbytes(template),
-        }
-        if not self.host:
-            # Device memory: the state (donated, so held once) plus one batched env step's transients, which in
-            # MJX are a few times the env state they update (4x is a rough, conservative multiple).
-            env_bytes = sum(nbytes(r.env_state) + nbytes(r.evals.env_state) for r in template.values())
-            plan["predicted_device_bytes"] = plan["state_bytes"] + 4 * env_bytes
-        if lower and not self.host:
-            t0 = time.perf_counter()
-            self._chunk.lower(template, jax.ShapeDtypeStruct((), jnp.int32))
-            self._drain.lower(template)
-            plan["lowered_s"] = round(time.perf_counter() - t0, 1)
-        return plan
-
-    def _place(self, array: np.ndarray) -> jax.Array:
-        """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
-        return jax.make_array_from_callback(array.shape, self.run_sharding, lambda index: array[index])
-
-    def split_logs(self, logs: dict) -> dict:
-        """Whole (gathered) per-algorithm logs -> per-label logs of ``seeds`` runs each (padding dropped)."""
-        seeds = self.args.seeds
-        return {label: jax.tree.map(lambda x: x[first:first + seeds], logs[algo])
-                for label, (algo, first) in self.groups.items()}
-
-    def init(self):
-        return self.start_host_envs(self._init(self._keys, self._sweep), 0)
-
-    def place(self, runs):
-        """Put restored runs back on the mesh (a checkpoint restores onto the default device)."""
-        return jax.device_put(runs, self.run_sharding)
-
-    def start_host_envs(self, runs, chunks_done: int):
-        """Host envs start (or, on resume, restart) their episodes; the fused program keeps its env state."""
-        if not self.host:
-            return runs
-        key = jax.random.fold_in(jax.random.PRNGKey(self.args.seed), chunks_done)
-        return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
-                for a, r in self.runners.items()}
-
-    def template(self):
-        return jax.eval_shape(self._init, self._keys, self._sweep)
-
-    def chunk(self, runs, start_step: int):
-        """(runs, completed logs, this chunk's logs), dicts keyed by algorithm. The fused program completes the
-        log of the chunk ``lag`` chunks earlier (its evaluation ran during the chunks since; step 0: none yet);
-        this chunk's log lacks its evaluation. Host-stepped envs evaluate at once: both are this chunk's."""
-        if not self.host:
-            return self._chunk(runs, jnp.int32(start_step))
-        out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
-        logs = {a: log for a, (_, log) in out.items()}
-        return {a: r for a, (r, _) in out.items()}, logs, logs
-
-    def drain(self, runs):
-        """(runs, [logs]): the evaluations still in flight finished, their logs in step order (after the last
-        chunk)."""
-        if self.host:
-            return runs, []
-        runs, logs = self._drain(runs)
-        logs = multihost.gather(logs)
-        steps = np.asarray(next(iter(logs.values())).step)[0]  # [lanes]; every run's chunks end together
-        return runs, [{a: jax.tree.map(lambda x, i=i: x[:, i], log) for a, log in logs.items()}
-                      for i in np.argsort(steps) if steps[i] > 0]
+def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
+    """The runner of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
+    return build_runner(args, runner.checkpoint_runs(ckpt_dir) or args.seeds)
 
 
 def finished(run_dir: str) -> bool:
@@ -385,18 +243,6 @@ def finished(run_dir: str) -> bool:
         saved = json.load(f)["args"]
     chunks_done = checkpoint.read_host(os.path.join(run_dir, CHECKPOINT_DIR))["chunks_done"]
     return chunks_done * saved["eval_every"] >= saved["steps"]
-
-
-def check_finite(algo: str, log, seed0: int) -> None:
-    """Stop with a clear message if any run's parameters or losses went non-finite."""
-    quantities = {"parameters": ~np.asarray(log.finite)}
-    for name in ("critic_loss", "actor_loss", "q_mean"):
-        quantities[name] = ~np.isfinite(np.asarray(log.metrics[name]))
-    for name, bad in quantities.items():
-        if bad.any():
-            seed = seed0 + int(np.argmax(bad))
-            raise FloatingPointError(f"{algo} seed {seed}: non-finite {name} by step {int(np.asarray(log.step)[0])}; "
-                                     "the last good checkpoint is kept")
 
 
 def run(args: RunArgs) -> tuple[str, int]:
@@ -409,70 +255,42 @@ def run(args: RunArgs) -> tuple[str, int]:
         os.makedirs(out, exist_ok=True)
     multihost.barrier("output-directory")
     tc = args.train_config()
-    program = Program.restoring(args, ckpt_dir) if args.resume else Program(args)
-
-    if args.resume:
-        runs, host = checkpoint.restore(ckpt_dir, program.template())
-        done_chunks = host["chunks_done"]
-        runs = program.start_host_envs(program.place(runs), done_chunks)
-    else:
-        runs, done_chunks = program.init(), 0
-        if writer_process:
-            with open(os.path.join(out, "config.json"), "w") as f:
-                json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
-                           "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
-                           "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
-                           "devices": len(program.mesh.devices), "processes": jax.process_count(),
-                           "jax": jax.__version__}, f, indent=2)
-    # Logs run behind the chunks by program.lag (the pipelined evaluation); a finished run has drained them all.
+    program = restoring_runner(args, ckpt_dir) if args.resume else build_runner(args)
+    done_chunks = runner.chunks_done(ckpt_dir) if args.resume else 0
+    if writer_process and not args.resume:
+        with open(os.path.join(out, "config.json"), "w") as f:
+            json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
+                       "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
+                       "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
+                       "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
+                       "processes": jax.process_count(), "jax": jax.__version__}, f, indent=2)
+    # Logs run behind the chunks by the runner's lag (the pipelined evaluation); a finished run drained them all.
     logged_chunks = done_chunks if done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
                         enabled=args.progress and writer_process, lines=writer_process)
-    deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else math.inf
-    chunk_s, chunks_done, saved_chunks = 0.0, done_chunks, done_chunks
+
+    def progress(report: runner.ChunkReport):
+        if writer:
+            writer.write_timing(report.step, report.seconds, report.seed_env_steps)
+        bar.update(tc.eval_every, report.seconds, report.eval_returns)
+
     try:
-        for c in range(done_chunks, tc.n_chunks):
-            # Every process stops at the same chunk: process 0's clock decides.
-            if c > done_chunks and multihost.agree(time.monotonic() + chunk_s > deadline):
-                break
-            t0 = time.perf_counter()
-            runs, completed, current = program.chunk(runs, c * tc.eval_every)
-            for algo, log in program.split_logs(multihost.gather(current)).items():
-                check_finite(algo, log, args.seed)  # now, before this chunk's parameters are checkpointed
-            completed = [multihost.gather(completed)]
-            if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
-                runs, drained = program.drain(runs)
-                completed += drained
-            evaluated = {}
-            for chunk_logs in completed:
-                if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
-                    continue  # the pipeline is still filling
-                for algo, log in program.split_logs(chunk_logs).items():
-                    if writer:
-                        writer.write(algo, args.seed, log)
-                    evaluated[algo] = float(np.mean(log.eval_returns))
-            chunk_s = time.perf_counter() - t0
-            if writer:
-                writer.write_timing((c + 1) * tc.eval_every, chunk_s, tc.eval_every * program.n_logged_runs)
-            bar.update(tc.eval_every, chunk_s, evaluated)
-            chunks_done = c + 1
-            if chunks_done % args.checkpoint_every == 0 or chunks_done == tc.n_chunks:
-                checkpoint.save(ckpt_dir, runs, {"chunks_done": chunks_done, "runs": program.n_runs})
-                saved_chunks = chunks_done
-        if saved_chunks < chunks_done:  # stopped by the time budget between checkpoints
-            checkpoint.save(ckpt_dir, runs, {"chunks_done": chunks_done, "runs": program.n_runs})
+        result = runner.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
+                              resume=bool(args.resume), time_budget_s=60 * args.time_budget or None,
+                              log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
+                              progress_fn=progress)
     finally:
         if writer:
             writer.close()
         bar.close()
     if writer_process:
         report.write_report(out)
-    return out, chunks_done * tc.eval_every
+    return out, result.steps_done
 
 
-def print_plan(program: Program, args: RunArgs) -> None:
+def print_plan(program: runner.Runner, args: RunArgs) -> None:
     """``--dry-run``'s report: the plan, one line per quantity, bytes in MiB/GiB."""
     def size(n):
         return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
@@ -498,8 +316,8 @@ def main(argv=None, env: str | None = None) -> int:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
         if args.dry_run:
-            print_plan(Program.restoring(args, os.path.join(args.resume, CHECKPOINT_DIR)) if args.resume
-                       else Program(args), args)
+            print_plan(restoring_runner(args, os.path.join(args.resume, CHECKPOINT_DIR)) if args.resume
+                       else build_runner(args), args)
             return 0
         out, steps_done = run(args)
     except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError) as err:

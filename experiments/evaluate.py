@@ -36,7 +36,7 @@ def load_policies(run_dir: str):
     # The backend that trained the run (config.json's, "auto" resolved then): the checkpoint's layout is its.
     with open(os.path.join(run_dir, "config.json")) as f:
         backend = json.load(f).get("backend", "mjx")
-    program = cli.Program.restoring(dataclasses.replace(args, backend=backend, devices=0), ckpt_dir)
+    program = cli.restoring_runner(dataclasses.replace(args, backend=backend, devices=0), ckpt_dir)
     runs, host = checkpoint.restore(ckpt_dir, program.template())
     return args, program, runs, host["chunks_done"] * args.eval_every
 

@@ -46,7 +46,7 @@ def test_the_compiled_chunk_depends_on_the_capacity_not_on_the_steps(monkeypatch
     for steps in ("800", "4000"):
         args = cli.RunArgs(env="Lift", algo="dspear,sac", seeds=2, steps=int(steps), warmup=200, eval_every=400,
                            eval_episodes=2, hidden="16,16", batch_size=16, capacity=4000, backend="mjx")
-        program = cli.Program(args)
+        program = cli.build_runner(args)
         import jax
         import jax.numpy as jnp
 

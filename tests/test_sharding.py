@@ -17,18 +17,19 @@ FLAGS = ["--seeds", "4", "--algo", "sac", "--steps", "800", "--warmup", "400", "
 SCRIPT = textwrap.dedent("""
     import sys
     import jax
+    from dspear_jax import runner
     from experiments import cli
     from tests.pendulum_env import PendulumEnv
 
     cli.make_env = lambda name, backend, physics="": PendulumEnv()
-    real_chunk = cli.Program.chunk
+    real_chunk = runner.FusedRunner.chunk
 
     def chunk(self, runs, start_step):
         leaf = jax.tree.leaves(runs)[0]
         print("devices holding the runs:", len(leaf.sharding.device_set), flush=True)
         return real_chunk(self, runs, start_step)
 
-    cli.Program.chunk = chunk
+    runner.FusedRunner.chunk = chunk
     sys.exit(cli.main(sys.argv[1:]))
 """)
 

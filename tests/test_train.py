@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import checkpoint
+from dspear_jax import checkpoint, runner
 from experiments import cli, report
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -57,19 +57,20 @@ def test_smoke_run_writes_every_output(reference_run):
 
 def kill_on_third_chunk_then_resume(out, flags, monkeypatch):
     """Run until the third chunk starts, die there (after two checkpoints), then --resume to the end."""
-    real_chunk = cli.Program.chunk
     calls = []
+    reals = {cls: cls.chunk for cls in (runner.FusedRunner, runner.HostSteppedRunner)}
+    for cls, real in reals.items():
+        def dies_on_third_chunk(self, runs, start_step, real_chunk=real):
+            calls.append(start_step)
+            if len(calls) == 3:
+                raise KeyboardInterrupt("killed")
+            return real_chunk(self, runs, start_step)
 
-    def dies_on_third_chunk(self, runs, start_step):
-        calls.append(start_step)
-        if len(calls) == 3:
-            raise KeyboardInterrupt("killed")
-        return real_chunk(self, runs, start_step)
-
-    monkeypatch.setattr(cli.Program, "chunk", dies_on_third_chunk)
+        monkeypatch.setattr(cls, "chunk", dies_on_third_chunk)
     with pytest.raises(KeyboardInterrupt):
         cli.main(["--out", out, *flags])
-    monkeypatch.setattr(cli.Program, "chunk", real_chunk)
+    for cls, real in reals.items():
+        monkeypatch.setattr(cls, "chunk", real)
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 2
     assert cli.main(["--resume", out, "--no-progress"]) == 0
 

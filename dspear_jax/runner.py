@@ -1,0 +1,337 @@
+"""The training API: several algorithms × seeds trained side by side, chunk by chunk, with checkpoints and logs.
+
+    from dspear_jax import algorithms, runner, train
+    runs = runner.FusedRunner({"dspear": algorithms.get("dspear"), "sac": algorithms.get("sac")},
+                              train.TrainConfig(total_steps=50_000, envs_per_seed=10), env, seeds=range(3))
+    result = runner.train(runs, checkpoint_dir="runs/mine/checkpoint", progress_fn=print)
+    result.logs["dspear"]          # [ChunkLog], in step order, each batched over the 3 seeds
+
+This module owns the runners and the loop that drives them. A runner holds every algorithm's runs (seeds, and
+values of a swept replay setting) on a mesh of devices and advances them one chunk (``eval_every`` environment
+steps and its evaluation) at a time:
+- ``FusedRunner``: a JAX environment (MJX, or any jittable task) stepped inside one compiled program per chunk,
+  all algorithms' environments and evaluations as one batch (``train.Group``); a chunk's evaluation completes
+  ``lag`` chunks later (``train.EvalLanes``).
+- ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
+  compiled learner pieces (``host_loop.HostRunner``); evaluations complete at once (``lag`` 0).
+``train(runner, ...)`` drives either: resume from a checkpoint, finiteness checks before each checkpoint, a time
+budget, and callbacks for each completed log and each chunk. Nothing here writes files but checkpoints.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dspear_jax import checkpoint, host_loop, learners, multihost, replay
+from dspear_jax.train import ChunkLog, Group, TrainConfig, make_train
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A numeric replay setting swept inside the one program: every algorithm runs seeds × ``values``."""
+
+    field: str  # a field of replay.ReplayParams
+    values: tuple[float, ...]
+
+    def __post_init__(self):
+        fields = [f.name for f in dataclasses.fields(replay.ReplayParams)]
+        if self.field not in fields or not self.values or len(set(self.values)) != len(self.values):
+            raise ValueError(f"Sweep: {self.field}={self.values}: the field must be one of {', '.join(fields)} "
+                             "and the values distinct")
+
+    def label(self, algo: str, value: float) -> str:
+        return f"{algo}[{self.field}={value:g}]"
+
+
+class Runner:
+    """What both runners share: the runs of every algorithm on a mesh, their seeds, labels and plan.
+
+    Each algorithm's run axis holds, in order, the seeds of every swept value (value-major), then any padding
+    runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
+
+    lag = 0  # chunks between a chunk and the completion of its log
+
+    def __init__(self, learner_configs: Mapping[str, learners.LearnerConfig], train_config: TrainConfig, env,
+                 seeds: Sequence[int], *, sweep: Sweep | None = None, devices: Sequence[jax.Device] | None = None,
+                 n_runs: int | None = None, host_stepped: bool = False):
+        """``n_runs``: runs per algorithm (a checkpoint's; default: seeds × values, padded by subclasses)."""
+        self.seeds = tuple(int(s) for s in seeds)
+        if not learner_configs or not self.seeds:
+            raise ValueError("Runner: give at least one learner config and one seed")
+        self.train_config, self.env, self.sweep = train_config, env, sweep
+        self.algos = tuple(learner_configs)
+        self.trainers = {a: make_train(c, train_config, env, host_stepped=host_stepped)
+                         for a, c in learner_configs.items()}
+        values = sweep.values if sweep else (None,)
+        self.groups = {(sweep.label(a, v) if sweep else a): (a, i * len(self.seeds))
+                       for a in self.algos for i, v in enumerate(values)}
+        devices = list(devices or jax.devices())
+        used = len(self.seeds) * len(values)
+        self.n_runs = n_runs or self._runs_for(used, len(devices))
+        # Runs are independent, so the run axis is split over a mesh (one device: a 1-device mesh).
+        self.mesh = jax.sharding.Mesh(np.array(devices[:math.gcd(self.n_runs, len(devices))]), ("runs",))
+        self.run_sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("runs"))
+        run = np.arange(self.n_runs)
+        padding = max(self.seeds) + 1 + run - used  # padding runs train on further seeds
+        seed_of = np.where(run < used, np.asarray(self.seeds)[run % len(self.seeds)], padding)
+        self._keys = self._place(np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed_of))))
+        self._sweep_values = (self._place(np.asarray([values[min(r // len(self.seeds), len(values) - 1)]
+                                                      for r in run], np.float32)) if sweep else None)
+
+        def init(keys, swept):  # swept: float32[n_runs] values of the swept field, or None
+            runs = {}
+            for a, t in self.trainers.items():
+                r = jax.vmap(t.init)(keys)
+                if sweep:  # the swept setting is an array of the replay state: one value per run
+                    r = r.replace(buffer=r.buffer.replace(params=r.buffer.params.replace(**{sweep.field: swept})))
+                runs[a] = r
+            return runs
+
+        self._init = jax.jit(init, out_shardings=self.run_sharding)
+
+    @staticmethod
+    def _runs_for(used: int, n_devices: int) -> int:
+        return used
+
+    @property
+    def n_logged_runs(self) -> int:
+        """Runs that are logged: seeds × algorithms × swept values (padding runs excluded)."""
+        return len(self.groups) * len(self.seeds)
+
+    def _place(self, array: np.ndarray) -> jax.Array:
+        """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
+        return jax.make_array_from_callback(array.shape, self.run_sharding, lambda index: array[index])
+
+    def init(self) -> dict:
+        """Every algorithm's runs at step 0 ({algo: RunState batched over runs})."""
+        return self.restart(self._init(self._keys, self._sweep_values), 0)
+
+    def template(self) -> dict:
+        """The shapes of ``init()``'s result (to restore a checkpoint into)."""
+        return jax.eval_shape(self._init, self._keys, self._sweep_values)
+
+    def place(self, runs: dict) -> dict:
+        """Put restored runs back on the mesh (a checkpoint restores onto the default device)."""
+        return jax.device_put(runs, self.run_sharding)
+
+    def restart(self, runs: dict, chunks_done: int) -> dict:
+        """Runs about to continue after ``chunks_done`` chunks (host envs start new episodes; fused: as they are)."""
+        return runs
+
+    def split_logs(self, logs: dict) -> dict:
+        """Whole (gathered) per-algorithm logs -> per-label logs of the logged seeds (padding dropped)."""
+        n = len(self.seeds)
+        return {label: jax.tree.map(lambda x: x[first:first + n], logs[algo])
+                for label, (algo, first) in self.groups.items()}
+
+    def plan(self, lower: bool = True) -> dict:
+        """What the program will do and hold, without compiling or running it: iterations, the width of the
+        batched env step, replay and state bytes, parameters, devices; with ``lower`` (fused only), the chunk and
+        the drain traced and lowered (every shape and function checked) and the seconds that took."""
+        tc = self.train_config
+        template = self.template()
+        nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
+        one = {a: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), r)  # one run of each
+               for a, r in template.items()}
+        k = tc.envs_per_seed
+        lane_envs = self.lag * tc.eval_episodes
+        width = len(self.algos) * self.n_runs
+        return {
+            "algorithms": list(self.algos), "runs_per_algorithm": self.n_runs, "logged_runs": self.n_logged_runs,
+            "devices": f"{len(self.mesh.devices)} x {self.mesh.devices.flat[0].device_kind}",
+            "chunks": tc.n_chunks, "iterations_per_chunk": tc.eval_every // k,
+            "iterations": tc.n_chunks * (tc.eval_every // k),
+            "env_batch": {"training": width * k, "evaluation_lanes": width * lane_envs,
+                          "total": width * (k + lane_envs)},
+            "replay_capacity": tc.buffer_capacity,
+            "replay_bytes_per_run": {a: nbytes(r.buffer) for a, r in one.items()},
+            "parameters_per_run": {a: sum(x.size for x in jax.tree.leaves(
+                (r.learner.actor_params, r.learner.critic_params))) for a, r in one.items()},
+            "state_bytes": nbytes(template),
+        }
+
+    def chunk(self, runs: dict, start_step: int) -> tuple[dict, dict, dict]:
+        """(runs, the logs completed by this chunk, this chunk's logs), dicts keyed by algorithm, batched over
+        runs. A completed log of step 0 is an empty pipeline slot."""
+        raise NotImplementedError
+
+    def drain(self, runs: dict) -> tuple[dict, list[dict]]:
+        """(runs, [logs]): the evaluations still in flight finished, in step order (after the last chunk)."""
+        return runs, []
+
+
+class FusedRunner(Runner):
+    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any jittable task)."""
+
+    def __init__(self, learner_configs, train_config, env, seeds, **options):
+        super().__init__(learner_configs, train_config, env, seeds, **options)
+        group = Group(self.trainers)  # all algorithms' environments step as one batch
+        self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
+        self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
+        self.lag = next(iter(self.trainers.values())).lanes
+
+    @staticmethod
+    def _runs_for(used: int, n_devices: int) -> int:
+        # More vmapped runs per device cost little; an idle device costs all of its share.
+        return -(-used // n_devices) * n_devices
+
+    def plan(self, lower: bool = True) -> dict:
+        plan = {"backend": "fused (environment inside the compiled program)", **super().plan(lower)}
+        template = self.template()
+        nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
+        # Device memory: the state (donated, so held once) plus one batched env step's transients, which in MJX
+        # are a few times the env state they update (4x is a rough, conservative multiple).
+        env_bytes = sum(nbytes(r.env_state) + nbytes(r.evals.env_state) for r in template.values())
+        plan["predicted_device_bytes"] = plan["state_bytes"] + 4 * env_bytes
+        if lower:
+            t0 = time.perf_counter()
+            self._chunk.lower(template, jax.ShapeDtypeStruct((), jnp.int32))
+            self._drain.lower(template)
+            plan["lowered_s"] = round(time.perf_counter() - t0, 1)
+        return plan
+
+    def chunk(self, runs, start_step):
+        return self._chunk(runs, jnp.int32(start_step))
+
+    def drain(self, runs):
+        runs, logs = self._drain(runs)
+        logs = multihost.gather(logs)
+        steps = np.asarray(next(iter(logs.values())).step)[0]  # [lanes]; every run's chunks end together
+        return runs, [{a: jax.tree.map(lambda x, i=i: x[:, i], log) for a, log in logs.items()}
+                      for i in np.argsort(steps) if steps[i] > 0]
+
+
+class HostSteppedRunner(Runner):
+    """Environments made by ``make_env()`` stepped on the host around compiled learner steps (robosuite)."""
+
+    def __init__(self, learner_configs, train_config, make_env: Callable[[], Any], seeds, *, act_ahead=False,
+                 **options):
+        """``act_ahead``: act with the learner one update old so each update overlaps the next host env step."""
+        super().__init__(learner_configs, train_config, make_env(), seeds, host_stepped=True, **options)
+        self.runners = {a: host_loop.HostRunner(t, make_env, self.n_runs, act_ahead=act_ahead)
+                        for a, t in self.trainers.items()}
+        self.restart_seed = self.seeds[0]
+
+    def plan(self, lower: bool = True) -> dict:
+        return {"backend": "host-stepped (environments on the host)", **super().plan(lower)}
+
+    def restart(self, runs, chunks_done):
+        key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
+        return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
+                for a, r in self.runners.items()}
+
+    def chunk(self, runs, start_step):
+        out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
+        logs = {a: log for a, (_, log) in out.items()}
+        return {a: r for a, (r, _) in out.items()}, logs, logs
+
+
+@dataclasses.dataclass
+class ChunkReport:
+    """What ``progress_fn`` hears after each chunk."""
+
+    step: int  # environment steps per run done
+    total_steps: int
+    seconds: float  # this chunk's wall-clock (the first includes compilation)
+    seed_env_steps: int  # environment steps of the logged runs in this chunk
+    eval_returns: dict[str, float]  # label -> mean return of the evaluations completed in this chunk
+
+
+@dataclasses.dataclass
+class Result:
+    """What ``train`` returns."""
+
+    runs: dict  # every algorithm's final RunStates (batched over runs, padding included)
+    logs: dict[str, list[ChunkLog]]  # label -> the logs completed in this call, in step order (padding dropped)
+    steps_done: int  # environment steps per run done (fewer than total_steps if the time budget stopped it)
+    chunks_done: int
+
+
+def check_finite(label: str, log, first_seed: int) -> None:
+    """Stop with a clear message if any run's parameters or losses went non-finite."""
+    quantities = {"parameters": ~np.asarray(log.finite)}
+    for name in ("critic_loss", "actor_loss", "q_mean"):
+        quantities[name] = ~np.isfinite(np.asarray(log.metrics[name]))
+    for name, bad in quantities.items():
+        if bad.any():
+            seed = first_seed + int(np.argmax(bad))
+            raise FloatingPointError(f"{label} seed {seed}: non-finite {name} by step "
+                                     f"{int(np.asarray(log.step)[0])}; the last good checkpoint is kept")
+
+
+def chunks_done(checkpoint_dir: str) -> int:
+    return checkpoint.read_host(checkpoint_dir)["chunks_done"]
+
+
+def checkpoint_runs(checkpoint_dir: str) -> int | None:
+    """Runs per algorithm of the checkpoint in ``checkpoint_dir`` (to build the runner that restores it)."""
+    return checkpoint.read_host(checkpoint_dir).get("runs")
+
+
+def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
+          time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
+          progress_fn: Callable[[ChunkReport], None] | None = None) -> Result:
+    """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
+
+    ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
+    ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
+    checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
+    hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
+    ``ChunkReport`` per chunk. Every process of a multi-process run calls this; logs are gathered on all.
+    """
+    tc = runner.train_config
+    if resume:
+        if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
+            raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")
+        runs, host = checkpoint.restore(checkpoint_dir, runner.template())
+        start = host["chunks_done"]
+        runs = runner.restart(runner.place(runs), start)
+    else:
+        runs, start = runner.init(), 0
+    deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
+    all_logs: dict[str, list] = {label: [] for label in runner.groups}
+    chunk_s, done, saved = 0.0, start, start
+    first_seed = runner.seeds[0]
+
+    def save():
+        checkpoint.save(checkpoint_dir, runs, {"chunks_done": done, "runs": runner.n_runs})
+
+    for c in range(start, tc.n_chunks):
+        # Every process stops at the same chunk: process 0's clock decides.
+        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
+            break
+        t0 = time.perf_counter()
+        runs, completed, current = runner.chunk(runs, c * tc.eval_every)
+        for label, log in runner.split_logs(multihost.gather(current)).items():
+            check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
+        completed = [multihost.gather(completed)]
+        if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
+            runs, drained = runner.drain(runs)
+            completed += drained
+        evaluated = {}
+        for chunk_logs in completed:
+            if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
+                continue  # the pipeline is still filling
+            for label, log in runner.split_logs(chunk_logs).items():
+                log = jax.device_get(log)
+                all_logs[label].append(log)
+                if log_fn:
+                    log_fn(label, log)
+                evaluated[label] = float(np.mean(log.eval_returns))
+        chunk_s = time.perf_counter() - t0
+        done = c + 1
+        if progress_fn:
+            progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
+                                    seed_env_steps=tc.eval_every * runner.n_logged_runs, eval_returns=evaluated))
+        if checkpoint_dir and (done % checkpoint_every == 0 or done == tc.n_chunks):
+            save()
+            saved = done
+    if checkpoint_dir and saved < done:  # stopped by the time budget between checkpoints
+        save()
+    return Result(runs=runs, logs=all_logs, steps_done=done * tc.eval_every, chunks_done=done)
