@@ -4,38 +4,25 @@ Shapes: ``B`` is the batch, ``n`` the critic ensemble. ``weight`` is float32[B],
 importance weight (all ones unless the replay is configured to give weights): every loss is the batch mean
 of ``weight`` × per-sample loss. Critic losses also return the per-sample TD errors for the priorities.
 
-The batch functions check these shapes at trace time (chex; free at run time) and raise a one-line ValueError
-naming the argument: a [B, 1] target against [n, B] predictions would otherwise broadcast silently.
+The batch functions check these shapes at trace time (``dspear_jax.checks``; free at run time) and raise a
+one-line ValueError naming the argument: a [B, 1] target against [n, B] predictions would otherwise broadcast silently.
 """
 from __future__ import annotations
 
 from typing import Literal
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
 
+from dspear_jax import checks
+
 CriticLoss = Literal["huber", "mse"]
-
-
-def _shape(dims) -> str:
-    """A shape as Python prints a tuple, with names for free axes: (n, B), (8,), ()."""
-    dims = [str(d) for d in dims]
-    return f"({dims[0]},)" if len(dims) == 1 else f"({', '.join(dims)})"
-
-
-def _expect_shape(fn: str, name: str, x, expected) -> None:
-    """One-line ValueError unless ``x`` has shape ``expected`` (ints; a str names an axis of any length)."""
-    try:
-        chex.assert_shape(x, [None if isinstance(d, str) else d for d in expected])
-    except AssertionError:
-        raise ValueError(f"losses.{fn}: {name} has shape {_shape(jnp.shape(x))}, expected {_shape(expected)}") from None
 
 
 def _ensemble_and_rows(fn: str, name: str, qs) -> tuple[int, ...]:
     """Checks that ``qs`` is [n, B]; returns (B,), the shape every per-sample argument must have."""
-    _expect_shape(fn, name, qs, ("n", "B"))
+    checks.expect_shape(f"losses.{fn}", name, qs, ("n", "B"))
     return jnp.shape(qs)[1:]
 
 
@@ -64,12 +51,12 @@ def sac_target(
     may then be a scalar. ``reward`` and ``terminal`` are [B]; ``alpha`` is a scalar.
     """
     rows = jnp.shape(reward)
-    _expect_shape("sac_target", "reward", reward, ("B",))
-    _expect_shape("sac_target", "terminal", terminal, rows)
-    _expect_shape("sac_target", "next_qs", next_qs, ("n",) + rows)
+    checks.expect_shape("losses.sac_target", "reward", reward, ("B",))
+    checks.expect_shape("losses.sac_target", "terminal", terminal, rows)
+    checks.expect_shape("losses.sac_target", "next_qs", next_qs, ("n",) + rows)
     if jnp.ndim(next_log_prob):
-        _expect_shape("sac_target", "next_log_prob", next_log_prob, rows)
-    _expect_shape("sac_target", "alpha", alpha, ())
+        checks.expect_shape("losses.sac_target", "next_log_prob", next_log_prob, rows)
+    checks.expect_shape("losses.sac_target", "alpha", alpha, ())
     soft_value = jnp.min(next_qs, axis=0) - alpha * next_log_prob
     return reward + gamma * (1.0 - terminal.astype(reward.dtype)) * soft_value
 
@@ -83,8 +70,8 @@ def critic_loss(
     Summing keeps each critic's gradient its own.
     """
     rows = _ensemble_and_rows("critic_loss", "qs", qs)
-    _expect_shape("critic_loss", "target", target, rows)
-    _expect_shape("critic_loss", "weight", weight, rows)
+    checks.expect_shape("losses.critic_loss", "target", target, rows)
+    checks.expect_shape("losses.critic_loss", "weight", weight, rows)
     td = qs - jax.lax.stop_gradient(target)
     per_sample = huber(td, huber_delta) if kind == "huber" else squared(td)
     return jnp.sum(jnp.mean(weight * per_sample, axis=-1)), td
@@ -93,16 +80,16 @@ def critic_loss(
 def sac_actor_loss(qs: jax.Array, log_prob: jax.Array, alpha: jax.Array, weight: jax.Array) -> jax.Array:
     """SAC policy loss E[α log π(ã|s) − min_j Q_j(s, ã)], ã ~ π(·|s) reparameterised; ``qs`` is [n, B]."""
     rows = _ensemble_and_rows("sac_actor_loss", "qs", qs)
-    _expect_shape("sac_actor_loss", "log_prob", log_prob, rows)
-    _expect_shape("sac_actor_loss", "alpha", alpha, ())
-    _expect_shape("sac_actor_loss", "weight", weight, rows)
+    checks.expect_shape("losses.sac_actor_loss", "log_prob", log_prob, rows)
+    checks.expect_shape("losses.sac_actor_loss", "alpha", alpha, ())
+    checks.expect_shape("losses.sac_actor_loss", "weight", weight, rows)
     return jnp.mean(weight * (jax.lax.stop_gradient(alpha) * log_prob - jnp.min(qs, axis=0)))
 
 
 def deterministic_actor_loss(q_first: jax.Array, weight: jax.Array) -> jax.Array:
     """TD3/DDPG policy loss −E[Q_1(s, μ(s))] (the first critic only, as in TD3); ``q_first`` is [B]."""
-    _expect_shape("deterministic_actor_loss", "q_first", q_first, ("B",))
-    _expect_shape("deterministic_actor_loss", "weight", weight, jnp.shape(q_first))
+    checks.expect_shape("losses.deterministic_actor_loss", "q_first", q_first, ("B",))
+    checks.expect_shape("losses.deterministic_actor_loss", "weight", weight, jnp.shape(q_first))
     return -jnp.mean(weight * q_first)
 
 
@@ -113,7 +100,7 @@ def temperature_loss(
 
     ``log_alpha`` is a scalar; ``log_prob`` and ``weight`` are [B].
     """
-    _expect_shape("temperature_loss", "log_alpha", log_alpha, ())
-    _expect_shape("temperature_loss", "log_prob", log_prob, ("B",))
-    _expect_shape("temperature_loss", "weight", weight, jnp.shape(log_prob))
+    checks.expect_shape("losses.temperature_loss", "log_alpha", log_alpha, ())
+    checks.expect_shape("losses.temperature_loss", "log_prob", log_prob, ("B",))
+    checks.expect_shape("losses.temperature_loss", "weight", weight, jnp.shape(log_prob))
     return -jnp.mean(weight * log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))

@@ -20,7 +20,8 @@ Everything is jittable and vmappable; sizes (capacity, batch, candidate count) a
 ``size >= batch_size``: called on a concrete state it raises otherwise; under jit, where the size is traced, it
 returns a batch of the usual shapes with ``out.valid`` False, and ``can_sample(state)`` (a traced bool, as in
 flashbax) tells beforehand, e.g. to guard the update with ``jax.lax.cond``. Shapes and dtypes of the arguments are
-checked at trace time (chex), so a wrong one raises a one-line ValueError and costs nothing at run time.
+checked at trace time (``dspear_jax.checks``), so a wrong one raises a one-line ValueError and costs nothing at run
+time.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dspear_jax import sumtree
+from dspear_jax import checks, sumtree
 
 CRITIC_STREAMS = ("priority", "uniform")
 ACTOR_STREAMS = ("inverse", "uniform", "shared")
@@ -167,28 +168,6 @@ def actor_priority(params: ReplayParams, td_abs: jax.Array) -> jax.Array:
     return (td_abs + params.eps) ** (-params.beta_actor)
 
 
-def _shape(dims) -> str:
-    """A shape as Python prints a tuple, with names for free axes: (batch, 53), (batch,), ()."""
-    dims = [str(d) for d in dims]
-    return f"({dims[0]},)" if len(dims) == 1 else f"({', '.join(dims)})"
-
-
-def _expect_shape(fn: str, name: str, x, expected, hint: str = "") -> None:
-    """One-line ValueError unless ``x`` has shape ``expected`` (ints; a str names an axis of any length)."""
-    try:
-        chex.assert_shape(x, [None if isinstance(d, str) else d for d in expected])
-    except AssertionError:
-        raise ValueError(f"replay.{fn}: {name} has shape {_shape(jnp.shape(x))}, expected {_shape(expected)}"
-                         f"{hint}") from None
-
-
-def _expect_dtype(fn: str, name: str, x, kind: type, described: str) -> None:
-    try:
-        chex.assert_type(x, kind)
-    except AssertionError:
-        raise ValueError(f"replay.{fn}: {name} has dtype {jnp.result_type(x)}, expected {described}") from None
-
-
 def init(config: ReplayConfig, example: Any) -> ReplayState:
     """An empty buffer for transitions shaped like ``example`` (one transition, no batch axis)."""
     leaves = jax.tree_util.tree_leaves(example)
@@ -234,8 +213,8 @@ def add(state: ReplayState, transitions: Any) -> ReplayState:
     names = ["transitions" + jax.tree_util.keystr(path) for path, _ in named]
     new = [x for _, x in named]
     for name, buf, x in zip(names, stored, new):
-        _expect_shape("add", name, x, ("batch",) + buf.shape[1:],
-                      " (add takes a batch of transitions with a leading axis)")
+        checks.expect_shape("replay.add", name, x, ("batch",) + buf.shape[1:],
+                            " (add takes a batch of transitions with a leading axis)")
     try:
         chex.assert_equal_shape_prefix(new, 1)
     except AssertionError:
@@ -262,10 +241,11 @@ def set_priorities(state: ReplayState, idx: jax.Array, td_abs: jax.Array) -> Rep
     """Store new |δ| for slots ``idx``. A slot named twice keeps its last value (as a sequential loop would)."""
     idx = jnp.asarray(idx)
     td_abs = jnp.asarray(td_abs)
-    _expect_shape("set_priorities", "idx", idx, ("batch",))
-    _expect_shape("set_priorities", "td_abs", td_abs, idx.shape, " (idx and td_abs are 1-D of equal length)")
-    _expect_dtype("set_priorities", "idx", idx, int, "an integer dtype")
-    _expect_dtype("set_priorities", "td_abs", td_abs, float, "a float dtype")
+    checks.expect_shape("replay.set_priorities", "idx", idx, ("batch",))
+    checks.expect_shape("replay.set_priorities", "td_abs", td_abs, idx.shape,
+                        " (idx and td_abs are 1-D of equal length)")
+    checks.expect_dtype("replay.set_priorities", "idx", idx, int, "an integer dtype")
+    checks.expect_dtype("replay.set_priorities", "td_abs", td_abs, float, "a float dtype")
     idx = idx.astype(jnp.int32)
     td_abs = jnp.abs(td_abs).astype(jnp.float32)
     keep = sumtree.last_writer_mask(idx)
@@ -299,11 +279,11 @@ def _check_can_sample(state: ReplayState) -> None:
 def _check_key(key) -> None:
     hint = " (one key; vmap sample to draw with several)"
     if jax.dtypes.issubdtype(jnp.result_type(key), jax.dtypes.prng_key):
-        _expect_shape("sample", "key", key, (), hint)
+        checks.expect_shape("replay.sample", "key", key, (), hint)
         return
-    _expect_dtype("sample", "key", key, jnp.uint32, "a PRNG key (jax.random.key or a uint32 raw key)")
+    checks.expect_dtype("replay.sample", "key", key, jnp.uint32, "a PRNG key (jax.random.key or a uint32 raw key)")
     # A raw key is uint32[k] (k = 2 for the default threefry); its length is not checked, only that it is one key.
-    _expect_shape("sample", "key", key, (jnp.shape(key)[-1] if jnp.ndim(key) else 2,), hint)
+    checks.expect_shape("replay.sample", "key", key, (jnp.shape(key)[-1] if jnp.ndim(key) else 2,), hint)
 
 
 def uniform_slots(key: jax.Array, n: int, size: jax.Array) -> jax.Array:

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from dspear_jax import checks
 from envs import osc, scene
 from envs.base import State
 
@@ -149,8 +150,13 @@ class MjxEnv(abc.ABC):
         return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One 20 Hz control step (``substeps`` physics steps), auto-resetting when the episode ends."""
-        assert action.shape == (self.action_size,), f"action must be [{self.action_size}], got {action.shape}"
+        """One 20 Hz control step (``substeps`` physics steps), auto-resetting when the episode ends.
+
+        ``action`` is one env's float[action_size]; vmap ``step`` for a batch. Any other shape raises a one-line
+        ValueError at trace time (``dspear_jax.checks``: nothing at run time).
+        """
+        checks.expect_shape(f"{type(self).__name__}.step", "action", action, (self.action_size,),
+                            " (one env's action; vmap step over a batch of envs)")
         info = state.info
         model = self._episode_model(info["placement"])
         grip = osc.grip_command(info["grip"], action[3], self.config.osc)

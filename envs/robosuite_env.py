@@ -20,6 +20,7 @@ import robosuite
 from robosuite.controllers import load_composite_controller_config
 from robosuite.controllers.parts.controller_factory import load_part_controller_config
 
+from dspear_jax import checks
 from envs.base import State
 
 # GymWrapper's default keys for one robot without cameras, in its order.
@@ -214,8 +215,8 @@ class RobosuiteEnv:
         if state is not self._last:
             raise ValueError("robosuite cannot rewind: pass the State returned by the last reset/step")
         action = np.asarray(action, np.float64)
-        if action.shape != (self.action_size,):
-            raise ValueError(f"action must have shape ({self.action_size},), got {action.shape}")
+        checks.expect_shape("RobosuiteEnv.step", "action", action, (self.action_size,),
+                            " (one env's action: robosuite steps one env at a time)")
         obs_dict, reward, done, _ = self.raw.step(action)
         steps = int(state.info["steps"]) + 1
         if not done:

@@ -5,6 +5,9 @@
   ``experiments.evaluate`` wrote robosuite_eval.csv, the same policies' returns in robosuite itself.
 - curves.png: evaluation return vs steps, mean ± std over seeds (the paper's Fig. 3 / 4 layout).
 - stability.png: λ, CV, critic loss and mean Q over training, mean over seeds.
+
+A directory that is not a run, or a run with no evaluation logged yet, gets no report: one line on stderr says what
+is missing and what to do, exit status 2 (``missing``).
 """
 from __future__ import annotations
 
@@ -142,10 +145,28 @@ def collect(run_dirs: list[str]):
     return ours, robosuite
 
 
+def missing(run_dir: str) -> str | None:
+    """Why ``run_dir`` has no report yet, as one line (None if it has one to make): it does not exist, is not a
+    run directory, or has no evaluation logged (nothing before a run's first evaluated chunk is logged)."""
+    if not os.path.isdir(run_dir):
+        return f"{run_dir} does not exist; pass the directory a run writes to (--out, default runs/<env>)"
+    if not os.path.exists(os.path.join(run_dir, "config.json")):
+        return (f"{run_dir} is not a run directory (no config.json); pass the directory a run writes to "
+                "(--out, default runs/<env>)")
+    for name in (METRICS_CSV, EPISODES_CSV):
+        path = os.path.join(run_dir, name)
+        why = f"no {name}" if not os.path.exists(path) else None if read_csv(path) else f"{name} has no rows"
+        if why:
+            return (f"{run_dir} has no evaluation yet ({why}); train it past its first evaluation (one every "
+                    f"--eval-every steps) first, e.g. python -m experiments.{_env_of(run_dir).lower()} "
+                    f"--resume {run_dir}")
+    return None
+
+
 def write_report(run_dir: str) -> None:
-    """table.md, curves.png and stability.png of one run directory, into it (nothing before its first
-    evaluated chunk is logged: a run stopped that early has no report yet)."""
-    if not os.path.exists(os.path.join(run_dir, EPISODES_CSV)):
+    """table.md, curves.png and stability.png of one run directory, into it; nothing if ``missing`` says why
+    not (a run stopped before its first evaluation has no report yet)."""
+    if missing(run_dir):
         return
     ours, robosuite = collect([run_dir])
     with open(os.path.join(run_dir, "table.md"), "w") as f:
@@ -158,6 +179,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dirs", nargs="+", help="run directories, each gets its own report")
     args = parser.parse_args(argv)
+    for run_dir in args.run_dirs:
+        why = missing(run_dir)
+        if why:
+            parser.exit(2, f"error: {why}\n")
     for run_dir in args.run_dirs:
         write_report(run_dir)
         print(open(os.path.join(run_dir, "table.md")).read())

@@ -1,65 +1,101 @@
-"""The algorithm registry: every name maps to exactly the settings docs/design.md defines, and configs validate."""
+"""The algorithm registry, by behaviour: each ablation changes only what its definition names, the baselines sample
+uniformly and unprioritised, the configs validate.
+
+That every registered config builds a learner that runs an update (vmapped, under jit) is
+tests/test_learners.py::test_update_runs_vmapped_under_jit_without_recompiling_and_seeds_differ, parametrized over
+``algorithms.names()``.
+"""
 import dataclasses
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from dspear_jax import algorithms, learners, replay
+from tests.stat_checks import goodness_of_fit_p
 
-# name: (critic_stream, actor_stream, anchor, candidates, critic_loss, actor, n_critics, policy_delay, target_noise)
-EXPECTED = {
-    "dspear": ("priority", "inverse", "adaptive", 4, "huber", "tanh_gaussian", 2, 1, 0.0),
-    "sac": ("uniform", "shared", "none", 4, "mse", "tanh_gaussian", 2, 1, 0.0),
-    "td3": ("uniform", "shared", "none", 4, "mse", "deterministic", 2, 2, 0.2),
-    "ddpg": ("uniform", "shared", "none", 4, "mse", "deterministic", 1, 1, 0.0),
-    "no-dual-stream": ("priority", "shared", "adaptive", 4, "huber", "tanh_gaussian", 2, 1, 0.0),
-    "no-low-actor": ("priority", "uniform", "adaptive", 4, "huber", "tanh_gaussian", 2, 1, 0.0),
-    "no-high-critic": ("uniform", "inverse", "adaptive", 4, "huber", "tanh_gaussian", 2, 1, 0.0),
-    "fixed-anchor": ("priority", "inverse", "fixed", 4, "huber", "tanh_gaussian", 2, 1, 0.0),
-    "mse": ("priority", "inverse", "adaptive", 4, "mse", "tanh_gaussian", 2, 1, 0.0),
-    "global": ("priority", "inverse", "adaptive", 0, "huber", "tanh_gaussian", 2, 1, 0.0),
+# What each entry changes, by definition (docs/design.md, "Baselines and ablations"): name -> (the entry it is
+# derived from, the set of LearnerConfig / ReplayConfig fields where it differs from that entry).
+DIFFERS_FROM = {
+    # the baselines: one uniform batch (no anchor) for critic and actor, MSE; TD3 and DDPG are SAC's variations
+    "sac": ("dspear", {"critic_stream", "actor_stream", "anchor", "critic_loss"}),
+    "td3": ("sac", {"actor", "policy_delay", "target_noise", "target_noise_clip"}),  # deterministic, delayed, smoothed
+    "ddpg": ("sac", {"actor", "n_critics"}),  # deterministic, one critic
+    # the ablations of D-SPEAR
+    "no-dual-stream": ("dspear", {"actor_stream"}),  # the actor stream shares the critic batch
+    "no-low-actor": ("dspear", {"actor_stream"}),  # the actor stream is uniform
+    "no-high-critic": ("dspear", {"critic_stream"}),  # the critic stream is uniform
+    "fixed-anchor": ("dspear", {"anchor"}),  # λ = λ_min, not adapted to the CV
+    "mse": ("dspear", {"critic_loss"}),  # MSE critic loss instead of Huber
+    "global": ("dspear", {"candidates"}),  # candidates 0: streams from the whole buffer (sum-trees)
 }
+BASELINES = ("sac", "td3", "ddpg")
 
 
-def test_names_are_the_paper_algorithms_and_ablations():
-    assert algorithms.names() == tuple(EXPECTED)
+def differing_fields(config, base) -> set[str]:
+    """Names of the LearnerConfig fields, and of its ReplayConfig's, where ``config`` and ``base`` differ."""
+    learner = {f.name for f in dataclasses.fields(config)
+               if f.name != "replay" and getattr(config, f.name) != getattr(base, f.name)}
+    replayed = {f.name for f in dataclasses.fields(config.replay)
+                if getattr(config.replay, f.name) != getattr(base.replay, f.name)}
+    return learner | replayed
 
 
-@pytest.mark.parametrize("name", list(EXPECTED))
-def test_each_algorithm_has_exactly_its_settings(name):
-    c = algorithms.get(name)
+def test_every_registered_algorithm_is_dspear_or_says_what_it_changes():
+    assert algorithms.names()[0] == "dspear" and set(algorithms.names()) == {"dspear"} | set(DIFFERS_FROM)
+    assert algorithms.names()[1:1 + len(BASELINES)] == BASELINES  # D-SPEAR and the baselines first
+
+
+@pytest.mark.parametrize("name", list(DIFFERS_FROM))
+def test_each_algorithm_differs_from_its_base_in_exactly_the_fields_it_names(name):
+    base, fields = DIFFERS_FROM[name]
+    assert differing_fields(algorithms.get(name), algorithms.get(base)) == fields
+
+
+def test_dspear_has_the_settings_every_algorithm_shares():
+    """docs/design.md, "Settings of every algorithm", and the paper's Table II; no entry changes them (above)."""
+    c = algorithms.get("dspear")
     r = c.replay
-    got = (r.critic_stream, r.actor_stream, r.anchor, r.candidates, c.critic_loss, c.actor, c.n_critics,
-           c.policy_delay, c.target_noise)
-    assert got == EXPECTED[name]
-    # Shared settings of every algorithm (docs/design.md "Settings of every algorithm" and the paper's Table II).
     assert (c.hidden, c.actor_lr, c.critic_lr, c.alpha_lr, c.gamma, c.tau) == ((256, 256), 3e-4, 3e-4, 3e-4, 0.99, 0.005)
     assert (r.batch_size, r.alpha_critic, r.beta_actor, r.lambda_min, r.n_cv, r.eps) == (256, 1.0, 1.0, 0.5, 1000, 1e-6)
-    assert c.huber_delta == 0.1 and not r.importance_weights
-    assert r.capacity == algorithms.PAPER_CAPACITY
-    if c.actor == "deterministic":
-        assert c.exploration_noise == 0.1
-    if name == "td3":
-        assert c.target_noise_clip == 0.5
+    assert c.huber_delta == 0.1 and not r.importance_weights and r.capacity == algorithms.PAPER_CAPACITY
 
 
-def test_ablations_change_only_what_they_name():
-    base = algorithms.get("dspear")
-
-    def differences(config):
-        learner = {f.name for f in dataclasses.fields(config) if f.name != "replay"
-                   and getattr(config, f.name) != getattr(base, f.name)}
-        replayed = {f.name for f in dataclasses.fields(config.replay)
-                    if getattr(config.replay, f.name) != getattr(base.replay, f.name)}
-        return learner | replayed
-
-    assert differences(algorithms.get("no-dual-stream")) == {"actor_stream"}
-    assert differences(algorithms.get("no-low-actor")) == {"actor_stream"}
-    assert differences(algorithms.get("no-high-critic")) == {"critic_stream"}
-    assert differences(algorithms.get("fixed-anchor")) == {"anchor"}
-    assert differences(algorithms.get("mse")) == {"critic_loss"}
-    assert differences(algorithms.get("global")) == {"candidates"}
+# ----- the baselines sample uniformly, whatever the priorities --------------------------------------------------
+N, FILLED, CAPACITY, DRAWS = 32, 32, 64, 500  # 500 batches · 32 = 16,000 draws per stream, 500 per slot expected
+SKEWED = np.logspace(-3, 3, FILLED)  # |δ| over six decades: both prioritised streams are far from uniform
 
 
+def samples(name):
+    """DRAWS batches of ``name``'s replay over a half-filled buffer of SKEWED priorities (fixed seed)."""
+    cfg = dataclasses.replace(algorithms.get(name).replay, capacity=CAPACITY, batch_size=N)
+    state = replay.add(replay.init(cfg, {"x": jnp.zeros(())}), {"x": jnp.arange(FILLED, dtype=jnp.float32)})
+    state = replay.set_priorities(state, jnp.arange(FILLED), jnp.asarray(SKEWED, jnp.float32))
+    keys = jax.random.split(jax.random.key(0), DRAWS)
+    return jax.jit(jax.vmap(replay.sample, in_axes=(None, 0)))(state, keys)
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_baselines_draw_one_uniform_unweighted_batch_whatever_the_priorities(name):
+    out = samples(name)
+    assert bool(jnp.all(out.valid))
+    uniform = np.ones(FILLED)  # over the filled slots; goodness_of_fit_p also fails on an empty slot drawn
+    assert goodness_of_fit_p(out.critic_idx, uniform) > 1e-3
+    np.testing.assert_array_equal(out.actor_idx, out.critic_idx)  # the actor trains on the critic's batch
+    assert int(jnp.max(out.n_anchor)) == 0
+    assert bool(jnp.all(out.critic_weight == 1.0)) and bool(jnp.all(out.actor_weight == 1.0))
+
+
+def test_the_uniformity_check_rejects_dspears_prioritised_batches():
+    """Power of the check above: on the same buffer D-SPEAR's two batches are far from uniform, and differ."""
+    out = samples("dspear")
+    assert goodness_of_fit_p(out.critic_idx, np.ones(FILLED)) < 1e-9
+    assert goodness_of_fit_p(out.actor_idx, np.ones(FILLED)) < 1e-9
+    assert not np.array_equal(out.actor_idx, out.critic_idx)
+
+
+# ----- lookup and validation --------------------------------------------------------------------------------------
 def test_unknown_name_lists_the_valid_ones():
     with pytest.raises(ValueError, match="unknown algorithm 'dspeer'.*dspear, sac, td3, ddpg"):
         algorithms.get("dspeer")

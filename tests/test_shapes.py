@@ -114,3 +114,60 @@ def test_correct_calls_work_under_jit():
     replay.sample(new, jax.random.PRNGKey(0))
     stacked = jax.tree.map(lambda *x: jnp.stack(x), new, new)
     jax.jit(jax.vmap(replay.sample))(stacked, jax.random.split(jax.random.key(1), 2))
+
+
+# ----- the environment step boundary -------------------------------------------------------------
+# A wrong action is one env's action transposed, batched without vmap, or missing the action axis.
+BAD_ACTIONS = [((ACT, 1), f"({ACT}, 1)"), ((1, ACT), f"(1, {ACT})"), ((2, ACT), f"(2, {ACT})"), ((), "()"),
+               ((ACT - 1,), f"({ACT - 1},)")]
+
+
+@pytest.fixture(scope="module")
+def mjx_lift():
+    from envs.lift import Lift
+
+    env = Lift(horizon=3)
+    return env, jax.eval_shape(env.reset, jax.random.key(0))  # abstract: nothing compiles or runs
+
+
+@pytest.mark.parametrize("shape, got", BAD_ACTIONS)
+def test_mjx_step_rejects_a_wrong_action_shape_at_trace_time(mjx_lift, shape, got):
+    env, state = mjx_lift
+    with raises(f"Lift.step: action has shape {got}, expected ({ACT},) (one env's action; vmap step over a batch"):
+        jax.eval_shape(env.step, state, jax.ShapeDtypeStruct(shape, jnp.float32))
+
+
+class PastTheCheck(Exception):
+    """Raised by the first thing ``step`` does after its action check: the check let the action through."""
+
+
+def test_mjx_step_lets_one_action_through_alone_and_under_vmap(mjx_lift, monkeypatch):
+    env, state = mjx_lift
+
+    def stop(placement):
+        raise PastTheCheck  # stop the trace before the physics (tracing a step takes ~30 s on 2 cores)
+
+    monkeypatch.setattr(env, "_episode_model", stop)
+    with pytest.raises(PastTheCheck):
+        jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((ACT,), jnp.float32))
+    states = jax.tree.map(lambda x: jax.ShapeDtypeStruct((2,) + x.shape, x.dtype), state)
+    with pytest.raises(PastTheCheck):
+        jax.eval_shape(jax.vmap(env.step), states, jax.ShapeDtypeStruct((2, ACT), jnp.float32))
+    with raises(f"Lift.step: action has shape (1, {ACT}), expected ({ACT},)"):  # vmap over a batch of batches
+        jax.eval_shape(jax.vmap(env.step), states, jax.ShapeDtypeStruct((2, 1, ACT), jnp.float32))
+
+
+@pytest.fixture(scope="module")
+def robosuite_lift():
+    from envs.robosuite_env import RobosuiteConfig, RobosuiteEnv
+
+    return RobosuiteEnv("Lift", RobosuiteConfig(hard_reset=False))
+
+
+@pytest.mark.parametrize("shape, got", BAD_ACTIONS)
+def test_robosuite_step_rejects_a_wrong_action_shape(robosuite_lift, shape, got):
+    env = robosuite_lift
+    state = env.reset(jax.random.PRNGKey(0))
+    with raises(f"RobosuiteEnv.step: action has shape {got}, expected ({ACT},) (one env's action"):
+        env.step(state, np.zeros(shape))
+    assert int(env.step(state, np.zeros(ACT)).info["steps"]) == 1  # refused before robosuite: the state still steps
