@@ -2,11 +2,17 @@
 
 Imports are lazy: ``backend="robosuite"`` never imports MJX, and ``backend="mjx"`` never imports the
 check path (``envs.robosuite_env``); the MJX scene still reads its MJCF from the robosuite package.
+
+Importing ``envs`` also registers ``dspear/Lift-v0`` and ``dspear/Door-v0`` with gymnasium (``envs.gym``,
+docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first ``gymnasium.make``.
 """
 from __future__ import annotations
 
 NAMES = ("Lift", "Door")
 BACKENDS = ("mjx", "robosuite")
+GYM_IDS = {name: f"dspear/{name}-v0" for name in NAMES}
+# gymnasium's max_episode_steps: the paper's 500-step horizon (EnvConfig.horizon, RobosuiteConfig.horizon)
+GYM_MAX_EPISODE_STEPS = 500
 
 
 def make(name: str, backend: str = "mjx", **config):
@@ -28,3 +34,18 @@ def make(name: str, backend: str = "mjx", **config):
             from envs.door import Door as task
         return task(**config)
     raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+
+
+def _register_gymnasium() -> None:
+    """Register the gymnasium ids once (importing or reloading ``envs`` again neither warns nor fails)."""
+    try:
+        import gymnasium
+    except ImportError:  # a dependency; without it ``make`` still works
+        return
+    for name, env_id in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="envs.gym:GymEnv", vector_entry_point="envs.gym:MJXVectorEnv",
+                               max_episode_steps=GYM_MAX_EPISODE_STEPS, kwargs={"task": name})
+
+
+_register_gymnasium()

@@ -223,6 +223,7 @@ def test_door_reward_terms_on_constructed_states(door):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # 16 min on a 2-core CPU (MJX compiles two vmapped steps)
 @pytest.mark.parametrize("cls", [Lift, Door])
 def test_step_jit_vmap_over_two_envs_and_auto_reset(cls):
     """jit(vmap(step)) over 2 envs (compiling it takes 10+ minutes on CPU; the fast tests cover the rest)."""
