@@ -5,7 +5,7 @@
 
 For every (task, runs vmapped, K envs per run) it builds the real training program (``dspear_jax.train``) on the
 MJX task, fills the replay past warm-up, compiles one ``train_steps`` block of ``--steps`` environment steps per
-run (each step followed by its update: UTD 1; the evaluation lanes, ``train.EvalLanes``, step with them as in
+run (each step followed by its update: UTD 1; the evaluation lanes, ``lanes.EvalLanes``, step with them as in
 a real run), then times ``--repeats`` such blocks. Rate = runs × steps / seconds.
 Prints a table and writes JSON (``--out``).
 """

@@ -10,8 +10,8 @@ This module owns the runners and the loop that drives them. A runner holds every
 values of a swept replay setting) on a mesh of devices and advances them one chunk (``eval_every`` environment
 steps and its evaluation) at a time:
 - ``FusedRunner``: a JAX environment (MJX, or any jittable task) stepped inside one compiled program per chunk,
-  all algorithms' environments and evaluations as one batch (``train.Group``); a chunk's evaluation completes
-  ``lag`` chunks later (``train.EvalLanes``).
+  all algorithms' environments and evaluations as one batch (``group.Group``); a chunk's evaluation completes
+  ``lag`` chunks later (``lanes.EvalLanes``).
 - ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
   compiled learner pieces (``host_loop.HostRunner``); evaluations complete at once (``lag`` 0).
 ``train(runner, ...)`` drives either: resume from a checkpoint, finiteness checks before each checkpoint, a time
@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from dspear_jax import checkpoint, host_loop, learners, multihost, replay
-from dspear_jax.train import ChunkLog, Group, TrainConfig, make_train
+from dspear_jax.group import Group
+from dspear_jax.train import ChunkLog, TrainConfig, make_train
 
 
 @dataclasses.dataclass(frozen=True)

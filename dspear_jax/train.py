@@ -1,4 +1,7 @@
-"""The training program: warm-up, one update per environment step, periodic evaluation, in compiled chunks.
+"""The single run: its config, state, logs, and the compiled pieces of one run (warm-up, one update per environment
+step, periodic evaluation, in chunks). This module owns ``TrainConfig``, ``RunState``, ``ChunkLog``, the ``Env``
+protocol and ``make_train``; the evaluation lanes are ``dspear_jax.lanes``, groups of algorithms
+``dspear_jax.group``, and the loop that trains, checkpoints and logs them ``dspear_jax.runner``.
 
 ``make_train(learner_config, train_config, env)`` returns a ``Trainer`` of pure functions for ONE run (seed):
 
@@ -7,13 +10,13 @@
     trainer.drain(run_state)              -> (RunState, the last L ChunkLogs)
 
 A chunk is ``eval_every`` environment steps; its evaluation then runs in a lane during the next chunks
-(``EvalLanes``), so a chunk completes the log of the chunk L earlier and ``drain`` the last ones.
+(``lanes.EvalLanes``), so a chunk completes the log of the chunk L earlier and ``drain`` the last ones.
 
 Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are
-``jax.vmap(trainer.chunk, in_axes=(0, None))``; several algorithms' batches of runs are one ``Group``, whose
+``jax.vmap(trainer.chunk, in_axes=(0, None))``; several algorithms' batches of runs are one ``group.Group``, whose
 chunk steps all their environments as one batch; ``start_step`` is shared and unbatched, so the warm-up test stays a
 real branch (``lax.cond``) under vmap instead of a select that would run the updates anyway. Host work (logging,
-checkpoints, progress) happens only between chunks (``experiments/`` drives them).
+checkpoints, progress) happens only between chunks (``runner.train`` drives them).
 
 With ``envs_per_seed`` K > 1 an iteration steps K environments, stores K transitions and does K updates: the
 update-to-data ratio stays 1 and the step budget is unchanged.
@@ -26,14 +29,13 @@ The environment is any object with ``reset(key)``, ``step(state, action)``, ``ob
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Callable, Protocol
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
-from dspear_jax import learners, replay
+from dspear_jax import lanes as eval_lanes, learners, replay
 from dspear_jax.transition import Transition
 
 
@@ -130,32 +132,6 @@ class ChunkLog:
 
 
 @struct.dataclass
-class EvalLanes:
-    """The fused program's evaluations in flight: ``L`` lanes of ``eval_episodes`` environments each.
-
-    An evaluation is ``horizon`` sequential environment steps: on a GPU, where a step's latency barely depends
-    on the batch, running them after each chunk would cost as much as hundreds of training iterations. So the
-    evaluation that follows chunk c is started in a lane and advanced one step per training iteration, in the same
-    batched environment step as the training envs; ``L = ceil(horizon / iterations per chunk)`` lanes suffice,
-    and the log of chunk c is complete, and reported, at the end of chunk c + L (``Group.drain`` finishes the
-    last ones). Each lane holds the policy as it was when its chunk ended, so its episodes are those the
-    sequential evaluation would run (to float rounding; ``Group.evaluate`` is one lane run alone).
-
-    Leading axis L on every field; ``pending`` is the log of the chunk the lane evaluates (step 0: empty lane).
-    """
-
-    actor_params: Any  # the policy when the lane's chunk ended
-    env_state: Any  # [L, eval_episodes] environment states
-    key: jax.Array  # [L] the evaluation key (the sequential evaluation's)
-    steps: jax.Array  # int32[L], environment steps taken (the lane is done at ``horizon``)
-    alive: jax.Array  # float32[L, eval_episodes], 1 until the episode's first ``done``
-    total: jax.Array  # float32[L, eval_episodes], return so far
-    metric_sums: dict[str, jax.Array]  # float32[L, eval_episodes] per env metric, summed over the alive steps
-    alive_steps: jax.Array  # float32[L, eval_episodes], the steps counted in ``metric_sums``
-    pending: ChunkLog  # [L] the lane's chunk's log; its evaluation fields are filled when the lane is done
-
-
-@struct.dataclass
 class Outcome:
     """What one environment step reports to the learner (leading axis K)."""
 
@@ -187,25 +163,25 @@ class Trainer:
     def chunk(self, run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog, ChunkLog]:
         """(run, the log completed by this chunk (of the chunk L earlier; step 0 if none), this chunk's log
         without its evaluation)."""
-        runs, done, current = Group({"": self}).chunk({"": _one(run)}, start_step)
-        return _only(runs[""]), _only(done[""]), _only(current[""])
+        runs, done, current = _group_of(self).chunk({"": _batch_of_one(run)}, start_step)
+        return _unbatch(runs[""]), _unbatch(done[""]), _unbatch(current[""])
 
     def drain(self, run: RunState) -> tuple[RunState, ChunkLog]:
         """Finish the evaluations in flight: (run, their L logs, leading axis L, step 0 where a lane was empty)."""
-        runs, logs = Group({"": self}).drain({"": _one(run)})
-        return _only(runs[""]), _only(logs[""])
+        runs, logs = _group_of(self).drain({"": _batch_of_one(run)})
+        return _unbatch(runs[""]), _unbatch(logs[""])
 
     def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
 
         Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns).
         """
-        runs, metrics, returns = Group({"": self}).train_steps({"": _one(run)}, start_step, n_steps)
-        return _only(runs[""]), _only(metrics[""]), _only(returns[""])
+        runs, metrics, returns = _group_of(self).train_steps({"": _batch_of_one(run)}, start_step, n_steps)
+        return _unbatch(runs[""]), _unbatch(metrics[""]), _unbatch(returns[""])
 
     def evaluate(self, ts: learners.TrainState, key: jax.Array):
         """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
-        return _only(Group({"": self}).evaluate({"": _one(ts)}, {"": key[None]})[""])
+        return _unbatch(_group_of(self).evaluate({"": _batch_of_one(ts)}, {"": key[None]})[""])
 
 
 def _check_env(env) -> None:
@@ -255,9 +231,9 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         return RunState(learner=ts, buffer=rs, env_state=env_state, key=k_run, step=jnp.int32(0),
                         episode_return=jnp.zeros(k_envs), evals=evals)
 
-    def empty_lanes(ts: learners.TrainState, key: jax.Array) -> EvalLanes:
+    def empty_lanes(ts: learners.TrainState, key: jax.Array) -> eval_lanes.EvalLanes:
         """L lanes marked done (so they never count) holding an empty log (step 0)."""
-        done = jax.vmap(lambda k: _fresh_lane(env, cfg.eval_episodes, ts.actor_params, k).replace(
+        done = jax.vmap(lambda k: eval_lanes.fresh(env, cfg.eval_episodes, ts.actor_params, k).replace(
             steps=jnp.int32(env.horizon)))(jax.random.split(key, lanes))
         no_eval = jnp.zeros(cfg.eval_episodes)
         pending = ChunkLog(step=jnp.int32(0), eval_returns=no_eval, eval_metrics={m: no_eval for m in done.metric_sums},
@@ -317,218 +293,15 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
                    choose_action=choose_action, record=record, act=act, lanes=lanes)
 
 
-def _fresh_lane(env: Env, episodes: int, actor_params, key: jax.Array) -> EvalLanes:
-    """One lane (no leading L axis, no pending log) about to evaluate ``actor_params``: ``episodes`` envs reset
-    from ``key`` (the sequential evaluation's keys), nothing counted yet."""
-    states = jax.vmap(env.reset)(jax.random.split(key, episodes))
-    zeros = jnp.zeros(episodes)
-    return EvalLanes(actor_params=actor_params, env_state=states, key=key, steps=jnp.int32(0),
-                     alive=jnp.ones(episodes), total=zeros, metric_sums={m: zeros for m in states.metrics},
-                     alive_steps=zeros, pending=None)
+def _group_of(trainer: Trainer):
+    from dspear_jax.group import Group  # the group imports this module: the single run's types come first
+
+    return Group({"": trainer})
 
 
-def _means(evals: EvalLanes) -> dict[str, jax.Array]:
-    """Each metric's mean over the counted steps of each episode."""
-    return {m: v / jnp.maximum(evals.alive_steps, 1.0) for m, v in evals.metric_sums.items()}
-
-
-def _one(tree):
+def _batch_of_one(tree):
     return jax.tree.map(lambda x: x[None], tree)
 
 
-def _only(tree):
+def _unbatch(tree):
     return jax.tree.map(lambda x: x[0], tree)
-
-
-@dataclasses.dataclass(frozen=True)
-class Group:
-    """Several algorithms' batches of runs on one environment as ONE program.
-
-    ``runs`` maps each algorithm to its runs batched on a leading axis (any size per algorithm). Every iteration
-    each algorithm chooses its actions, then all environments of all runs of all algorithms step as one batch,
-    then each algorithm stores and updates: on a GPU a small batch of MJX environments costs nearly what one
-    does (the step is latency-bound), so stepping the algorithms' environments together instead of one
-    algorithm after the other divides the environment time by the number of algorithms. The evaluations in
-    flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
-    is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
-    """
-
-    trainers: Mapping[str, Trainer]
-
-    def __post_init__(self):
-        first = next(iter(self.trainers.values()), None)
-        if first is None:
-            raise ValueError("Group: no trainers")
-        for name, t in self.trainers.items():
-            if t.train_config != first.train_config or t.env is not first.env:
-                raise ValueError(f"Group: {name!r} has another train config or environment than the first "
-                                 "trainer; a group shares both")
-
-    @property
-    def _cfg(self) -> TrainConfig:
-        return next(iter(self.trainers.values())).train_config
-
-    @property
-    def _env(self) -> Env:
-        return next(iter(self.trainers.values())).env
-
-    @property
-    def _lanes(self) -> int:
-        return next(iter(self.trainers.values())).lanes
-
-    def _step_together(self, env_states: dict, actions: dict) -> dict:
-        """One ``env.step`` over every (algorithm, run, env) at once; each algorithm's new states back."""
-        names = list(self.trainers)
-        sizes = [jax.tree.leaves(env_states[a])[0].shape[0] for a in names]
-        step = jax.vmap(jax.vmap(self._env.step))  # over runs, then K envs
-        if len(names) == 1:  # nothing to join: no stacked copy of the states
-            return {names[0]: step(env_states[names[0]], actions[names[0]])}
-        if len(set(sizes)) == 1:
-            # Stacked on a new leading axis, so each algorithm's run axis keeps its sharding over devices
-            # (concatenating sharded run axes would move runs between devices every step).
-            stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
-            stepped = jax.vmap(step)(stack([env_states[a] for a in names]), stack([actions[a] for a in names]))
-            return {a: jax.tree.map(lambda x, i=i: x[i], stepped) for i, a in enumerate(names)}
-        concat = lambda trees: jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)  # noqa: E731
-        stepped = step(concat([env_states[a] for a in names]), concat([actions[a] for a in names]))
-        offsets = np.cumsum([0] + sizes)
-        return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
-                for a, o, n in zip(names, offsets[:-1], sizes)}
-
-    def _lane_actions(self, learners_: dict, evals: dict) -> dict:
-        """Each lane's deterministic actions from its own policy snapshot: {algo: [runs, L, episodes, A]}."""
-        def of_run(t, ts, ev):
-            return jax.vmap(lambda p, obs, k: t.act(ts.replace(actor_params=p), obs, k, True))(
-                ev.actor_params, ev.env_state.obs, ev.key)
-
-        return {a: jax.vmap(lambda ts, ev, t=t: of_run(t, ts, ev))(learners_[a], evals[a])
-                for a, t in self.trainers.items()}
-
-    @staticmethod
-    def _flat(x: jax.Array) -> jax.Array:
-        """[runs, L, episodes, ...] -> [runs, L * episodes, ...]: lanes as envs of one batch."""
-        # Sizes spelled out, not -1: MJX states hold zero-size arrays, for which -1 is undefined.
-        return x.reshape(x.shape[:1] + (x.shape[1] * x.shape[2],) + x.shape[3:])
-
-    @staticmethod
-    def _unflat(x: jax.Array, lanes: int) -> jax.Array:
-        return x.reshape(x.shape[:1] + (lanes, x.shape[1] // lanes) + x.shape[2:])
-
-    def _step_lanes(self, learners_: dict, evals: dict, n_steps: int) -> dict:
-        """``n_steps`` steps of the lanes alone (no training envs), all algorithms' as one batch."""
-        def one(evals, _):
-            actions = self._lane_actions(learners_, evals)
-            stepped = self._step_together({a: jax.tree.map(self._flat, ev.env_state) for a, ev in evals.items()},
-                                          {a: self._flat(x) for a, x in actions.items()})
-            return {a: jax.vmap(self._advance_lanes)(ev, jax.tree.map(
-                lambda x, n=ev.steps.shape[1]: self._unflat(x, n), stepped[a])) for a, ev in evals.items()}, None
-
-        return jax.lax.scan(one, evals, None, length=n_steps)[0]
-
-    def _advance_lanes(self, evals: EvalLanes, stepped) -> EvalLanes:
-        """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping.
-        Selected with ``where``, not multiplied by a mask, so nothing a done lane's envs do reaches its result."""
-        counted = (evals.alive > 0) & (evals.steps < self._env.horizon)[:, None]
-        add = lambda total, x: jnp.where(counted, total + x, total)  # noqa: E731
-        return evals.replace(
-            env_state=stepped, steps=jnp.minimum(evals.steps + 1, self._env.horizon),
-            total=add(evals.total, stepped.reward),
-            metric_sums={m: add(v, stepped.metrics[m]) for m, v in evals.metric_sums.items()},
-            alive_steps=add(evals.alive_steps, 1.0),
-            alive=jnp.where(counted & (stepped.done > 0), 0.0, evals.alive))
-
-    def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
-        """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed
-        by its update, the evaluation lanes advancing one step in the same environment batch. Returns (runs,
-        {algo: metrics averaged over each run's updates [runs]}, {algo: (sum, count) of each run's finished
-        training-episode returns})."""
-        k_envs, lanes = self._cfg.envs_per_seed, self._lanes
-
-        def iteration(runs, step):
-            acted = {a: jax.vmap(t.choose_action, in_axes=(0, 0, None))(runs[a], runs[a].env_state.obs, step)
-                     for a, t in self.trainers.items()}
-            lane_actions = self._lane_actions({a: r.learner for a, r in runs.items()},
-                                              {a: r.evals for a, r in runs.items()})
-            join = lambda train, lane: jnp.concatenate([train, self._flat(lane)], axis=1)  # noqa: E731
-            # Per run, the K training envs then the L x episodes evaluation envs: one batch.
-            stepped = self._step_together(
-                {a: jax.tree.map(join, run.env_state, run.evals.env_state) for a, (run, _) in acted.items()},
-                {a: join(action, lane_actions[a]) for a, (_, action) in acted.items()})
-            out = {}
-            for a, t in self.trainers.items():
-                run, action = acted[a]
-                train_state = jax.tree.map(lambda x: x[:, :k_envs], stepped[a])
-                lane_state = jax.tree.map(lambda x: self._unflat(x[:, k_envs:], lanes), stepped[a])
-                run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
-                evals = jax.vmap(self._advance_lanes)(run.evals, lane_state)
-                out[a] = (run.replace(env_state=train_state, evals=evals), stats)
-            return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}
-
-        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
-        runs, stats = jax.lax.scan(iteration, runs, steps)
-        metrics, returns = {}, {}
-        for a, (m, trained, (ret_sum, ret_count)) in stats.items():  # leading axes [iterations, runs]
-            weight = trained.astype(jnp.float32)
-            metrics[a] = jax.tree.map(lambda x: jnp.sum(x * weight, 0) / jnp.maximum(jnp.sum(weight, 0), 1.0), m)
-            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0))
-        return runs, metrics, returns
-
-    def evaluate(self, learners_: dict, keys: dict) -> dict:
-        """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, at once (one lane each), all
-        runs' episodes stepped together: {algo: (returns [runs, episodes], {metric: per-episode mean})}."""
-        cfg, env = self._cfg, self._env
-        lane = lambda ts, k: _one(_fresh_lane(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
-        evals = {a: jax.vmap(lane)(learners_[a], keys[a]) for a in self.trainers}
-        evals = self._step_lanes(learners_, evals, env.horizon)
-        return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], _means(ev))) for a, ev in evals.items()}
-
-    @staticmethod
-    def _completed(evals: EvalLanes) -> ChunkLog:
-        """Every lane's pending log with its evaluation filled in (leading axis L)."""
-        return evals.pending.replace(eval_returns=evals.total, eval_metrics=_means(evals))
-
-    def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict, dict]:
-        """``eval_every`` steps of every run; then this chunk's evaluation starts in a lane.
-
-        Returns (runs, {algo: the log this chunk completed, that of the chunk L earlier, step 0 while the pipeline
-        fills}, {algo: this chunk's log without its evaluation, for checks that must not wait}), logs batched
-        over runs.
-        """
-        cfg = self._cfg
-        runs, metrics, returns = self.train_steps(runs, start_step, cfg.eval_every)
-        # The lane of chunk c is c mod L: the lane it reuses was started L chunks ago and has finished.
-        lane = (start_step // cfg.eval_every) % self._lanes
-        done, current, out = {}, {}, {}
-        for a, t in self.trainers.items():
-            run = runs[a]
-            ret_sum, count = returns[a]
-            params = (run.learner.actor_params, run.learner.critic_params)
-            finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
-                                        for x in jax.tree.leaves(params)]), axis=0)
-            no_eval = jnp.zeros((run.step.shape[0], cfg.eval_episodes))  # [runs, episodes]
-            current[a] = ChunkLog(step=run.step, eval_returns=no_eval,
-                                  eval_metrics={m: no_eval for m in run.evals.metric_sums},
-                                  train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
-                                  metrics=metrics[a], finite=finite)
-            done[a] = jax.tree.map(lambda x: x[:, lane], jax.vmap(self._completed)(run.evals))
-            out[a] = jax.vmap(lambda r, log, t=t: self._start_lane(t, r, log, lane))(run, current[a])
-        return out, done, current
-
-    def _start_lane(self, t: Trainer, run: RunState, log: ChunkLog, lane: jax.Array) -> RunState:
-        """One run: its evaluation of the policy as it is now starts in ``lane`` (the sequential evaluation's
-        keys: split from the run's key)."""
-        k_eval, k_next = jax.random.split(run.key)
-        fresh = _fresh_lane(t.env, self._cfg.eval_episodes, run.learner.actor_params, k_eval).replace(pending=log)
-        return run.replace(key=k_next, evals=jax.tree.map(lambda f, v: f.at[lane].set(v), run.evals, fresh))
-
-    def drain(self, runs: dict) -> tuple[dict, dict]:
-        """Finish every evaluation in flight (``horizon`` more steps of the lanes alone, no training): (runs
-        with empty lanes, {algo: ChunkLog [runs, L], step 0 where a lane was empty}). Order by ``step``."""
-        evals = self._step_lanes({a: r.learner for a, r in runs.items()}, {a: r.evals for a, r in runs.items()},
-                                 self._env.horizon)
-        runs = {a: run.replace(evals=evals[a]) for a, run in runs.items()}
-        logs = {a: jax.vmap(self._completed)(run.evals) for a, run in runs.items()}
-        emptied = {a: run.replace(evals=run.evals.replace(
-            pending=run.evals.pending.replace(step=jnp.zeros_like(run.evals.pending.step))))
-            for a, run in runs.items()}
-        return emptied, logs

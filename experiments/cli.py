@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import sys
 from typing import Literal
 
@@ -29,6 +30,12 @@ STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 
 class UsageError(ValueError):
     """A bad flag value: reported as one line, exit status 2."""
+
+
+# Hyperparameter flags: fields of learners.LearnerConfig and of replay.ReplayConfig, set on every algorithm.
+LEARNER_FLAGS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "target_entropy", "exploration_noise",
+                 "huber_delta")
+REPLAY_FLAGS = ("alpha_critic", "beta_actor", "lambda_min")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +68,28 @@ class RunArgs:
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
     """Batch size N of both the critic and the actor batch."""
+    actor_lr: float | None = None
+    """Adam learning rate of the actor (default: the algorithm's, 3e-4 for all, the paper's)."""
+    critic_lr: float | None = None
+    """Adam learning rate of the critics (default 3e-4)."""
+    alpha_lr: float | None = None
+    """Adam learning rate of the SAC temperature α (default 3e-4; tanh-Gaussian actors only)."""
+    gamma: float | None = None
+    """Discount γ (default 0.99)."""
+    tau: float | None = None
+    """Polyak rate of the target networks (default 0.005)."""
+    target_entropy: float | None = None
+    """Temperature target of SAC and D-SPEAR (default −dim(A), −4 on Lift and Door)."""
+    exploration_noise: float | None = None
+    """Std of TD3's and DDPG's Gaussian exploration noise (default 0.1)."""
+    huber_delta: float | None = None
+    """δ of the Huber critic loss (D-SPEAR and its ablations; default 0.1)."""
+    alpha_critic: float | None = None
+    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (default 1)."""
+    beta_actor: float | None = None
+    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (default 1)."""
+    lambda_min: float | None = None
+    """Floor of the adaptive anchor ratio λ (default 0.5)."""
     replay_sweep: str = ""
     """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
     alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
@@ -79,9 +108,15 @@ class RunArgs:
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
     does not have)."""
     out: str | None = None
-    """Output directory (default runs/<env>)."""
+    """Output directory (default runs/<env>). A folder that already holds a run is refused unless --resume or
+    --overwrite."""
+    overwrite: bool = False
+    """Start afresh in an --out that already holds a run, deleting that run's outputs (config, CSVs, TensorBoard
+    events, checkpoint, report); other files there are kept."""
     resume: str | None = None
-    """Continue the run in this directory from its last checkpoint."""
+    """Continue the run in this directory from its last checkpoint, with its saved flags. This launch may change
+    --steps (a longer run: more chunks; the replay keeps its slots), and the flags of this launch only (progress,
+    time budget, checkpoint interval, devices, processes, dry run); any other flag that differs is refused."""
     checkpoint_every: int = 1
     """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
     progress: bool = True
@@ -133,14 +168,19 @@ class RunArgs:
         return field, values
 
     def learner_config(self, algo: str):
-        """The registered config of ``algo`` with this run's network widths and batch size."""
+        """The registered config of ``algo`` with this run's network widths, batch size and every hyperparameter
+        flag that was set (an unset one keeps the algorithm's value)."""
+        learner = {name: getattr(self, name) for name in LEARNER_FLAGS if getattr(self, name) is not None}
+        buffer = {name: getattr(self, name) for name in REPLAY_FLAGS if getattr(self, name) is not None}
         try:
             hidden = tuple(int(w) for w in self.hidden.split(","))
             config = algorithms.get(algo)
-            return dataclasses.replace(config, hidden=hidden,
-                                       replay=dataclasses.replace(config.replay, batch_size=self.batch_size))
+            return dataclasses.replace(config, hidden=hidden, **learner, replay=dataclasses.replace(
+                config.replay, batch_size=self.batch_size, **buffer))
         except ValueError as err:
-            raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}: {err}") from None
+            given = ", ".join(f"--{n.replace('_', '-')} {v}" for n, v in {**learner, **buffer}.items())
+            raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}"
+                             f"{' / ' + given if given else ''}: {err}") from None
 
     def validate(self) -> None:
         field, values = self.sweep()
@@ -179,20 +219,6 @@ class RunArgs:
             raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
         if self.warmup < self.batch_size:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
-
-    def resumed(self) -> "RunArgs":
-        """With ``--resume DIR``: the run's saved flags, except this launch's progress bar, time budget, devices and
-        processes."""
-        if not self.resume:
-            return self
-        if not checkpoint.exists(os.path.join(self.resume, CHECKPOINT_DIR)):
-            raise UsageError(f"--resume {self.resume}: no checkpoint there "
-                             f"({os.path.join(self.resume, CHECKPOINT_DIR)})")
-        with open(os.path.join(self.resume, "config.json")) as f:
-            saved = json.load(f)["args"]
-        return dataclasses.replace(RunArgs(**saved), resume=self.resume, progress=self.progress,
-                                   time_budget=self.time_budget, devices=self.devices, distributed=self.distributed,
-                                   dry_run=self.dry_run, lower=self.lower)
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
@@ -257,15 +283,25 @@ def run(args: RunArgs) -> tuple[str, int]:
     tc = args.train_config()
     program = restoring_runner(args, ckpt_dir) if args.resume else build_runner(args)
     done_chunks = runner.chunks_done(ckpt_dir) if args.resume else 0
+    # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
+    drained = bool(args.resume) and finished(out)
+    config_path = os.path.join(out, "config.json")
     if writer_process and not args.resume:
-        with open(os.path.join(out, "config.json"), "w") as f:
+        with open(config_path, "w") as f:
             json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
                        "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
                        "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
                        "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
                        "processes": jax.process_count(), "jax": jax.__version__}, f, indent=2)
+    elif writer_process and args.steps != saved_args(out).steps:  # extended: the config says how far it goes
+        with open(config_path) as f:
+            config = json.load(f)
+        config["args"].update(steps=args.steps, capacity=args.capacity)
+        config["train"] = dataclasses.asdict(tc)
+        with open(config_path, "w") as f:
+            json.dump(config, f, indent=2)
     # Logs run behind the chunks by the runner's lag (the pipelined evaluation); a finished run drained them all.
-    logged_chunks = done_chunks if done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
+    logged_chunks = done_chunks if drained or done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
@@ -290,6 +326,62 @@ def run(args: RunArgs) -> tuple[str, int]:
     return out, result.steps_done
 
 
+# Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
+LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "checkpoint_every", "devices", "distributed",
+                "dry_run", "lower")
+RUN_FILES = ("config.json", logs.METRICS_CSV, logs.EPISODES_CSV, logs.TIMING_CSV, report.ROBOSUITE_CSV, "table.md",
+             "curves.png", "stability.png", "tb", CHECKPOINT_DIR)
+
+
+def saved_args(run_dir: str) -> RunArgs:
+    """The flags saved in ``run_dir``/config.json; a one-line UsageError if there is no run or it is unreadable."""
+    path = os.path.join(run_dir, "config.json")
+    if not checkpoint.exists(os.path.join(run_dir, CHECKPOINT_DIR)):
+        raise UsageError(f"--resume {run_dir}: no checkpoint there ({os.path.join(run_dir, CHECKPOINT_DIR)})")
+    try:
+        with open(path) as f:
+            return RunArgs(**json.load(f)["args"])
+    except FileNotFoundError:
+        raise UsageError(f"--resume {run_dir}: {path} is missing; a run folder holds the config.json it was "
+                         "started with") from None
+    except (ValueError, KeyError, TypeError) as err:  # bad JSON, no "args", unknown or missing fields
+        raise UsageError(f"--resume {run_dir}: {path} is not a readable run config ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0][:120]}); restore it, or start afresh with --out "
+                         f"{run_dir} --overwrite") from None
+
+
+def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
+    """The run to continue: ``saved`` with this launch's flags, a longer ``--steps`` (the replay keeps its
+    slots), or a one-line UsageError naming the first other flag that differs from the saved run."""
+    changed = [f.name for f in dataclasses.fields(RunArgs)
+               if f.name not in LAUNCH_FLAGS + ("steps",) and getattr(given, f.name) != getattr(saved, f.name)]
+    if changed:
+        name = changed[0]
+        raise UsageError(f"--resume {given.resume}: --{name.replace('_', '-')} {getattr(given, name)!r} differs from "
+                         f"the saved run's {getattr(saved, name)!r}; a resumed run keeps its settings (drop the flag, "
+                         "or start a new run with another --out)")
+    if given.steps < saved.steps:
+        raise UsageError(f"--resume {given.resume}: --steps {given.steps:,} is fewer than the saved run's "
+                         f"{saved.steps:,}; a run can be extended, not shortened")
+    # More steps: the replay's slots are part of the checkpoint's shapes, so they stay as saved.
+    capacity = saved.capacity or saved.steps
+    return dataclasses.replace(given, capacity=capacity if given.steps != saved.steps else saved.capacity)
+
+
+def claim_out_dir(args: RunArgs) -> None:
+    """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs)."""
+    out = args.out_dir()
+    present = [name for name in RUN_FILES if os.path.exists(os.path.join(out, name))]
+    if not present:
+        return
+    if not args.overwrite:
+        raise UsageError(f"{out} already holds a run ({', '.join(present[:3])}{', ...' if len(present) > 3 else ''}); "
+                         f"continue it with --resume {out}, start afresh with --overwrite, or choose another --out")
+    for name in present:
+        path = os.path.join(out, name)
+        shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+
+
 def print_plan(program: runner.Runner, args: RunArgs) -> None:
     """``--dry-run``'s report: the plan, one line per quantity, bytes in MiB/GiB."""
     def size(n):
@@ -311,10 +403,16 @@ def main(argv=None, env: str | None = None) -> int:
         args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__)
         if args.distributed:
             multihost.initialize()  # before anything asks JAX for its devices
-        args = args.resumed()
+        if args.resume:
+            # Parsed again over the saved flags, so a field that differs from them is one this launch set.
+            saved = saved_args(args.resume)
+            args = resumed(saved, tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume),
+                                           description=__doc__))
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
+        if not args.resume and not args.dry_run and multihost.is_writer():
+            claim_out_dir(args)
         if args.dry_run:
             print_plan(restoring_runner(args, os.path.join(args.resume, CHECKPOINT_DIR)) if args.resume
                        else build_runner(args), args)

@@ -15,6 +15,7 @@ import argparse
 import concurrent.futures
 import csv
 import dataclasses
+import functools
 import json
 import multiprocessing
 import os
@@ -62,13 +63,24 @@ def _cpu_worker() -> None:
     jax.config.update("jax_platforms", "cpu")
 
 
-def _robosuite_job(job) -> list[float]:
-    """One (algorithm, seed): its policy's returns over ``episodes`` robosuite episodes (in a worker process)."""
-    env_name, config, learner, episodes, seed = job
-    import envs
+def _host_job(job) -> list[float]:
+    """One (algorithm, seed): its policy's returns over ``episodes`` episodes of ``make_env()`` (in a worker)."""
+    make_env, config, learner, episodes, seed = job
+    return robosuite_returns(make_env(), learners.make_policy(config), learner, episodes, seed)
 
-    return robosuite_returns(envs.make(env_name, backend="robosuite"), learners.make_policy(config), learner,
-                             episodes, seed)
+
+def host_returns(program, runs, pairs, make_env, episodes: int, workers: int) -> list[list[float]]:
+    """Each (label, algo, run, seed) of ``pairs``: its policy's returns on host envs made by ``make_env`` (picklable:
+    the workers are fresh processes), over ``workers`` processes (1: in this one)."""
+    jobs = [(make_env, program.trainers[algo].learner_config,
+             jax.device_get(jax.tree.map(lambda x, r=run: x[r], runs[algo].learner)), episodes, seed)
+            for _, algo, run, seed in pairs]
+    workers = min(workers, len(jobs))
+    if workers <= 1:
+        return [_host_job(job) for job in jobs]
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_cpu_worker) as pool:
+        return list(pool.map(_host_job, jobs))
 
 
 def main(argv=None) -> int:
@@ -90,16 +102,10 @@ def main(argv=None) -> int:
     pairs = [(label, algo, first + i, args.seed + i) for label, (algo, first) in program.groups.items()
              for i in range(args.seeds)]
     if a.backend == "robosuite":
-        jobs = [(args.env, program.trainers[algo].learner_config,
-                 jax.device_get(jax.tree.map(lambda x, r=run: x[r], runs[algo].learner)), a.episodes, seed)
-                for _, algo, run, seed in pairs]
-        workers = min(a.workers or os.cpu_count() or 1, len(jobs))
-        if workers == 1:
-            results = [_robosuite_job(job) for job in jobs]
-        else:
-            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                                        initializer=_cpu_worker) as pool:
-                results = list(pool.map(_robosuite_job, jobs))
+        import envs
+
+        results = host_returns(program, runs, pairs, functools.partial(envs.make, args.env, backend="robosuite"),
+                               a.episodes, a.workers or os.cpu_count() or 1)
     else:
         results = [np.asarray(jax.jit(program.trainers[algo].evaluate)(
             jax.tree.map(lambda x, r=run: x[r], runs[algo].learner), jax.random.PRNGKey(seed))[0])

@@ -1,7 +1,4 @@
 """experiments.evaluate on runs of either backend, in this process and over worker processes."""
-import csv
-import os
-
 import numpy as np
 import pytest
 
@@ -30,17 +27,15 @@ def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys):
     assert all(np.isfinite(float(line.rsplit(" ", 1)[1])) for line in lines)
 
 
-def test_robosuite_column_is_the_same_over_workers_as_in_process(tmp_path, monkeypatch):
-    """The host-env evaluation (here the pendulum stands in for robosuite) spread over 2 processes writes exactly
-    the episodes one process does."""
-    import envs
-
-    monkeypatch.setattr(envs, "make", lambda name, backend="mjx", **kw: PendulumEnv())
+def test_host_evaluation_is_the_same_over_workers_as_in_process(tmp_path):
+    """The host-env evaluation (the pendulum stands in for robosuite) spread over 2 fresh processes gives exactly
+    the returns one process does, each seed its own policy's."""
     out = str(tmp_path / "run")
     assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
-    tables = []
-    for workers in ("1", "2"):
-        assert evaluate.main([out, "--backend", "robosuite", "--workers", workers, "--episodes", "2"]) == 0
-        with open(os.path.join(out, "robosuite_eval.csv")) as f:
-            tables.append(list(csv.DictReader(f)))
-    assert len(tables[0]) == 2 * 2 * 2 and tables[0] == tables[1]
+    _, program, runs, _ = evaluate.load_policies(out)
+    pairs = [(label, algo, first + i, i) for label, (algo, first) in program.groups.items() for i in (0, 1)]
+    alone = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=1)
+    spread = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=2)
+    assert len(alone) == 4 and all(len(r) == 2 for r in alone)
+    assert spread == alone
+    assert len({tuple(r) for r in alone}) == 4  # four policies, four different sets of returns

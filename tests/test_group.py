@@ -1,4 +1,4 @@
-"""train.Group: several algorithms' runs stepped as one environment batch give each run its result alone."""
+"""dspear_jax.group.Group: several algorithms' runs stepped as one environment batch give each run its result alone."""
 import dataclasses
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, train
+from dspear_jax import algorithms, group, lanes, train
 from tests.pendulum_env import PendulumEnv
 
 ENV = PendulumEnv()
@@ -45,8 +45,8 @@ def init(t: train.Trainer, seeds: list[int]):
 
 def alone_and_together(n_runs: dict[str, int], n_steps: int):
     runs = {a: init(t, list(range(10 * i, 10 * i + n_runs[a]))) for i, (a, t) in enumerate(TRAINERS.items())}
-    group = train.Group(TRAINERS)
-    together = jax.jit(group.train_steps, static_argnums=2)(runs, jnp.int32(0), n_steps)
+    together_group = group.Group(TRAINERS)
+    together = jax.jit(together_group.train_steps, static_argnums=2)(runs, jnp.int32(0), n_steps)
     alone = {a: jax.jit(jax.vmap(lambda r, s, t=t: t.train_steps(r, s, n_steps), in_axes=(0, None)))(runs[a],
                                                                                                     jnp.int32(0))
              for a, t in TRAINERS.items()}
@@ -83,7 +83,7 @@ def test_updates_together_match_each_algorithm_alone():
 def test_evaluate_together_equals_each_alone_and_the_sequential_oracle():
     runs = {a: init(t, [1, 2]) for a, t in TRAINERS.items()}
     keys = {a: jax.random.split(jax.random.PRNGKey(7), 2) for a in TRAINERS}
-    together = train.Group(TRAINERS).evaluate({a: r.learner for a, r in runs.items()}, keys)
+    together = group.Group(TRAINERS).evaluate({a: r.learner for a, r in runs.items()}, keys)
     for a, t in TRAINERS.items():
         oracle = jax.vmap(lambda ts, k, t=t: sequential_evaluation(t, ts, k))
         for returns, metrics in (jax.vmap(t.evaluate)(runs[a].learner, keys[a]), oracle(runs[a].learner, keys[a])):
@@ -94,7 +94,7 @@ def test_evaluate_together_equals_each_alone_and_the_sequential_oracle():
 
 def test_chunk_logs_every_algorithm_batched_over_its_runs():
     runs = {a: init(t, [0, 1, 2]) for a, t in TRAINERS.items()}
-    runs, done, current = jax.jit(train.Group(TRAINERS).chunk)(runs, jnp.int32(0))
+    runs, done, current = jax.jit(group.Group(TRAINERS).chunk)(runs, jnp.int32(0))
     for a in TRAINERS:
         assert current[a].eval_returns.shape == (3, TC.eval_episodes)
         assert current[a].finite.shape == (3,) and bool(jnp.all(current[a].finite))
@@ -133,11 +133,11 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
 
 def test_group_needs_one_train_config_and_one_env():
     with pytest.raises(ValueError, match="another train config or environment"):
-        train.Group({"a": trainer("sac"), "b": trainer("sac", dataclasses.replace(TC, eval_episodes=2))})
+        group.Group({"a": trainer("sac"), "b": trainer("sac", dataclasses.replace(TC, eval_episodes=2))})
     with pytest.raises(ValueError, match="another train config or environment"):
-        train.Group({"a": trainer("sac"), "b": trainer("sac", env=PendulumEnv())})
+        group.Group({"a": trainer("sac"), "b": trainer("sac", env=PendulumEnv())})
     with pytest.raises(ValueError, match="no trainers"):
-        train.Group({})
+        group.Group({})
 
 
 class CountingEnv(PendulumEnv):
@@ -154,13 +154,13 @@ def test_a_chunk_of_several_algorithms_traces_one_env_step():
     """The structure the speed rests on: one (batched) env step per iteration for every algorithm, evaluation
     lanes included, and none after the iterations (before: one per algorithm, and again per evaluation)."""
     env = CountingEnv()
-    group = train.Group({a: trainer(a, env=env) for a in ("dspear", "sac", "td3")})
-    runs = {a: jax.eval_shape(lambda t=t: init(t, [0, 1])) for a, t in group.trainers.items()}
+    three = group.Group({a: trainer(a, env=env) for a in ("dspear", "sac", "td3")})
+    runs = {a: jax.eval_shape(lambda t=t: init(t, [0, 1])) for a, t in three.trainers.items()}
     CountingEnv.traced = 0
-    jax.jit(group.chunk).lower(runs, jnp.int32(0))
+    jax.jit(three.chunk).lower(runs, jnp.int32(0))
     assert CountingEnv.traced == 1
     CountingEnv.traced = 0
-    jax.jit(group.drain).lower(runs)
+    jax.jit(three.drain).lower(runs)
     assert CountingEnv.traced == 1
 
 
@@ -170,7 +170,7 @@ def test_a_done_lane_ignores_what_its_envs_do_after_its_horizon():
     evals = evals.replace(steps=evals.steps.at[0].set(0), alive=evals.alive.at[0].set(1.0))  # lane 0 running
     nan = evals.env_state.replace(reward=jnp.full_like(evals.env_state.reward, jnp.nan),
                                   metrics={m: jnp.full_like(v, jnp.nan) for m, v in evals.env_state.metrics.items()})
-    out = train.Group({"sac": t})._advance_lanes(evals, nan)
+    out = lanes.advance(evals, nan, t.env.horizon)
     assert bool(jnp.all(jnp.isnan(out.total[0])))  # a running lane counts its step
     for field in (out.total, out.alive_steps, out.metric_sums["upright"]):
         np.testing.assert_array_equal(field[1:], 0.0)  # done lanes: untouched
@@ -195,7 +195,7 @@ def test_a_chunk_with_lanes_handles_zero_size_state_arrays():
     env = PendulumWithEmptyArrays()
     t = trainer("dspear", env=env)
     runs = {"dspear": init(t, [0, 1])}
-    runs, _, log = jax.jit(train.Group({"dspear": t}).chunk)(runs, jnp.int32(0))
+    runs, _, log = jax.jit(group.Group({"dspear": t}).chunk)(runs, jnp.int32(0))
     assert runs["dspear"].env_state.info["empty"].shape == (2, TC.envs_per_seed, 3, 0)
     assert runs["dspear"].evals.env_state.info["empty"].shape == (2, t.lanes, TC.eval_episodes, 3, 0)
     assert np.all(np.asarray(log["dspear"].step) == TC.eval_every)

@@ -57,12 +57,16 @@ def four_devices(out, *flags):
 def assert_same_runs(a, b):
     assert [(r["step"], r["seed"]) for r in a] == [(r["step"], r["seed"]) for r in b]
     # The first chunk is warm-up: uniform-random actions from each run's keys, so the training returns match
-    # exactly; the evaluation of the initial policies to float32 rounding of the matmuls. (Later chunks are not
-    # compared: once updates run, rounding differences between partitioned and whole programs compound.)
+    # exactly; the evaluation of the initial policies to float32 rounding of the matmuls.
     first_chunk = [r for r in a if r["step"] == a[0]["step"]]
     for ra, rb in zip(first_chunk, b):
         assert ra["train_return"] == rb["train_return"]
         assert float(ra["eval_return"]) == pytest.approx(float(rb["eval_return"]), rel=1e-3)
+    # After 400 updates: the same learning, up to rounding differences of partitioned and whole programs, which
+    # compound over updates (a run on the wrong device, or a seed's key on another run, is off by far more).
+    for ra, rb in zip(a[len(first_chunk):], b[len(first_chunk):]):
+        for key in ("critic_loss", "q_mean", "alpha"):
+            assert float(ra[key]) == pytest.approx(float(rb[key]), rel=2e-2, abs=1e-3), (key, ra["seed"])
 
 
 def test_four_device_mesh_equals_one_device(one_device, tmp_path):

@@ -5,11 +5,12 @@ import os
 import subprocess
 import sys
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import checkpoint, runner
+from dspear_jax import algorithms, checkpoint, runner
 from experiments import cli, report
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -91,7 +92,7 @@ def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(referenc
     assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
     assert "stopped by --time-budget at step 400 of 1,200" in capsys.readouterr().err
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1  # saved on stopping
-    # Chunk 1's evaluation runs during chunk 2 (train.EvalLanes): nothing is logged but its timing yet.
+    # Chunk 1's evaluation runs during chunk 2 (lanes.EvalLanes): nothing is logged but its timing yet.
     assert not os.path.exists(os.path.join(out, "metrics.csv")) and len(rows(out, "timing.csv")) == 1
     assert cli.main(["--resume", out, "--no-progress"]) == 0
     assert rows(out) == rows(reference_run)
@@ -200,8 +201,11 @@ def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahea
     metrics = rows(out)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
     assert json.load(open(os.path.join(out, "config.json")))["backend"] == "robosuite"
-    for r in metrics:
-        assert -200 < float(r["eval_return"]) <= 0 and np.isfinite(float(r["critic_loss"]))
+    episodes = rows(out, "eval_episodes.csv")
+    for r in metrics:  # each logged return is the mean of that evaluation's episodes, which the host env played
+        mine = [float(e["return"]) for e in episodes if (e["step"], e["seed"]) == (r["step"], r["seed"])]
+        assert len(mine) == 2 and float(r["eval_return"]) == pytest.approx(np.mean(mine), rel=1e-5)
+        assert np.isfinite(float(r["critic_loss"]))
     assert float(metrics[-1]["lam"]) < 1.0  # priorities were written back: the anchor ratio moved
 
 
@@ -289,8 +293,85 @@ def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
     shutil.copytree(reference_run, run_dir)
     # The host-stepped check path, exercised with the pendulum standing in for robosuite.
     monkeypatch.setattr(envs, "make", lambda name, backend, physics="": PendulumEnv())
-    assert evaluate.main([run_dir, "--backend", "robosuite", "--episodes", "2"]) == 0
+    assert evaluate.main([run_dir, "--backend", "robosuite", "--episodes", "2", "--workers", "1"]) == 0
     episodes = rows(run_dir, "robosuite_eval.csv")
     assert len(episodes) == 2 * 2 and {r["step"] for r in episodes} == {"1200"}
-    assert all(-200 < float(r["return"]) <= 0 for r in episodes)
+    # Each seed's episodes are its own policy's, played on the host env with the evaluation's seeds.
+    _, program, runs, _ = evaluate.load_policies(run_dir)
+    trainer = program.trainers["dspear"]
+    for seed in (0, 1):
+        learner = jax.tree.map(lambda x, s=seed: x[s], runs["dspear"].learner)
+        expected = evaluate.robosuite_returns(PendulumEnv(), trainer.act, learner, 2, seed)
+        assert [float(r["return"]) for r in episodes if r["seed"] == str(seed)] == pytest.approx(expected, rel=1e-5)
     assert "dspear (robosuite)" in open(os.path.join(run_dir, "table.md")).read()
+
+
+def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_then_overwritten(reference_run, tmp_path, capsys):
+    """Regression: a second run into the same --out silently truncated its CSVs and replaced its config."""
+    import shutil
+
+    out = str(tmp_path / "taken")
+    shutil.copytree(reference_run, out)
+    (tmp_path / "taken" / "notes.txt").write_text("mine")
+    before = open(os.path.join(out, "metrics.csv")).read()
+    assert cli_main_on_pendulum(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} already holds a run" in err and "--resume" in err and "--overwrite" in err
+    assert len(err.strip().splitlines()) == 1 and open(os.path.join(out, "metrics.csv")).read() == before
+    assert cli_main_on_pendulum(["--seeds", "1", "--algo", "sac", "--out", out, "--overwrite", *SMALL]) == 0
+    assert {r["algo"] for r in rows(out)} == {"sac"}
+    assert (tmp_path / "taken" / "notes.txt").read_text() == "mine"  # not the run's: kept
+
+
+def test_resume_refuses_a_changed_flag_naming_it(reference_run, tmp_path, capsys):
+    """Regression: --resume silently ignored every flag that differed from the saved run."""
+    import shutil
+
+    out = str(tmp_path / "copy")
+    shutil.copytree(reference_run, out)
+    assert cli_main_on_pendulum(["--resume", out, "--batch-size", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "--batch-size 64 differs from the saved run's 32" in err and len(err.strip().splitlines()) == 1
+    assert cli_main_on_pendulum(["--resume", out, "--steps", "800"]) == 2
+    assert "can be extended, not shortened" in capsys.readouterr().err
+
+
+def test_resume_with_more_steps_extends_the_run(reference_run, tmp_path):
+    """More --steps on a finished run: more chunks from its checkpoint (its logs kept), the replay keeps its slots."""
+    import shutil
+
+    out = str(tmp_path / "longer")
+    shutil.copytree(reference_run, out)
+    assert cli_main_on_pendulum(["--resume", out, "--steps", "2000", "--no-progress"]) == 0
+    steps = [(int(r["step"]), int(r["seed"])) for r in rows(out)]
+    assert steps == [(s, i) for s in (400, 800, 1200, 1600, 2000) for i in (0, 1)]
+    assert rows(out)[:6] == rows(reference_run)  # the first 1,200 steps as they were
+    saved = json.load(open(os.path.join(out, "config.json")))
+    assert saved["args"]["steps"] == 2000 and saved["args"]["capacity"] == 1200  # the buffer's slots, as saved
+    assert cli.finished(out)
+
+
+@pytest.mark.parametrize("content", ["{not json", '{"args": {"no_such_flag": 1}}', '{"train": {}}'])
+def test_resume_of_a_corrupt_config_fails_in_one_line(reference_run, tmp_path, capsys, content):
+    import shutil
+
+    out = str(tmp_path / "corrupt")
+    shutil.copytree(reference_run, out)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        f.write(content)
+    assert cli_main_on_pendulum(["--resume", out]) == 2
+    err = capsys.readouterr().err
+    assert "config.json is not a readable run config" in err and len(err.strip().splitlines()) == 1
+
+
+def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_line(capsys):
+    args = cli.RunArgs(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5, lambda_min=0.25,
+                       exploration_noise=0.3)
+    for algo in ("dspear", "td3"):
+        config = args.learner_config(algo)
+        assert (config.actor_lr, config.gamma, config.huber_delta, config.exploration_noise) == (1e-3, 0.95, 0.5, 0.3)
+        assert config.replay.lambda_min == 0.25
+        assert config.critic_lr == algorithms.get(algo).critic_lr  # an unset flag keeps the algorithm's value
+    assert cli_main_on_pendulum(["--gamma", "1.5", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--gamma 1.5" in err and "gamma must lie in [0, 1]" in err and len(err.strip().splitlines()) == 1

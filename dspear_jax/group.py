@@ -1,0 +1,198 @@
+"""Groups of algorithms: several algorithms' batches of runs on one environment as ONE compiled program.
+
+This module owns ``Group``: each iteration every algorithm chooses its actions, then all environments of all
+runs of all algorithms (training envs and evaluation lanes) step as one batch, then each algorithm stores and
+updates. A single run is the group of one (``Trainer.chunk`` and friends), so both are one mechanism.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dspear_jax import lanes
+from dspear_jax.lanes import EvalLanes
+from dspear_jax.train import ChunkLog, Env, Outcome, RunState, TrainConfig, Trainer, _batch_of_one
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Several algorithms' batches of runs on one environment as ONE program.
+
+    ``runs`` maps each algorithm to its runs batched on a leading axis (any size per algorithm). Every iteration
+    each algorithm chooses its actions, then all environments of all runs of all algorithms step as one batch,
+    then each algorithm stores and updates: on a GPU a small batch of MJX environments costs nearly what one
+    does (the step is latency-bound), so stepping the algorithms' environments together instead of one
+    algorithm after the other divides the environment time by the number of algorithms. The evaluations in
+    flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
+    is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
+    """
+
+    trainers: Mapping[str, Trainer]
+
+    def __post_init__(self):
+        first = next(iter(self.trainers.values()), None)
+        if first is None:
+            raise ValueError("Group: no trainers")
+        for name, t in self.trainers.items():
+            if t.train_config != first.train_config or t.env is not first.env:
+                raise ValueError(f"Group: {name!r} has another train config or environment than the first "
+                                 "trainer; a group shares both")
+
+    @property
+    def _cfg(self) -> TrainConfig:
+        return next(iter(self.trainers.values())).train_config
+
+    @property
+    def _env(self) -> Env:
+        return next(iter(self.trainers.values())).env
+
+    @property
+    def _lanes(self) -> int:
+        return next(iter(self.trainers.values())).lanes
+
+    def _step_together(self, env_states: dict, actions: dict) -> dict:
+        """One ``env.step`` over every (algorithm, run, env) at once; each algorithm's new states back."""
+        names = list(self.trainers)
+        sizes = [jax.tree.leaves(env_states[a])[0].shape[0] for a in names]
+        step = jax.vmap(jax.vmap(self._env.step))  # over runs, then K envs
+        if len(names) == 1:  # nothing to join: no stacked copy of the states
+            return {names[0]: step(env_states[names[0]], actions[names[0]])}
+        if len(set(sizes)) == 1:
+            # Stacked on a new leading axis, so each algorithm's run axis keeps its sharding over devices
+            # (concatenating sharded run axes would move runs between devices every step).
+            stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
+            stepped = jax.vmap(step)(stack([env_states[a] for a in names]), stack([actions[a] for a in names]))
+            return {a: jax.tree.map(lambda x, i=i: x[i], stepped) for i, a in enumerate(names)}
+        concat = lambda trees: jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)  # noqa: E731
+        stepped = step(concat([env_states[a] for a in names]), concat([actions[a] for a in names]))
+        offsets = np.cumsum([0] + sizes)
+        return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
+                for a, o, n in zip(names, offsets[:-1], sizes)}
+
+    def _lane_actions(self, learners_: dict, evals: dict) -> dict:
+        """Each lane's deterministic actions from its own policy snapshot: {algo: [runs, L, episodes, A]}."""
+        def of_run(t, ts, ev):
+            return jax.vmap(lambda p, obs, k: t.act(ts.replace(actor_params=p), obs, k, True))(
+                ev.actor_params, ev.env_state.obs, ev.key)
+
+        return {a: jax.vmap(lambda ts, ev, t=t: of_run(t, ts, ev))(learners_[a], evals[a])
+                for a, t in self.trainers.items()}
+
+    @staticmethod
+    def _flat(x: jax.Array) -> jax.Array:
+        """[runs, L, episodes, ...] -> [runs, L * episodes, ...]: lanes as envs of one batch."""
+        # Sizes spelled out, not -1: MJX states hold zero-size arrays, for which -1 is undefined.
+        return x.reshape(x.shape[:1] + (x.shape[1] * x.shape[2],) + x.shape[3:])
+
+    @staticmethod
+    def _unflat(x: jax.Array, lanes: int) -> jax.Array:
+        return x.reshape(x.shape[:1] + (lanes, x.shape[1] // lanes) + x.shape[2:])
+
+    def _step_lanes(self, learners_: dict, evals: dict, n_steps: int) -> dict:
+        """``n_steps`` steps of the lanes alone (no training envs), all algorithms' as one batch."""
+        def one(evals, _):
+            actions = self._lane_actions(learners_, evals)
+            stepped = self._step_together({a: jax.tree.map(self._flat, ev.env_state) for a, ev in evals.items()},
+                                          {a: self._flat(x) for a, x in actions.items()})
+            return {a: jax.vmap(self._advance)(ev, jax.tree.map(
+                lambda x, n=ev.steps.shape[1]: self._unflat(x, n), stepped[a])) for a, ev in evals.items()}, None
+
+        return jax.lax.scan(one, evals, None, length=n_steps)[0]
+
+    def _advance(self, evals: EvalLanes, stepped) -> EvalLanes:
+        return lanes.advance(evals, stepped, self._env.horizon)
+
+    def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
+        """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed
+        by its update, the evaluation lanes advancing one step in the same environment batch. Returns (runs,
+        {algo: metrics averaged over each run's updates [runs]}, {algo: (sum, count) of each run's finished
+        training-episode returns})."""
+        k_envs, n_lanes = self._cfg.envs_per_seed, self._lanes
+
+        def iteration(runs, step):
+            acted = {a: jax.vmap(t.choose_action, in_axes=(0, 0, None))(runs[a], runs[a].env_state.obs, step)
+                     for a, t in self.trainers.items()}
+            lane_actions = self._lane_actions({a: r.learner for a, r in runs.items()},
+                                              {a: r.evals for a, r in runs.items()})
+            join = lambda train, lane: jnp.concatenate([train, self._flat(lane)], axis=1)  # noqa: E731
+            # Per run, the K training envs then the L x episodes evaluation envs: one batch.
+            stepped = self._step_together(
+                {a: jax.tree.map(join, run.env_state, run.evals.env_state) for a, (run, _) in acted.items()},
+                {a: join(action, lane_actions[a]) for a, (_, action) in acted.items()})
+            out = {}
+            for a, t in self.trainers.items():
+                run, action = acted[a]
+                train_state = jax.tree.map(lambda x: x[:, :k_envs], stepped[a])
+                lane_state = jax.tree.map(lambda x: self._unflat(x[:, k_envs:], n_lanes), stepped[a])
+                run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
+                evals = jax.vmap(self._advance)(run.evals, lane_state)
+                out[a] = (run.replace(env_state=train_state, evals=evals), stats)
+            return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}
+
+        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
+        runs, stats = jax.lax.scan(iteration, runs, steps)
+        metrics, returns = {}, {}
+        for a, (m, trained, (ret_sum, ret_count)) in stats.items():  # leading axes [iterations, runs]
+            weight = trained.astype(jnp.float32)
+            metrics[a] = jax.tree.map(lambda x: jnp.sum(x * weight, 0) / jnp.maximum(jnp.sum(weight, 0), 1.0), m)
+            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0))
+        return runs, metrics, returns
+
+    def evaluate(self, learners_: dict, keys: dict) -> dict:
+        """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, at once (one lane each), all
+        runs' episodes stepped together: {algo: (returns [runs, episodes], {metric: per-episode mean})}."""
+        cfg, env = self._cfg, self._env
+        lane = lambda ts, k: _batch_of_one(lanes.fresh(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
+        evals = {a: jax.vmap(lane)(learners_[a], keys[a]) for a in self.trainers}
+        evals = self._step_lanes(learners_, evals, env.horizon)
+        return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], lanes.means(ev))) for a, ev in evals.items()}
+
+    def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict, dict]:
+        """``eval_every`` steps of every run; then this chunk's evaluation starts in a lane.
+
+        Returns (runs, {algo: the log this chunk completed, that of the chunk L earlier, step 0 while the pipeline
+        fills}, {algo: this chunk's log without its evaluation, for checks that must not wait}), logs batched
+        over runs.
+        """
+        cfg = self._cfg
+        runs, metrics, returns = self.train_steps(runs, start_step, cfg.eval_every)
+        # The lane of chunk c is c mod L: the lane it reuses was started L chunks ago and has finished.
+        lane = (start_step // cfg.eval_every) % self._lanes
+        done, current, out = {}, {}, {}
+        for a, t in self.trainers.items():
+            run = runs[a]
+            ret_sum, count = returns[a]
+            params = (run.learner.actor_params, run.learner.critic_params)
+            finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
+                                        for x in jax.tree.leaves(params)]), axis=0)
+            no_eval = jnp.zeros((run.step.shape[0], cfg.eval_episodes))  # [runs, episodes]
+            current[a] = ChunkLog(step=run.step, eval_returns=no_eval,
+                                  eval_metrics={m: no_eval for m in run.evals.metric_sums},
+                                  train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
+                                  metrics=metrics[a], finite=finite)
+            done[a] = jax.tree.map(lambda x: x[:, lane], jax.vmap(lanes.completed)(run.evals))
+            out[a] = jax.vmap(lambda r, log, t=t: self._start_lane(t, r, log, lane))(run, current[a])
+        return out, done, current
+
+    def _start_lane(self, t: Trainer, run: RunState, log: ChunkLog, lane: jax.Array) -> RunState:
+        """One run: its evaluation of the policy as it is now starts in ``lane`` (the sequential evaluation's
+        keys: split from the run's key)."""
+        k_eval, k_next = jax.random.split(run.key)
+        fresh = lanes.fresh(t.env, self._cfg.eval_episodes, run.learner.actor_params, k_eval).replace(pending=log)
+        return run.replace(key=k_next, evals=jax.tree.map(lambda f, v: f.at[lane].set(v), run.evals, fresh))
+
+    def drain(self, runs: dict) -> tuple[dict, dict]:
+        """Finish every evaluation in flight (``horizon`` more steps of the lanes alone, no training): (runs
+        with empty lanes, {algo: ChunkLog [runs, L], step 0 where a lane was empty}). Order by ``step``."""
+        evals = self._step_lanes({a: r.learner for a, r in runs.items()}, {a: r.evals for a, r in runs.items()},
+                                 self._env.horizon)
+        runs = {a: run.replace(evals=evals[a]) for a, run in runs.items()}
+        logs = {a: jax.vmap(lanes.completed)(run.evals) for a, run in runs.items()}
+        emptied = {a: run.replace(evals=run.evals.replace(
+            pending=run.evals.pending.replace(step=jnp.zeros_like(run.evals.pending.step))))
+            for a, run in runs.items()}
+        return emptied, logs

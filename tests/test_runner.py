@@ -1,0 +1,65 @@
+"""The training API without the CLI: both runners behind one interface, resume, time budget, callbacks."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dspear_jax import algorithms, runner, train
+from tests.pendulum_env import PendulumEnv
+
+TC = train.TrainConfig(total_steps=600, warmup_steps=200, envs_per_seed=2, eval_every=200, eval_episodes=2)
+
+
+def configs(*names):
+    out = {}
+    for name in names:
+        c = algorithms.get(name)
+        out[name] = dataclasses.replace(c, hidden=(16, 16), replay=dataclasses.replace(c.replay, batch_size=16))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["fused", "host"])
+def test_train_from_python_logs_every_chunk_of_every_label(kind):
+    heard, reports = [], []
+    runs = (runner.FusedRunner(configs("dspear", "td3"), TC, PendulumEnv(), seeds=[3, 4]) if kind == "fused"
+            else runner.HostSteppedRunner(configs("dspear", "td3"), TC, PendulumEnv, seeds=[3, 4]))
+    result = runner.train(runs, log_fn=lambda label, log: heard.append((label, int(np.asarray(log.step)[0]))),
+                          progress_fn=reports.append)
+    assert result.steps_done == 600 and result.chunks_done == 3
+    for label in ("dspear", "td3"):
+        assert [int(np.asarray(log.step)[0]) for log in result.logs[label]] == [200, 400, 600]
+        assert np.asarray(result.logs[label][-1].eval_returns).shape == (2, 2)  # seeds x episodes
+    assert sorted(heard) == sorted((label, s) for label in ("dspear", "td3") for s in (200, 400, 600))
+    assert [r.step for r in reports] == [200, 400, 600] and all(r.seed_env_steps == 200 * 4 for r in reports)
+
+
+def test_time_budget_then_resume_equals_one_call(tmp_path):
+    whole = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]))
+    ckpt = str(tmp_path / "ckpt")
+    first = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]), checkpoint_dir=ckpt,
+                         time_budget_s=1e-9)  # the first chunk always runs, the budget stops before the second
+    assert first.chunks_done == 1 and runner.chunks_done(ckpt) == 1
+    rest = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
+                                           n_runs=runner.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
+    resumed = first.logs["sac"] + rest.logs["sac"]
+    assert len(resumed) == len(whole.logs["sac"]) == 3
+    for a, b in zip(resumed, whole.logs["sac"]):
+        np.testing.assert_array_equal(np.asarray(a.eval_returns), np.asarray(b.eval_returns))
+        np.testing.assert_array_equal(np.asarray(a.metrics["critic_loss"]), np.asarray(b.metrics["critic_loss"]))
+
+
+def test_resume_without_a_checkpoint_says_so(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothing to resume"):
+        runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0]),
+                     checkpoint_dir=str(tmp_path / "none"), resume=True)
+
+
+def test_a_sweep_labels_each_value_and_bad_runners_are_refused():
+    runs = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
+                              sweep=runner.Sweep("lambda_min", (0.25, 0.75)))
+    assert runs.groups == {"sac[lambda_min=0.25]": ("sac", 0), "sac[lambda_min=0.75]": ("sac", 2)}
+    assert runs.n_runs == 4 and runs.plan(lower=False)["env_batch"]["training"] == 4 * TC.envs_per_seed
+    with pytest.raises(ValueError, match="one of"):
+        runner.Sweep("no_such_field", (1.0,))
+    with pytest.raises(ValueError, match="at least one"):
+        runner.FusedRunner({}, TC, PendulumEnv(), seeds=[0])
