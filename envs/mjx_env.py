@@ -17,7 +17,7 @@ import numpy as np
 from mujoco import mjx
 
 from dspear_jax import checks
-from envs import osc, scene
+from envs import osc, scene, solver
 from envs.base import State
 
 
@@ -175,7 +175,7 @@ class MjxEnv(abc.ABC):
             ctrl = data.ctrl.at[self._arm_act].set(torques).at[self._grip_act].set(grip_ctrl)
             data = mjx.fwd_acceleration(model, mjx.fwd_actuation(model, data.replace(ctrl=ctrl)))
             if data._impl.efc_J.size:
-                data = mjx.solve(model, data)
+                data = (solver.solve if self.config.physics.unrolled else mjx.solve)(model, data)
             else:
                 data = data.replace(qacc=data.qacc_smooth)
             return (mjx.euler(model, data), goal_pos, goal_mat), None

@@ -79,6 +79,9 @@ class PhysicsConfig:
         fixed-length scan, all of them under vmap, so they are most of the solver's cost.
       tolerance: solver early-exit tolerance (robosuite: 1e-8).
       cone: friction cone, "elliptic" (robosuite) or "pyramidal".
+      unrolled: run the constraint solver with every iteration and line-search trip taken, unrolled, converged
+        values kept by selects (``envs.solver``): the same result, no data-dependent loop or branch, so a GPU
+        never waits for the host inside a physics step; longer to compile.
       cube_half_size: Lift cube half-size in m. robosuite re-samples it from U[0.020, 0.022] at every hard
         reset; MJX needs one model, so the midpoint is used (mass and inertia follow at density 1000).
     """
@@ -91,6 +94,7 @@ class PhysicsConfig:
     tolerance: float = 1e-8
     cone: str = "elliptic"
     cube_half_size: float = 0.021
+    unrolled: bool = False
 
     def __post_init__(self):
         control_dt = self.timestep * self.substeps
@@ -112,7 +116,9 @@ class PhysicsConfig:
         for item in filter(None, overrides.split(",")):
             name, _, value = item.partition("=")
             try:
-                values[name] = types[name](value)
+                if types.get(name) is bool and value.lower() not in ("0", "1", "true", "false"):
+                    raise ValueError(value)
+                values[name] = value.lower() in ("1", "true") if types.get(name) is bool else types[name](value)
             except (KeyError, ValueError):
                 raise ValueError(f"bad physics override {item!r}: use field=value with field one of "
                                  f"{', '.join(types)}") from None

@@ -406,8 +406,10 @@ def main(argv=None, env: str | None = None) -> int:
         if args.resume:
             # Parsed again over the saved flags, so a field that differs from them is one this launch set.
             saved = saved_args(args.resume)
-            args = resumed(saved, tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume),
-                                           description=__doc__))
+            given = tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume),
+                             description=__doc__)
+            # This launch's own flags come from this launch (or their defaults), never from the saved run.
+            args = dataclasses.replace(resumed(saved, given), **{f: getattr(args, f) for f in LAUNCH_FLAGS})
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()

@@ -253,3 +253,32 @@ def test_physics_config_parses_overrides_and_keeps_the_20hz_control_step():
         PhysicsConfig.parse("dt=0.001")
     with pytest.raises(ValueError, match="solver must be one of"):
         PhysicsConfig(solver="pgs")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)  # compiling the unrolled solver takes minutes on a CPU
+def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop():
+    """envs.solver.solve: MJX's result bit for bit on a Lift state in contact, with no while loop or cond left in
+    the solver (what lets a GPU run a physics step without waiting for the host)."""
+    from mujoco import mjx
+
+    from envs import solver
+
+    env = Lift()
+    m = env._model
+    d = env.reset(jax.random.PRNGKey(0)).pipeline_state
+    d = mjx.fwd_acceleration(m, mjx.fwd_actuation(m, mjx.fwd_velocity(m, mjx.fwd_position(m, d))))
+    ref, out = jax.jit(mjx.solve)(m, d), jax.jit(solver.solve)(m, d)
+    for field in ("qacc", "qfrc_constraint"):
+        np.testing.assert_array_equal(np.asarray(getattr(out, field)), np.asarray(getattr(ref, field)))
+    text = str(jax.make_jaxpr(solver.solve)(m, d))
+    assert " while[" not in text and " cond[" not in text
+    assert " while[" in str(jax.make_jaxpr(mjx.solve)(m, d))  # what it replaces
+
+
+def test_unrolled_physics_is_a_physics_override():
+    from envs.scene import PhysicsConfig
+
+    assert PhysicsConfig.parse("unrolled=1").unrolled and not PhysicsConfig.parse("unrolled=false").unrolled
+    with pytest.raises(ValueError, match="bad physics override"):
+        PhysicsConfig.parse("unrolled=maybe")
