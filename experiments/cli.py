@@ -5,8 +5,8 @@
     python -m experiments.lift --resume runs/lift              # continue a stopped run
 
 ``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
-eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, and the report (table.md, curves.png,
-stability.png).
+eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ (each algorithm and seed's actor,
+``dspear_jax.policy.load``), and the report (table.md, curves.png, stability.png).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import tyro
 
 from dspear_jax import algorithms, checkpoint, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
-from experiments import logs, report
+from experiments import logs, render, report
 
 CHECKPOINT_DIR = "checkpoint"
 STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
@@ -322,6 +322,10 @@ def run(args: RunArgs) -> tuple[str, int]:
             writer.close()
         bar.close()
     if writer_process:
+        # Each (algorithm, seed)'s actor alone, loadable with dspear_jax.policy.load (the run's own files).
+        for pi in render.policies_of(args, program, result.runs, result.steps_done):
+            pi.save(os.path.join(out, render.POLICY_DIR, render.policy_filename(pi.meta["algorithm"], pi.meta["seed"])),
+                    overwrite=True)
         report.write_report(out)
     return out, result.steps_done
 
@@ -330,7 +334,7 @@ def run(args: RunArgs) -> tuple[str, int]:
 LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "checkpoint_every", "devices", "distributed",
                 "dry_run", "lower")
 RUN_FILES = ("config.json", logs.METRICS_CSV, logs.EPISODES_CSV, logs.TIMING_CSV, report.ROBOSUITE_CSV, "table.md",
-             "curves.png", "stability.png", "tb", CHECKPOINT_DIR)
+             "curves.png", "stability.png", "tb", CHECKPOINT_DIR, "policies")
 
 
 def saved_args(run_dir: str) -> RunArgs:

@@ -1,6 +1,7 @@
 """Evaluate a run's trained policies (its last checkpoint) in robosuite itself, and add that column to table.md.
 
     python -m experiments.evaluate RUN_DIR --backend robosuite [--episodes 10] [--workers N]
+    python -m experiments.evaluate RUN_DIR/policies/dspear_seed0.policy [--episodes 10]   # one exported policy
 
 Each algorithm's every seed plays ``--episodes`` deterministic episodes; returns go to RUN_DIR/robosuite_eval.csv
 (same layout as eval_episodes.csv) and the report is rewritten with a "(robosuite)" column beside ours. The
@@ -24,7 +25,7 @@ import sys
 import jax
 import numpy as np
 
-from dspear_jax import checkpoint, learners
+from dspear_jax import checkpoint, learners, policy
 from experiments import cli, report
 from experiments.logs import EPISODE_FIELDS
 
@@ -83,6 +84,32 @@ def host_returns(program, runs, pairs, make_env, episodes: int, workers: int) ->
         return list(pool.map(_host_job, jobs))
 
 
+def evaluate_policy_file(path: str, backend: str, episodes: int) -> int:
+    """Play an exported policy's deterministic episodes (seeded as a run's evaluation of its seed) and print them."""
+    import envs
+
+    try:
+        pi = policy.load(path)
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    env = envs.make(pi.meta["task"], backend=backend)
+    seed = int(pi.meta.get("seed", 0))
+    returns = []
+    for e in range(episodes):
+        state, total = env.reset(jax.random.PRNGKey(10_000 * seed + e)), 0.0
+        step = jax.jit(env.step) if backend == "mjx" else env.step
+        for _ in range(env.horizon):
+            state = step(state, pi.act(np.asarray(state.obs, np.float32)))
+            total += float(state.reward)
+            if float(state.done):
+                break
+        returns.append(total)
+    print(f"{backend} {pi.meta.get('algorithm')} seed {seed} ({path}): mean return {np.mean(returns):.2f} over "
+          f"{episodes} episodes: {', '.join(f'{r:.2f}' for r in returns)}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir")
@@ -95,6 +122,8 @@ def main(argv=None) -> int:
         print(f"error: --episodes must be >= 1 and --workers >= 0, got {a.episodes} and {a.workers}",
               file=sys.stderr)
         return 2
+    if os.path.isfile(a.run_dir):  # an exported policy (dspear_jax.policy): its returns, printed
+        return evaluate_policy_file(a.run_dir, a.backend, a.episodes)
     if not checkpoint.exists(os.path.join(a.run_dir, cli.CHECKPOINT_DIR)):
         print(f"error: {a.run_dir} has no checkpoint to evaluate", file=sys.stderr)
         return 2

@@ -72,14 +72,18 @@ def run_policies(run_dir: str) -> list[policy_lib.Policy]:
             os.path.join(run_dir, cli.CHECKPOINT_DIR)):
         raise FileNotFoundError(f"{run_dir} is not a run directory with a checkpoint (config.json, checkpoint/)")
     args, program, runs, step = evaluate.load_policies(run_dir)
+    return policies_of(args, program, runs, step)
+
+
+def policies_of(args, program, runs, step: int) -> list[policy_lib.Policy]:
+    """Every (label, seed) policy of a runner's ``runs`` (``args``: the run's RunArgs), in the run's order."""
     out = []
     for label, (algo, first) in program.groups.items():
         trainer = program.trainers[algo]
         learner = jax.device_get(runs[algo].learner)
         for i in range(args.seeds):
             ts = jax.tree.map(lambda x, r=first + i: x[r], learner)
-            meta = {"algorithm": label, "learner": algo, "seed": args.seed + i, "task": args.env, "steps": int(step),
-                    "run_dir": os.path.abspath(run_dir)}
+            meta = {"algorithm": label, "learner": algo, "seed": args.seed + i, "task": args.env, "steps": int(step)}
             out.append(policy_lib.from_train_state(trainer.learner_config, ts,
                                                    obs_size=int(trainer.env.observation_size), meta=meta))
     return out

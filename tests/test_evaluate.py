@@ -1,4 +1,6 @@
 """experiments.evaluate on runs of either backend, in this process and over worker processes."""
+import os
+
 import numpy as np
 import pytest
 
@@ -39,3 +41,29 @@ def test_host_evaluation_is_the_same_over_workers_as_in_process(tmp_path):
     assert len(alone) == 4 and all(len(r) == 2 for r in alone)
     assert spread == alone
     assert len({tuple(r) for r in alone}) == 4  # four policies, four different sets of returns
+
+
+def test_a_run_exports_its_policies_and_evaluate_plays_one(tmp_path, monkeypatch, capsys):
+    """Every run writes policies/<label>_seed<s>.policy; the loaded actor acts as the checkpoint's, and evaluate
+    plays the file alone with the seeds of that seed's evaluation."""
+    import jax
+
+    import envs
+    from dspear_jax import policy
+
+    out = str(tmp_path / "run")
+    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
+    assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "sac")
+                                                                 for s in (0, 1)]
+    _, program, runs, _ = evaluate.load_policies(out)
+    learner = jax.tree.map(lambda x: x[1], runs["sac"].learner)
+    obs = np.random.default_rng(0).normal(size=(5, PendulumEnv.observation_size)).astype(np.float32)
+    loaded = policy.load(os.path.join(out, "policies", "sac_seed1.policy"))
+    np.testing.assert_allclose(loaded.act(obs), program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True),
+                               atol=1e-6)
+    monkeypatch.setattr(envs, "make", lambda name, backend="robosuite", **kw: PendulumEnv())
+    capsys.readouterr()
+    assert evaluate.main([os.path.join(out, "policies", "sac_seed1.policy"), "--episodes", "2"]) == 0
+    printed = capsys.readouterr().out
+    expected = evaluate.robosuite_returns(PendulumEnv(), program.trainers["sac"].act, learner, 2, 1)
+    assert f"mean return {np.mean(expected):.2f}" in printed

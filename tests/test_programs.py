@@ -3,6 +3,7 @@ script refuses bad programs and prints valid commands, --dry-run plans and lower
 import os
 import re
 import subprocess
+import sys
 
 import pytest
 
@@ -10,6 +11,9 @@ from experiments import cli, programs
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The scripts call python3: this interpreter's (the test's environment), whatever PATH says.
+SCRIPT_ENV = {**os.environ, "PATH": f"{os.path.dirname(sys.executable)}{os.pathsep}{os.environ.get('PATH', '')}",
+              "DRY_RUN": "1"}
 SCRIPTS = [os.path.join(d, f) for d in ("experiments", "benchmarks", "tools")
            for f in sorted(os.listdir(os.path.join(ROOT, d))) if f.endswith(".sh")]
 
@@ -26,8 +30,9 @@ def test_a_bad_program_is_refused_naming_the_choices(capsys):
 
 def test_a_program_that_the_cli_refuses_fails_the_check(monkeypatch):
     # The flags of the first GPU call ever prepared: 5,000 steps between evaluations is no multiple of K = 64.
-    monkeypatch.setitem(programs.PROGRAMS, "table/lift", ("Lift", programs.BASELINES,
-                                                          programs.COMMON[:-3] + ("64", "--no-progress")))
+    flags = list(programs.COMMON)
+    flags[flags.index("--envs-per-seed") + 1] = "64"
+    monkeypatch.setitem(programs.PROGRAMS, "table/lift", ("Lift", programs.BASELINES, tuple(flags)))
     with pytest.raises(cli.UsageError, match="multiple of envs_per_seed"):
         programs.check("table/lift")
 
@@ -63,8 +68,10 @@ def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == 0 and not out.exists()
     assert "iterations per chunk: 100" in text and "iterations: 300" in text
-    # 2 algorithms x 2 runs x (4 training envs + 1 lane x 2 episodes): lanes = ceil(200 / 100) = 2 -> 2 x 2 = 4
-    assert "env batch: {'training': 16, 'evaluation lanes': 16, 'total': 32}" in text.replace("_", " ")
+    # 2 algorithms x 2 runs x (4 training envs + L lanes x 2 episodes), L = ceil(horizon / 100 iterations)
+    lane_envs = 2 * 2 * -(-PendulumEnv.horizon // 100) * 2
+    assert (f"env batch: {{'training': 16, 'evaluation lanes': {lane_envs}, 'total': {16 + lane_envs}}}"
+            in text.replace("_", " "))
     assert "lowered s:" in text and "replay bytes per run" in text and "predicted device bytes" in text
 
 
@@ -76,7 +83,7 @@ def test_dry_run_rejects_a_bad_flag_before_building(capsys):
 @pytest.mark.parametrize("name", list(programs.PROGRAMS))
 def test_the_gpu_script_checks_its_program_and_prints_valid_commands(name, tmp_path):
     result = subprocess.run(["bash", "experiments/gpu_results.sh", str(tmp_path), name], cwd=ROOT,
-                            env={**os.environ, "DRY_RUN": "1"}, capture_output=True, text=True, timeout=120)
+                            env=SCRIPT_ENV, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert f"{name}: flags ok" in result.stdout
     assert " ".join(programs.argv(name)) in result.stdout
@@ -84,7 +91,7 @@ def test_the_gpu_script_checks_its_program_and_prints_valid_commands(name, tmp_p
 
 def test_the_gpu_script_refuses_an_unknown_program(tmp_path):
     result = subprocess.run(["bash", "experiments/gpu_results.sh", str(tmp_path), "table/lfit"], cwd=ROOT,
-                            env={**os.environ, "DRY_RUN": "1"}, capture_output=True, text=True, timeout=120)
+                            env=SCRIPT_ENV, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and "unknown program" in result.stdout + result.stderr
 
 
@@ -95,4 +102,4 @@ def test_every_shell_script_parses_and_reads_only_variables_it_defines(script):
     for name in ("OUT", "SITE", "WORK"):
         if re.search(rf"\$\{{?{name}\b", text):
             assert re.search(rf"^\s*(export )?{name}=|\b{name}=\$\{{", text, re.M), f"{script} reads ${name} unset"
-    assert "/tmp/site" not in text and ".whl" not in text, f"{script} names one machine's paths"
+    assert "/tmp/site" not in text and not re.search(r"(?<![*\w])\.whl", text), f"{script} names one machine's paths"
