@@ -84,9 +84,25 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
     assert [r["step"] for r in rows(out, "timing.csv")] == ["400", "800", "1200"]  # re-timed chunk not doubled
 
 
+class SlowClock:
+    """``time`` for the runner and the sweep: every chunk takes 30 s (each perf_counter reading is 30 s after the
+    last) and no time passes between chunks (monotonic stands still), whatever the machine's speed."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        self.now += 30.0
+        return self.now
+
+    def monotonic(self):
+        return 0.0
+
+
 def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch,
                                                                           capsys):
     # A budget of one second: the first chunk always runs, the next would end past the budget.
+    monkeypatch.setattr(runner, "time", SlowClock())
     out = str(tmp_path / "budget")
     flags = ["--seeds", "2", "--algo", "dspear", *SMALL, "--checkpoint-every", "5", "--out", out]
     assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
@@ -132,6 +148,8 @@ def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     flags = ["--envs", "Lift,Door", "--algos", "sac", "--out", out, "--seeds", "1", *SMALL]
     assert sweep.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
     assert not os.path.exists(os.path.join(out, "door"))  # the budget was spent on Lift
+    monkeypatch.setattr(runner, "time", __import__("time"))
+    monkeypatch.setattr(sweep, "time", __import__("time"))
     launched = []
     real_main = cli.main
     monkeypatch.setattr(cli, "main", lambda argv: launched.append(argv) or real_main(argv))
