@@ -310,8 +310,3 @@ def test_eager_sample_of_an_underfilled_buffer_says_what_to_do():
     stacked = jax.tree.map(lambda *x: jnp.stack(x), filled_with(cfg, FILLED), state)
     out = jax.jit(jax.vmap(replay.sample))(stacked, jax.random.split(jax.random.key(0), 2))
     np.testing.assert_array_equal(np.asarray(out.valid), [True, False])
-
-
-def test_docstrings_state_the_design_not_a_missing_spec():
-    for doc in (replay.__doc__, replay.sample.__doc__):
-        assert "SPEC.md" not in doc and "docs/design.md" in doc

@@ -8,10 +8,6 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 # Built by concatenation so that this file does not match itself.
 FORBIDDEN = ("../" + "shared", "SPEC" + ".md", "/" + "work/")
-ALLOWED = {
-    "dspear_jax/replay.py",  # references fixed in the replay change
-    "tests/test_replay.py",  # references fixed in the replay change (its check spells the old name)
-}
 DESIGN = "docs/design.md"
 
 
@@ -42,8 +38,6 @@ def _text(path: pathlib.Path) -> str | None:
 def test_no_file_points_outside_the_repository():
     offences = []
     for name in _repo_files():
-        if name in ALLOWED:
-            continue
         text = _text(ROOT / name)
         if text is None:
             continue
