@@ -1,5 +1,6 @@
 """dspear_jax.policy: exported policy files act exactly as the checkpoint's learner, hold only the actor, refuse to
 overwrite, and reject bad observations and corrupt or foreign files with one-line errors."""
+import glob
 import json
 import os
 import subprocess
@@ -27,13 +28,16 @@ def one_line(err) -> bool:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """(run_dir, exported paths, {(label, seed): (learner config, one run's TrainState)}) of a tiny pendulum run."""
+    """(run_dir, the policy files the run wrote, {(label, seed): (learner config, one run's TrainState)}) of a tiny
+    pendulum run; export_run of its checkpoint into another folder must write the same files."""
     out = str(tmp_path_factory.mktemp("runs") / "pendulum")
     assert cli_main_on_pendulum(["--out", out, *FLAGS]) == 0
+    paths = sorted(glob.glob(os.path.join(out, "policies", "*.policy")))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
-        paths = render.export_run(out)
+        exported = sorted(render.export_run(out, str(tmp_path_factory.mktemp("exported"))))
         args, program, runs, step = evaluate.load_policies(out)
+    assert [open(a, "rb").read() for a in paths] == [open(b, "rb").read() for b in exported]
     states = {}
     for label, (algo, first) in program.groups.items():
         for i in range(args.seeds):
