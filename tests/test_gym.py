@@ -129,6 +129,7 @@ def test_same_seed_same_first_observation(task, robosuite_envs):
     assert np.abs(a[:3] - later_a[:3]).max() > 1e-3
 
 
+@pytest.mark.slow  # 500 robosuite steps: 20-40 s on a 2-core CPU
 def test_truncation_at_step_500_not_terminated_and_no_backend_reset(robosuite_envs):
     env = robosuite_envs["Lift"]
     env.reset(seed=1)

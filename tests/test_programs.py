@@ -80,7 +80,9 @@ def test_dry_run_rejects_a_bad_flag_before_building(capsys):
     assert "multiple of envs_per_seed" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", list(programs.PROGRAMS))
+# One program through the script's shell path (each is a few seconds of Python start-up); every program's flags are
+# validated in-process above.
+@pytest.mark.parametrize("name", ["table/lift"])
 def test_the_gpu_script_checks_its_program_and_prints_valid_commands(name, tmp_path):
     result = subprocess.run(["bash", "experiments/gpu_results.sh", str(tmp_path), name], cwd=ROOT,
                             env=SCRIPT_ENV, capture_output=True, text=True, timeout=120)
