@@ -321,9 +321,11 @@ def run(args: RunArgs) -> tuple[str, int]:
         if writer:
             writer.close()
         bar.close()
+    # Each (algorithm, seed)'s actor alone, loadable with dspear_jax.policy.load (the run's own files); gathered
+    # by every process (a run's arrays may span several), written by process 0.
+    learners = multihost.gather({a: r.learner for a, r in result.runs.items()})
     if writer_process:
-        # Each (algorithm, seed)'s actor alone, loadable with dspear_jax.policy.load (the run's own files).
-        for pi in render.policies_of(args, program, result.runs, result.steps_done):
+        for pi in render.policies_of(args, program, learners, result.steps_done):
             pi.save(os.path.join(out, render.POLICY_DIR, render.policy_filename(pi.meta["algorithm"], pi.meta["seed"])),
                     overwrite=True)
         report.write_report(out)

@@ -72,15 +72,16 @@ def run_policies(run_dir: str) -> list[policy_lib.Policy]:
             os.path.join(run_dir, cli.CHECKPOINT_DIR)):
         raise FileNotFoundError(f"{run_dir} is not a run directory with a checkpoint (config.json, checkpoint/)")
     args, program, runs, step = evaluate.load_policies(run_dir)
-    return policies_of(args, program, runs, step)
+    return policies_of(args, program, {a: r.learner for a, r in runs.items()}, step)
 
 
-def policies_of(args, program, runs, step: int) -> list[policy_lib.Policy]:
-    """Every (label, seed) policy of a runner's ``runs`` (``args``: the run's RunArgs), in the run's order."""
+def policies_of(args, program, learners: dict, step: int) -> list[policy_lib.Policy]:
+    """Every (label, seed) policy of a runner's ``learners`` ({algo: TrainState batched over runs}, whole on this
+    process; ``args``: the run's RunArgs), in the run's order."""
     out = []
     for label, (algo, first) in program.groups.items():
         trainer = program.trainers[algo]
-        learner = jax.device_get(runs[algo].learner)
+        learner = jax.device_get(learners[algo])
         for i in range(args.seeds):
             ts = jax.tree.map(lambda x, r=first + i: x[r], learner)
             meta = {"algorithm": label, "learner": algo, "seed": args.seed + i, "task": args.env, "steps": int(step)}
