@@ -131,12 +131,13 @@ class Runner:
         return {label: jax.tree.map(lambda x: x[first:first + n], logs[algo])
                 for label, (algo, first) in self.groups.items()}
 
-    def plan(self, lower: bool = True) -> dict:
+    def plan(self, lower: bool = True, template: dict | None = None) -> dict:
         """What the program will do and hold, without compiling or running it: iterations, the width of the
         batched env step, replay and state bytes, parameters, devices; with ``lower`` (fused only), the chunk and
-        the drain traced and lowered (every shape and function checked) and the seconds that took."""
+        the drain traced and lowered (every shape and function checked) and the seconds that took. ``template``:
+        ``self.template()`` if the caller has it (tracing ``init`` takes minutes for MJX on a CPU)."""
         tc = self.train_config
-        template = self.template()
+        template = self.template() if template is None else template
         nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
         one = {a: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), r)  # one run of each
                for a, r in template.items()}
@@ -183,8 +184,8 @@ class FusedRunner(Runner):
         return -(-used // n_devices) * n_devices
 
     def plan(self, lower: bool = True) -> dict:
-        plan = {"backend": "fused (environment inside the compiled program)", **super().plan(lower)}
         template = self.template()
+        plan = {"backend": "fused (environment inside the compiled program)", **super().plan(lower, template)}
         nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
         # Device memory: the state (donated, so held once) plus one batched env step's transients, which in MJX
         # are a few times the env state they update (4x is a rough, conservative multiple).

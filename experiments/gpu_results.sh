@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # One call of a results program on a GPU machine (docs/results.md):
 #
-#   bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]
+#   bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]
 #
-# OUT: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
+# OUT_DIR: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
 # figures; never checkpoints). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
 # BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
 # Environment: MINUTES (this whole call, default 9), WORK (runs and checkpoints on that machine, default
@@ -17,13 +17,13 @@
 # resumes it. Exit status: 0 finished, 3 stopped by the budget (call again at once, the machine idles out in
 # ~30 s), 2 bad arguments, 1 failed.
 set -uo pipefail
-OUT=${1:?usage: bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]}
-PROGRAM=${2:?usage: bash experiments/gpu_results.sh OUT PROGRAM [BUNDLE_DIR]}
+OUT_DIR=${1:?usage: bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]}
+PROGRAM=${2:?usage: bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]}
 BUNDLE=${3:-}
 MINUTES=${MINUTES:-9} WORK=${WORK:-/tmp/dspear-work} SITE=${SITE:-/tmp/dspear-site}
 started=$(date +%s)
-mkdir -p "$OUT" || exit 1
-exec > >(tee -a "$OUT/call.log") 2>&1
+mkdir -p "$OUT_DIR" || exit 1
+exec > >(tee -a "$OUT_DIR/call.log") 2>&1
 if [ -n "$BUNDLE" ]; then
   source tools/offline_env.sh "$BUNDLE" "$SITE" || { echo "error: installing $BUNDLE failed"; exit 1; }
 fi
@@ -40,13 +40,13 @@ if [ "${DRY_RUN:-0}" = 1 ]; then
   echo "evaluate: python3 -m experiments.evaluate $RUN --backend robosuite"
   exit 0
 fi
-if command -v nvidia-smi >/dev/null; then nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"; fi
+if command -v nvidia-smi >/dev/null; then nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT_DIR/gpu.txt"; fi
 python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplotlib, tqdm, tensorboardX, tyro
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
-bring_back() {  # the program's small outputs into OUT (at most a few MB)
-  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT/results.tgz" "$(basename "$RUN")"
+bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
+  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
 }
 code=0
 PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine compiled and ran the program's smoke
@@ -59,7 +59,7 @@ else
     echo "smoke: $PROGRAM for 2 chunks (compiles the full program)"
     python3 -m experiments.sweep "${SMOKE_FLAGS[@]}" --out "$SMOKE" 2>&1 | quiet
     smoke_code=${PIPESTATUS[0]}
-    tar -C "$SMOKE" --exclude=checkpoint --exclude=tb -czf "$OUT/smoke.tgz" . 2>/dev/null
+    tar -C "$SMOKE" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/smoke.tgz" . 2>/dev/null
     if [ "$smoke_code" != 0 ]; then
       echo "error: the smoke of $PROGRAM failed (above, exit status $smoke_code); nothing was started"
       exit 1

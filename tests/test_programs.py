@@ -101,7 +101,7 @@ def test_the_gpu_script_refuses_an_unknown_program(tmp_path):
 def test_every_shell_script_parses_and_reads_only_variables_it_defines(script):
     assert subprocess.run(["bash", "-n", script]).returncode == 0
     text = open(script).read()
-    for name in ("OUT", "SITE", "WORK"):
+    for name in ("OUT_DIR", "SITE", "WORK"):
         if re.search(rf"\$\{{?{name}\b", text):
             assert re.search(rf"^\s*(export )?{name}=|\b{name}=\$\{{", text, re.M), f"{script} reads ${name} unset"
     assert "/tmp/site" not in text and not re.search(r"(?<![*\w])\.whl", text), f"{script} names one machine's paths"
