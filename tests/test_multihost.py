@@ -72,12 +72,9 @@ def rows(run_dir):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("multihost")
-    one, spread, resumed = (str(base / name) for name in ("one", "spread", "resumed"))
+    one, spread = str(base / "one"), str(base / "spread")
     assert cli_main_on_pendulum(["--out", one, *FLAGS]) == 0
-    full = two_processes(["--out", spread, *FLAGS])
-    stopped = two_processes(["--out", resumed, *FLAGS], stop_after_first_save=True)
-    continued = two_processes(["--resume", resumed, "--no-progress"])
-    return dict(one=one, spread=spread, resumed=resumed, full=full, stopped=stopped, continued=continued)
+    return dict(one=one, spread=spread, full=two_processes(["--out", spread, *FLAGS]))
 
 
 def test_two_processes_split_the_runs_over_four_devices_and_match_one_device(runs):
@@ -94,10 +91,14 @@ def test_two_processes_split_the_runs_over_four_devices_and_match_one_device(run
         assert os.path.exists(os.path.join(runs["spread"], name)), name
 
 
-def test_a_multi_process_run_stopped_and_resumed_equals_the_uninterrupted_one(runs):
-    for code, _, err in runs["stopped"] + runs["continued"]:
+@pytest.mark.slow  # two more two-process launches; the fast test above covers the split itself
+def test_a_multi_process_run_stopped_and_resumed_equals_the_uninterrupted_one(runs, tmp_path):
+    resumed = str(tmp_path / "resumed")
+    stopped = two_processes(["--out", resumed, *FLAGS], stop_after_first_save=True)
+    continued = two_processes(["--resume", resumed, "--no-progress"])
+    for code, _, err in stopped + continued:
         assert code == 0, err[-3000:]
-    assert rows(runs["resumed"]) == rows(runs["spread"])
+    assert rows(resumed) == rows(runs["spread"])
 
 
 def test_distributed_refuses_host_stepped_envs():

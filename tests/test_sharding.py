@@ -69,6 +69,7 @@ def assert_same_runs(a, b):
             assert float(ra[key]) == pytest.approx(float(rb[key]), rel=2e-2, abs=1e-3), (key, ra["seed"])
 
 
+@pytest.mark.slow  # the padded test below makes the same comparison on the same mesh, for 3 of these 4 seeds
 def test_four_device_mesh_equals_one_device(one_device, tmp_path):
     stdout, four = four_devices(str(tmp_path / "four"))
     assert "devices holding the runs: 4" in stdout
@@ -82,6 +83,7 @@ def test_seeds_are_padded_to_fill_every_device_and_the_padding_is_dropped(one_de
     assert_same_runs([r for r in one_device if r["seed"] != "3"], three)
 
 
+@pytest.mark.slow
 def test_devices_flag_takes_the_first_n_devices(tmp_path):
     stdout, _ = four_devices(str(tmp_path / "two"), "--devices", "2")
     assert "devices holding the runs: 2" in stdout
