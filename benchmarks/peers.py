@@ -256,14 +256,14 @@ def main(argv=None) -> list[dict]:
     print(f"\nrobosuite {args.env} (OSC_POSITION, horizon 500), UTD 1, batch 256, 2x256, {args.steps} timed steps "
           f"per env, on {common.machine()['device']} ({common.machine()['cpu_count']} cores), started "
           f"{args.started}; load average {args.loadavg_start} at the start, {args.loadavg_end} at the end")
-    head = f"{'contender':<58}{'envs':>5}{'UTD':>4}{'env-steps/s':>13}{'vs sb3 1 env':>14}"
+    head = f"{'contender':<64}{'envs':>5}{'UTD':>4}{'env-steps/s':>13}{'vs sb3 1 env':>14}"
     if seeds > 1:
         head += f"{f'vs sb3 {seeds} subproc':>18}"
     print(head)
     for r in results:
         r["vs_sb3_sac_1_env"] = r["env_steps_per_s"] / sb3_one
         r["vs_sb3_sac_subproc"] = r["env_steps_per_s"] / sb3_vec
-        line = (f"{r['contender']:<58}{r['envs']:>5}{r['utd']:>4}{r['env_steps_per_s']:>13.1f}"
+        line = (f"{r['contender']:<64}{r['envs']:>5}{r['utd']:>4}{r['env_steps_per_s']:>13.1f}"
                 f"{r['vs_sb3_sac_1_env']:>13.2f}x")
         if seeds > 1:
             line += f"{r['vs_sb3_sac_subproc']:>17.2f}x"
