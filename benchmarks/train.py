@@ -12,43 +12,76 @@ Prints a table and writes JSON (``--out``).
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from dspear_jax import algorithms, host_loop, train
+from dspear_jax import algorithms, runner, train
 
 
 def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x]
 
 
-def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int, act_ahead: bool) -> dict:
-    """The same measurement for robosuite stepped on the host around the jitted learner (the CPU path)."""
-    import envs
+class HostJob:
+    """The CLI's CPU path (``HostSteppedRunner``) on robosuite, warmed up and ready to time: ``runs`` runs of ``k``
+    envs, in this process (``workers`` 0) or over that many worker processes, the replay filled past warm-up and
+    the update compiled (``compile_s``). ``block()`` times ``steps`` env steps per run with learning,
+    ``evaluate()`` one evaluation of ``eval_episodes`` deterministic episodes per run; ``close()`` ends its
+    envs and workers."""
 
-    config = algorithms.get(algo)
-    warmup = max(config.replay.batch_size, k)
-    block = max(steps // k, 1) * k
-    make = lambda: envs.make(name, backend="robosuite")  # noqa: E731
-    tc = train.TrainConfig(total_steps=block * (repeats + 3), warmup_steps=warmup, envs_per_seed=k,
-                           eval_every=block, eval_episodes=1)
-    trainer = train.make_train(config, tc, make(), host_stepped=True)
-    runner = host_loop.HostRunner(trainer, make, runs, act_ahead=act_ahead)
-    run_state = runner.start(jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), runs)),
-                             jax.random.PRNGKey(1))
-    run_state, _, _ = runner.train_steps(run_state, 0, -(-warmup // k) * k)
-    t0 = time.perf_counter()
-    run_state, metrics, _ = runner.train_steps(run_state, tc.warmup_steps, k)  # compiles the update branch
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        run_state, metrics, _ = runner.train_steps(run_state, tc.warmup_steps, block)
-    seconds = (time.perf_counter() - t0) / repeats
-    return {"runs": runs, "k": k, "steps_per_block": block, "block_s": seconds, "compile_s": compile_s,
-            "seed_env_steps_per_s": runs * block / seconds}
+    def __init__(self, name: str, algo: str, runs: int, k: int, steps: int, act_ahead: bool, workers: int = 0,
+                 eval_episodes: int = 1):
+        import envs
+
+        config = algorithms.get(algo)
+        warmup = max(config.replay.batch_size, k)
+        self.block_steps = max(steps // k, 1) * k
+        tc = train.TrainConfig(total_steps=self.block_steps * 1000, warmup_steps=warmup, envs_per_seed=k,
+                               eval_every=self.block_steps, eval_episodes=eval_episodes)
+        self.program = runner.HostSteppedRunner({algo: config}, tc,
+                                                functools.partial(envs.make, name, backend="robosuite"),
+                                                seeds=range(runs), act_ahead=act_ahead, workers=workers)
+        try:
+            self.host = self.program.runners[algo]
+            self.state = self.program.init()[algo]  # opens the envs (and starts the workers)
+            self.state, _, _ = self.host.train_steps(self.state, 0, -(-warmup // k) * k)
+            t0 = time.perf_counter()
+            self.state, _, _ = self.host.train_steps(self.state, warmup, k)  # compiles the update branch
+            self.compile_s = time.perf_counter() - t0
+        except BaseException:
+            self.close()
+            raise
+        self.warmup = warmup
+
+    def block(self) -> float:
+        t0 = time.perf_counter()
+        self.state, _, _ = self.host.train_steps(self.state, self.warmup, self.block_steps)
+        return time.perf_counter() - t0
+
+    def evaluate(self) -> float:
+        t0 = time.perf_counter()
+        self.host.evaluate(self.state, 0)
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.program.close()
+
+
+def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int, act_ahead: bool,
+                 workers: int = 0) -> dict:
+    """The same measurement for robosuite stepped on the host around the jitted learner (the CPU path: the CLI's
+    ``HostSteppedRunner``), its envs in this process (``workers`` 0) or over that many worker processes."""
+    job = HostJob(name, algo, runs, k, steps, act_ahead, workers)
+    try:
+        seconds = sum(job.block() for _ in range(repeats)) / repeats
+    finally:
+        job.close()
+    return {"runs": runs, "k": k, "workers": workers, "steps_per_block": job.block_steps, "block_s": seconds,
+            "compile_s": job.compile_s, "seed_env_steps_per_s": runs * job.block_steps / seconds}
 
 
 def measure(env, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict:

@@ -7,7 +7,7 @@ updates. A single run is the group of one (``Trainer.chunk`` and friends), so bo
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping
+from typing import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -29,9 +29,14 @@ class Group:
     algorithm after the other divides the environment time by the number of algorithms. The evaluations in
     flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
     is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
+
+    ``on_steps``: a host function that hears, from inside ``train_steps``' scan (``jax.debug.callback``), the
+    environment steps per run done after every ``report_every``-th iteration; None: the program has no callback.
     """
 
     trainers: Mapping[str, Trainer]
+    on_steps: Callable[[jax.Array], None] | None = None
+    report_every: int = 1
 
     def __post_init__(self):
         first = next(iter(self.trainers.values()), None)
@@ -131,6 +136,10 @@ class Group:
                 run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
                 evals = jax.vmap(self._advance)(run.evals, lane_state)
                 out[a] = (run.replace(env_state=train_state, evals=evals), stats)
+            if self.on_steps is not None:
+                done = step - start_step + k_envs
+                jax.lax.cond(done % (k_envs * self.report_every) == 0,
+                             lambda: jax.debug.callback(self.on_steps, step + k_envs), lambda: None)
             return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}
 
         steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)

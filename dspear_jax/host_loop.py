@@ -3,68 +3,69 @@
 The fused program (``Trainer.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
 on the host — robosuite on a CPU, where it steps ~6× faster than MJX — is driven here instead: per iteration one
 jitted, vmapped ``choose_action`` for every run, a host step of each run's K environments, then one jitted,
-vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes on a separate host environment.
+vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes on separate host environments.
+Where the environments run (this process, or worker processes stepping them in parallel) is
+``dspear_jax.host_workers``'s business; the numbers are the same either way.
 
 Resume: the learner, replay and RNG are checkpointed as for the fused program, but a host simulator's state
 cannot be, so a resumed host run starts new training episodes where it stopped.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+import time
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dspear_jax import host_workers, policy
 from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
+
+REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
 
 
 class HostRunner:
-    """Drives ``n_runs`` vmapped runs of ``trainer`` over host environments made by ``make_env()``."""
+    """Drives ``n_runs`` vmapped runs of ``trainer`` over host environments (``envs``, opened by its owner)."""
 
-    def __init__(self, trainer: Trainer, make_env: Callable[[], Any], n_runs: int, act_ahead: bool = False):
+    def __init__(self, trainer: Trainer, n_runs: int, act_ahead: bool = False):
         """``act_ahead``: choose each action with the learner one update old, so that the update (dispatched
         asynchronously) runs while the host steps the environments; off by default (the paper acts with the
         current learner)."""
         tc = trainer.train_config
         self.act_ahead = act_ahead
         self.trainer, self.n_runs, self.k = trainer, n_runs, tc.envs_per_seed
-        self.envs = [[make_env() for _ in range(self.k)] for _ in range(n_runs)]
-        self.eval_env = make_env()
-        self.horizon = self.eval_env.horizon
-        self.states: list[list[Any]] | None = None
+        # The n_runs × K training envs (run-major) and their evaluation, in this process or in workers.
+        self.envs: host_workers.HostEnvs | None = None
         self._choose = jax.jit(jax.vmap(trainer.choose_action, in_axes=(0, 0, None)))
         self._record = jax.jit(jax.vmap(trainer.record, in_axes=(0, 0, 0, None)), donate_argnums=0)
-        self._greedy = jax.jit(lambda ts, obs: trainer.act(ts, obs, jax.random.PRNGKey(0), True))
 
-    def _observations(self) -> jax.Array:
-        return jnp.asarray(np.stack([[np.asarray(s.obs, np.float32) for s in row] for row in self.states]))
+    def _per_run(self, x: np.ndarray) -> jax.Array:
+        """[n_runs * K, ...] -> [n_runs, K, ...] on the device."""
+        return jnp.asarray(x.reshape((self.n_runs, self.k) + x.shape[1:]))
 
     def start(self, runs: RunState, key: jax.Array) -> RunState:
         """Reset every host environment (seeded from ``key``) and put their observations into ``runs``."""
-        keys = jax.random.split(key, self.n_runs * self.k)
-        self.states = [[env.reset(keys[r * self.k + k]) for k, env in enumerate(row)]
-                       for r, row in enumerate(self.envs)]
-        return runs.replace(env_state=self._observations())
+        obs = self.envs.reset(np.asarray(jax.random.split(key, self.n_runs * self.k)))
+        return runs.replace(env_state=self._per_run(obs))
 
-    def train_steps(self, runs: RunState, start_step: int, n_steps: int):
+    def train_steps(self, runs: RunState, start_step: int, n_steps: int,
+                    on_steps: Callable[[int], None] | None = None):
         """``n_steps`` environment steps of every run, each with its update (after warm-up).
 
+        ``on_steps(steps done so far in this call)`` is heard about every ``REPORT_EVERY_S`` seconds.
         Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns).
         """
         stats = []
         n_iterations = n_steps // self.k
+        last_report = time.monotonic()
         runs, action = self._choose(runs, runs.env_state, jnp.int32(start_step))
         for i in range(n_iterations):
             step = start_step + i * self.k
-            action_host = np.asarray(action)
-            self.states = [[env.step(st, action_host[r, k]) for k, (env, st) in enumerate(zip(row, srow))]
-                           for r, (row, srow) in enumerate(zip(self.envs, self.states))]
-            outcome = Outcome(*(jnp.asarray(np.stack([[np.asarray(f(s), np.float32) for s in row]
-                                                       for row in self.states]))
-                                for f in (lambda s: s.reward, lambda s: s.done, lambda s: s.truncated,
-                                          lambda s: s.info["final_obs"])))
-            next_obs = self._observations()
+            stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
+            outcome = Outcome(*(self._per_run(x) for x in (stepped.reward, stepped.done, stepped.truncated,
+                                                           stepped.final_obs)))
+            next_obs = self._per_run(stepped.obs)
             more = i + 1 < n_iterations
             if more and self.act_ahead:
                 runs, next_action = self._choose(runs, next_obs, jnp.int32(step + self.k))
@@ -75,15 +76,21 @@ class HostRunner:
             stats.append(stat)
             if more:
                 action = next_action
+            if on_steps and time.monotonic() - last_report >= REPORT_EVERY_S:
+                on_steps((i + 1) * self.k)
+                last_report = time.monotonic()
         metrics, trained, (ret_sum, ret_count) = jax.tree.map(lambda *x: np.stack(x, 1), *jax.device_get(stats))
         weight = trained.astype(np.float32)
         metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
         return runs, metrics, (ret_sum.sum(1), ret_count.sum(1))
 
-    def chunk(self, runs: RunState, start_step: int) -> tuple[RunState, ChunkLog]:
-        """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``."""
-        runs, metrics, (ret_sum, count) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every)
-        returns, eval_metrics = self.evaluate(runs, start_step)
+    def chunk(self, runs: RunState, start_step: int, on_steps: Callable[[int], None] | None = None,
+              on_episode: Callable[[int, int], None] | None = None) -> tuple[RunState, ChunkLog]:
+        """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``. The
+        callbacks: ``train_steps``' and ``evaluate``'s."""
+        runs, metrics, (ret_sum, count) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every,
+                                                           on_steps)
+        returns, eval_metrics = self.evaluate(runs, start_step, on_episode)
         finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
             (jax.tree.map(lambda a: a[r], runs.learner.actor_params),
              jax.tree.map(lambda a: a[r], runs.learner.critic_params)))) for r in range(self.n_runs)])
@@ -92,22 +99,16 @@ class HostRunner:
                        metrics=metrics, finite=finite)
         return runs, log
 
-    def evaluate(self, runs: RunState, start_step: int):
-        """Each run's deterministic episodes on the host evaluation env: (returns, per-episode metric means)."""
-        tc = self.trainer.train_config
-        returns = np.zeros((self.n_runs, tc.eval_episodes), np.float32)
-        lengths = np.zeros_like(returns)
-        metric_sums: dict[str, np.ndarray] = {}
-        for r in range(self.n_runs):
-            learner = jax.tree.map(lambda a: a[r], runs.learner)
-            for e in range(tc.eval_episodes):
-                state = self.eval_env.reset(jax.random.PRNGKey(1_000_003 * (start_step + 1) + 1_000 * r + e))
-                while True:
-                    state = self.eval_env.step(state, np.asarray(self._greedy(learner, jnp.asarray(state.obs))))
-                    returns[r, e] += float(state.reward)
-                    lengths[r, e] += 1
-                    for name, value in state.metrics.items():
-                        metric_sums.setdefault(name, np.zeros_like(returns))[r, e] += float(value)
-                    if float(state.done) or lengths[r, e] >= self.horizon:
-                        break
-        return returns, {name: total / lengths for name, total in metric_sums.items()}
+    def evaluate(self, runs: RunState, start_step: int, on_episode: Callable[[int, int], None] | None = None):
+        """Each run's deterministic episodes on the host: (returns [runs, episodes], per-episode metric means).
+        ``on_episode(episodes played, episodes)`` is heard after each episode."""
+        tc, cfg, env = self.trainer.train_config, self.trainer.learner_config, self.trainer.env
+        actor_params = jax.device_get(runs.learner.actor_params)
+        policies = [policy.Policy(cfg.actor, cfg.hidden, env.observation_size, env.action_size,
+                                  jax.tree.map(lambda a, r=r: a[r], actor_params)) for r in range(self.n_runs)]
+        episodes = [(r, np.asarray(jax.random.PRNGKey(1_000_003 * (start_step + 1) + 1_000 * r + e)))
+                    for r in range(self.n_runs) for e in range(tc.eval_episodes)]
+        played = self.envs.evaluate(policies, episodes, on_episode)
+        per_run = lambda x: x.reshape(self.n_runs, tc.eval_episodes)  # noqa: E731
+        lengths = per_run(played.lengths)
+        return per_run(played.returns), {name: per_run(total) / lengths for name, total in played.metric_sums.items()}

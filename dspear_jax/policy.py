@@ -28,6 +28,7 @@ Only jax, flax and ``dspear_jax.networks``/``learners`` are needed here: nothing
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -63,6 +64,21 @@ def _actor_module(kind: str, hidden: tuple[int, ...], action_size: int):
     if kind == "tanh_gaussian":
         return networks.TanhGaussianActor(hidden, action_size)
     return networks.DeterministicActor(hidden, action_size)
+
+
+@functools.lru_cache(maxsize=None)
+def _deterministic_action(kind: str, hidden: tuple[int, ...], action_size: int):
+    """The jitted ``(params, obs) -> action`` of ``learners.make_policy``'s deterministic=True branch, one per
+    actor shape, so that policies of one shape (every run's, every evaluation's) share one compilation."""
+    module = _actor_module(kind, hidden, action_size)
+
+    def deterministic_action(params, obs):
+        if kind == "tanh_gaussian":
+            mean, _ = module.apply(params, obs)
+            return jnp.tanh(mean)
+        return module.apply(params, obs)
+
+    return jax.jit(deterministic_action)
 
 
 def _param_shapes(kind: str, hidden: tuple[int, ...], obs_size: int, action_size: int) -> dict[str, tuple]:
@@ -123,16 +139,7 @@ class Policy:
         if problem:
             raise ValueError(f"{source}: {problem}")
         self.params = jax.tree.map(jnp.asarray, params)
-        module = _actor_module(actor, self.hidden, self.action_size)
-        stochastic = actor == "tanh_gaussian"
-
-        def deterministic_action(params, obs):  # learners.make_policy's deterministic=True branch
-            if stochastic:
-                mean, _ = module.apply(params, obs)
-                return jnp.tanh(mean)
-            return module.apply(params, obs)
-
-        self._act = jax.jit(deterministic_action)
+        self._act = _deterministic_action(actor, self.hidden, self.action_size)
 
     @property
     def n_parameters(self) -> int:
@@ -147,6 +154,10 @@ class Policy:
         return np.asarray(self._act(self.params, obs))
 
     __call__ = act
+
+    def __reduce__(self):
+        # Pickled as its file's bytes (checked again when unpickled): how host env workers receive policies.
+        return loads, (self.to_bytes(), self.source)
 
     def header(self) -> dict:
         """The JSON header (without the payload fields)."""

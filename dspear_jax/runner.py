@@ -28,9 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dspear_jax import checkpoint, host_loop, learners, multihost, replay
+from dspear_jax import checkpoint, host_loop, host_workers, learners, multihost, replay
 from dspear_jax.group import Group
 from dspear_jax.train import ChunkLog, TrainConfig, make_train
+
+REPORTS_PER_CHUNK = 100  # how often a fused chunk tells the host how far it is
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +59,7 @@ class Runner:
     runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
 
     lag = 0  # chunks between a chunk and the completion of its log
+    step_fn: Callable[[StepReport], None] | None = None  # hears how far a chunk is (``train`` sets it)
 
     def __init__(self, learner_configs: Mapping[str, learners.LearnerConfig], train_config: TrainConfig, env,
                  seeds: Sequence[int], *, sweep: Sweep | None = None, devices: Sequence[jax.Device] | None = None,
@@ -167,13 +170,25 @@ class Runner:
         """(runs, [logs]): the evaluations still in flight finished, in step order (after the last chunk)."""
         return runs, []
 
+    def close(self) -> None:
+        """Release what the runs ran on (host env worker processes); the next ``restart`` opens it again."""
+
+    def _report(self, step: int, episodes_done: int = 0, episodes: int = 0) -> None:
+        if self.step_fn:
+            self.step_fn(StepReport(step=step, total_steps=self.train_config.total_steps,
+                                    episodes_done=episodes_done, episodes=episodes))
+
 
 class FusedRunner(Runner):
     """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any jittable task)."""
 
     def __init__(self, learner_configs, train_config, env, seeds, **options):
         super().__init__(learner_configs, train_config, env, seeds, **options)
-        group = Group(self.trainers)  # all algorithms' environments step as one batch
+        # All algorithms' environments step as one batch; the program reports its step ~REPORTS_PER_CHUNK times
+        # a chunk (benchmarks/NOTES.md §12: what that costs).
+        iterations = train_config.eval_every // train_config.envs_per_seed
+        group = Group(self.trainers, on_steps=lambda step: self._report(int(step)),
+                      report_every=max(1, iterations // REPORTS_PER_CHUNK))
         self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
         self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
         self.lag = next(iter(self.trainers.values())).lanes
@@ -213,25 +228,67 @@ class HostSteppedRunner(Runner):
     """Environments made by ``make_env()`` stepped on the host around compiled learner steps (robosuite)."""
 
     def __init__(self, learner_configs, train_config, make_env: Callable[[], Any], seeds, *, act_ahead=False,
-                 **options):
-        """``act_ahead``: act with the learner one update old so each update overlaps the next host env step."""
+                 workers: int = 0, **options):
+        """``act_ahead``: act with the learner one update old so each update overlaps the next host env step.
+        ``workers``: processes the host envs are spread over (``host_workers.WorkerPool``; 0 or 1: all in this
+        process); with 2 or more, ``make_env`` must be picklable (a module-level function or class, or a
+        ``functools.partial`` of one). The envs (and workers) open at ``restart`` and close at ``close``."""
+        if not isinstance(workers, int) or workers < 0:
+            raise ValueError(f"HostSteppedRunner: workers must be an int >= 0 (0 or 1: in this process), "
+                             f"got {workers!r}")
+        if workers > 1:
+            host_workers.picklable(make_env)  # refused now rather than at the first chunk
         super().__init__(learner_configs, train_config, make_env(), seeds, host_stepped=True, **options)
-        self.runners = {a: host_loop.HostRunner(t, make_env, self.n_runs, act_ahead=act_ahead)
+        self.make_env, self.workers = make_env, workers
+        self.runners = {a: host_loop.HostRunner(t, self.n_runs, act_ahead=act_ahead)
                         for a, t in self.trainers.items()}
         self.restart_seed = self.seeds[0]
+        self._envs: host_workers.InProcess | host_workers.WorkerPool | None = None
 
     def plan(self, lower: bool = True) -> dict:
-        return {"backend": "host-stepped (environments on the host)", **super().plan(lower)}
+        return {"backend": "host-stepped (environments on the host)", "workers": self.workers, **super().plan(lower)}
 
     def restart(self, runs, chunks_done):
+        if self._envs is None:
+            self._envs = host_workers.open_envs(self.make_env, [self.n_runs * self.train_config.envs_per_seed]
+                                                * len(self.runners), self.workers)
+            for r, envs in zip(self.runners.values(), self._envs.groups):
+                r.envs = envs
         key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
         return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
                 for a, r in self.runners.items()}
 
+    def close(self):
+        if self._envs is not None:
+            self._envs.close()
+            self._envs = None
+            for r in self.runners.values():
+                r.envs = None
+
     def chunk(self, runs, start_step):
-        out = {a: r.chunk(runs[a], start_step) for a, r in self.runners.items()}
+        # The algorithms' runners go one after another: a report counts each one's share of the chunk.
+        tc, n = self.train_config, len(self.runners)
+        episodes = n * self.n_runs * tc.eval_episodes
+        out = {}
+        for i, (a, r) in enumerate(self.runners.items()):
+            out[a] = r.chunk(
+                runs[a], start_step,
+                on_steps=lambda done, i=i: self._report(start_step + (i * tc.eval_every + done) // n),
+                on_episode=lambda done, total, i=i: self._report(start_step + (i + 1) * tc.eval_every // n,
+                                                                 i * total + done, episodes))
         logs = {a: log for a, (_, log) in out.items()}
         return {a: r for a, (r, _) in out.items()}, logs, logs
+
+
+@dataclasses.dataclass(frozen=True)
+class StepReport:
+    """What ``step_fn`` hears within a chunk: every ``host_loop.REPORT_EVERY_S`` seconds and after each evaluation
+    episode on the host path, ~``REPORTS_PER_CHUNK`` times a chunk from inside the fused program."""
+
+    step: int  # environment steps per run done (several host-stepped algorithms: their mean)
+    total_steps: int
+    episodes_done: int = 0  # host path, evaluating: the chunk's evaluation episodes played so far (all runs)
+    episodes: int = 0  # ... and how many it plays (0: not evaluating, or the fused program's lanes)
 
 
 @dataclasses.dataclass
@@ -278,15 +335,27 @@ def checkpoint_runs(checkpoint_dir: str) -> int | None:
 
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
           time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
-          progress_fn: Callable[[ChunkReport], None] | None = None) -> Result:
+          progress_fn: Callable[[ChunkReport], None] | None = None,
+          step_fn: Callable[[StepReport], None] | None = None) -> Result:
     """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
 
     ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
     ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
     checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
-    ``ChunkReport`` per chunk. Every process of a multi-process run calls this; logs are gathered on all.
+    ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
+    JAX's runtime, while the main thread waits for the chunk). Every process of a multi-process run calls this;
+    logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
     """
+    runner.step_fn = step_fn
+    try:
+        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn)
+    finally:
+        runner.step_fn = None
+        runner.close()
+
+
+def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn) -> Result:
     tc = runner.train_config
     if resume:
         if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):

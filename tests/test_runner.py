@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, runner, train
+from dspear_jax import algorithms, host_loop, runner, train
 from tests.pendulum_env import PendulumEnv
 
 TC = train.TrainConfig(total_steps=600, warmup_steps=200, envs_per_seed=2, eval_every=200, eval_episodes=2)
@@ -63,3 +63,30 @@ def test_a_sweep_labels_each_value_and_bad_runners_are_refused():
         runner.Sweep("no_such_field", (1.0,))
     with pytest.raises(ValueError, match="at least one"):
         runner.FusedRunner({}, TC, PendulumEnv(), seeds=[0])
+
+
+class TickingClock:
+    """host_loop's ``time``: each reading is a second after the last, so every iteration is due a report."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def monotonic(self):
+        self.now += 1.0
+        return self.now
+
+
+@pytest.mark.parametrize("kind", ["fused", "host"])
+def test_step_reports_arrive_within_every_chunk(kind, monkeypatch):
+    """The progress bar's hook: several reports inside each chunk (the fused program's from a callback inside its
+    scan), steps never going back; the host path also reports each evaluation episode."""
+    monkeypatch.setattr(host_loop, "time", TickingClock())
+    reports, heard_by_chunk = [], []
+    runs = (runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]) if kind == "fused"
+            else runner.HostSteppedRunner(configs("sac"), TC, PendulumEnv, seeds=[0, 1]))
+    runner.train(runs, step_fn=reports.append, progress_fn=lambda report: heard_by_chunk.append(len(reports)))
+    assert len(heard_by_chunk) == 3 and all(n > 1 for n in np.diff([0] + heard_by_chunk))
+    steps = [r.step for r in reports]
+    assert steps == sorted(steps) and 0 < steps[0] and steps[-1] <= 600 and all(r.total_steps == 600 for r in reports)
+    evaluating = [(r.episodes_done, r.episodes) for r in reports if r.episodes]
+    assert evaluating == ([] if kind == "fused" else [(e, 4) for _ in range(3) for e in (1, 2, 3, 4)])

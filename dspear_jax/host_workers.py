@@ -1,0 +1,345 @@
+"""Host environments (robosuite) of the host-stepped loop, in this process or spread over worker processes.
+
+This module owns where host envs run and how their deterministic evaluation episodes are played. A program
+opens its envs with ``open_envs(make_env, sizes, workers)``: group g (one algorithm's runs × K training envs,
+flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step`` and ``evaluate`` (``LocalEnvs``' methods).
+
+- ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another.
+- ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every group's
+  envs (``np.array_split``) and one evaluation env. Per step the host sends each worker its slice of the
+  actions and joins the slices back in order, over one Pipe per worker (a step's payload is a few hundred
+  bytes: a round trip costs ~0.1 ms, benchmarks/NOTES.md §12, against ~10–30 ms of robosuite). Evaluation
+  episodes go one at a time to whichever worker is free (each holds every run's policy of that evaluation),
+  so the workers stay busy whatever the split and the host hears every finished episode.
+
+Workers are started with multiprocessing's "spawn" context, never fork: the host runs JAX, whose threads a
+forked child would inherit in an unknown state. So ``make_env`` travels pickled (a module-level function or
+class, or a ``functools.partial`` of one; not a lambda), and a worker imports only what unpickling it and
+``dspear_jax.policy`` need, with JAX forced onto the CPU first (the policies are small MLPs; a GPU is the
+host's). A worker ignores Ctrl-C: the host closes it.
+
+Every reset reseeds the env, so an episode's result depends on its policy and reset key alone: the same
+episodes give the same returns in any process and order (tests/test_host_workers.py).
+"""
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.connection
+import os
+import pickle
+import signal
+from typing import Any, Callable, NamedTuple, Protocol, Sequence
+
+import numpy as np
+
+
+class Stepped(NamedTuple):
+    """One step of n envs, float32 arrays with a leading axis n: the next observations and the step's outcome."""
+
+    obs: np.ndarray  # after any auto-reset
+    reward: np.ndarray
+    done: np.ndarray
+    truncated: np.ndarray
+    final_obs: np.ndarray  # the observation the step reached, before an auto-reset replaced it
+
+
+class Evaluation(NamedTuple):
+    """Deterministic episodes, float32[episodes] each (summed step by step in float32, as the logs keep them)."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    metric_sums: dict[str, np.ndarray]  # each env metric summed over the episode's steps
+
+
+class HostEnvs(Protocol):
+    """One group of host envs: what ``host_loop.HostRunner`` steps and evaluates with."""
+
+    def reset(self, keys: np.ndarray) -> np.ndarray: ...
+
+    def step(self, actions: np.ndarray) -> Stepped: ...
+
+    def evaluate(self, policies: Sequence[Any], episodes: Sequence[tuple[int, np.ndarray]],
+                 on_episode: Callable[[int, int], None] | None = None) -> Evaluation: ...
+
+
+class WorkerError(RuntimeError):
+    """A worker process failed or died; the message (one line) names it."""
+
+
+def _f32(x) -> np.ndarray:
+    return np.asarray(x, np.float32)
+
+
+def _stack(states) -> Stepped:
+    return Stepped(*(np.stack([_f32(f(s)) for s in states]) for f in (
+        lambda s: s.obs, lambda s: s.reward, lambda s: s.done, lambda s: s.truncated,
+        lambda s: s.info["final_obs"])))
+
+
+def play_episode(env, act: Callable[[Any], Any], key, step: Callable | None = None
+                 ) -> tuple[np.ndarray, int, dict[str, np.ndarray]]:
+    """One deterministic episode of ``act`` (obs -> action) from ``env.reset(key)``, until it is done or has
+    taken ``env.horizon`` steps: (return, steps, {metric: sum over the steps}), sums float32. ``step``:
+    ``env.step`` (default) or a compiled one (a JAX env)."""
+    step = step or env.step
+    state = env.reset(key)
+    total, sums, steps = np.zeros((), np.float32), {}, 0
+    while True:
+        state = step(state, np.asarray(act(state.obs)))
+        total += float(state.reward)
+        steps += 1
+        for name, value in state.metrics.items():
+            sums.setdefault(name, np.zeros((), np.float32))
+            sums[name] += float(value)
+        if float(state.done) or steps >= env.horizon:
+            return total, steps, sums
+
+
+def _evaluation(results: Sequence[tuple[np.ndarray, int, dict]]) -> Evaluation:
+    n = len(results)
+    returns, lengths, sums = np.zeros(n, np.float32), np.zeros(n, np.float32), {}
+    for i, (total, steps, metric_sums) in enumerate(results):
+        returns[i], lengths[i] = total, steps
+        for name, value in metric_sums.items():
+            sums.setdefault(name, np.zeros(n, np.float32))[i] = value
+    return Evaluation(returns, lengths, sums)
+
+
+class LocalEnvs:
+    """``n`` host envs and an evaluation env (made at its first episode), in this process: the serial path,
+    and each worker's share. ``evaluate`` plays ``episodes`` [(index into ``policies``, reset key)] in order."""
+
+    def __init__(self, make_env: Callable[[], Any], n: int):
+        self.make_env = make_env
+        self.envs = [make_env() for _ in range(n)]
+        self.states: list | None = None
+        self.eval_env = None
+
+    def reset(self, keys: np.ndarray) -> np.ndarray:
+        self.states = [env.reset(key) for env, key in zip(self.envs, keys)]
+        return np.stack([_f32(s.obs) for s in self.states])
+
+    def step(self, actions: np.ndarray) -> Stepped:
+        self.states = [env.step(s, a) for env, s, a in zip(self.envs, self.states, actions)]
+        return _stack(self.states)
+
+    def play(self, act, key):
+        if self.eval_env is None:
+            self.eval_env = self.make_env()
+        return play_episode(self.eval_env, act, key)
+
+    def evaluate(self, policies, episodes, on_episode=None) -> Evaluation:
+        results = []
+        for i, (p, key) in enumerate(episodes):
+            results.append(self.play(policies[p].act, key))
+            if on_episode:
+                on_episode(i + 1, len(episodes))
+        return _evaluation(results)
+
+    def close(self) -> None:
+        self.envs, self.states, self.eval_env = [], None, None
+
+
+class _Closing:
+    groups: list
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class InProcess(_Closing):
+    """Every group's envs in this process (``open_envs`` with ``workers`` ≤ 1)."""
+
+    def __init__(self, make_env: Callable[[], Any], sizes: Sequence[int]):
+        self.groups = [LocalEnvs(make_env, n) for n in sizes]
+
+    def close(self) -> None:
+        for group in self.groups:
+            group.close()
+
+
+def picklable(make_env: Callable[[], Any]) -> bytes:
+    """``make_env`` pickled for the workers, or a one-line ValueError saying what to pass instead."""
+    try:
+        return pickle.dumps(make_env)
+    except Exception as err:  # PicklingError, AttributeError (a local object), TypeError: all "not picklable"
+        raise ValueError(f"host env workers build their envs from a pickled make_env, and {make_env!r} is not "
+                         f"picklable ({type(err).__name__}); pass a module-level function or class, or a "
+                         "functools.partial of one, not a lambda or closure") from None
+
+
+def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
+    """A worker: build its envs, then answer the host's requests until "close" or until the host is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the host closes us
+    os.environ["JAX_PLATFORMS"] = "cpu"  # before anything imports JAX (unpickling make_env may)
+    try:
+        import jax
+
+        jax.config.update("jax_platforms", "cpu")  # in case it was imported before (by the main module)
+        make_env = pickle.loads(recipe)
+        groups = [LocalEnvs(make_env, n) for n in sizes]
+        player, policies = LocalEnvs(make_env, 0), []
+        while True:
+            try:
+                command, group, payload = conn.recv()
+            except EOFError:  # the host is gone
+                return
+            if command == "close":
+                return
+            if command == "reset":
+                reply = groups[group].reset(payload)
+            elif command == "step":
+                reply = groups[group].step(payload)
+            elif command == "policies":
+                policies, reply = payload, None
+            else:  # "episode": (policy index, reset key)
+                reply = player.play(policies[payload[0]].act, payload[1])
+            conn.send(("ok", reply))
+    except Exception as err:
+        message = (str(err).strip().splitlines() or [""])[0][:300]
+        try:
+            conn.send(("error", f"{type(err).__name__}: {message}"))
+        except OSError:
+            pass
+
+
+class WorkerPool(_Closing):
+    """``workers`` spawned processes holding every group's envs, worker w the w-th contiguous slice of each
+    (``open_envs`` with ``workers`` ≥ 2). A worker that fails or dies closes the pool and raises a
+    ``WorkerError`` naming it; ``close`` (or leaving a ``with`` block) ends every worker."""
+
+    def __init__(self, make_env: Callable[[], Any], sizes: Sequence[int], workers: int):
+        if workers < 2:
+            raise ValueError(f"WorkerPool: workers must be >= 2 (fewer: InProcess), got {workers}")
+        recipe = picklable(make_env)
+        context = multiprocessing.get_context("spawn")
+        # bounds[g][w]: worker w's slice of group g.
+        self._bounds = [[(int(ix[0]), int(ix[-1]) + 1) if len(ix) else (0, 0)
+                         for ix in np.array_split(np.arange(n), workers)] for n in sizes]
+        self._conns, self._procs = [], []
+        for w in range(workers):
+            host_end, worker_end = context.Pipe()
+            proc = context.Process(target=_serve, args=(worker_end, recipe, [b[w][1] - b[w][0] for b in self._bounds]),
+                                   name=f"host-env-worker-{w}", daemon=True)
+            proc.start()
+            worker_end.close()  # the worker's end lives in the worker alone, so its death reads as EOF here
+            self._conns.append(host_end)
+            self._procs.append(proc)
+        self.groups = [_PoolGroup(self, g) for g in range(len(sizes))]
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def _fail(self, w: int, why: str):
+        proc = self._procs[w]
+        if why == "died":
+            proc.join(5)
+            code = proc.exitcode
+            why = f"died ({f'killed by signal {-code}' if code is not None and code < 0 else f'exit code {code}'})"
+        message = f"host env worker {w} (pid {proc.pid}) {why}"
+        self.close()
+        raise WorkerError(message)
+
+    def _send(self, w: int, message) -> None:
+        try:
+            self._conns[w].send(message)
+        except OSError:
+            self._fail(w, "died")
+
+    def _recv(self, w: int):
+        try:
+            status, value = self._conns[w].recv()
+        except (EOFError, OSError):
+            self._fail(w, "died")
+        if status == "error":
+            self._fail(w, f"failed: {value}")
+        return value
+
+    def _scatter(self, group: int, command: str, array: np.ndarray) -> list:
+        """Each worker's slice of ``array`` to it, then the replies in worker (so env) order."""
+        busy = [(w, lo, hi) for w, (lo, hi) in enumerate(self._bounds[group]) if hi > lo]
+        for w, lo, hi in busy:
+            self._send(w, (command, group, array[lo:hi]))
+        return [self._recv(w) for w, _, _ in busy]
+
+    def reset(self, group: int, keys: np.ndarray) -> np.ndarray:
+        return np.concatenate(self._scatter(group, "reset", np.asarray(keys)))
+
+    def step(self, group: int, actions: np.ndarray) -> Stepped:
+        return Stepped(*(np.concatenate(field) for field in zip(*self._scatter(group, "step", actions))))
+
+    def evaluate(self, policies, episodes, on_episode=None) -> Evaluation:
+        """``LocalEnvs.evaluate``'s episodes, each on whichever worker is free; results in ``episodes``' order."""
+        workers = range(len(self._conns))
+        for w in workers:
+            self._send(w, ("policies", None, list(policies)))
+        for w in workers:
+            self._recv(w)
+        queue = list(enumerate(episodes))[::-1]
+        busy: dict[int, int] = {}  # worker -> the episode it plays
+        results: list = [None] * len(episodes)
+
+        def hand_out(w):
+            if queue:
+                i, episode = queue.pop()
+                self._send(w, ("episode", None, episode))
+                busy[w] = i
+
+        for w in workers:
+            hand_out(w)
+        done = 0
+        while busy:
+            for conn in multiprocessing.connection.wait([self._conns[w] for w in busy]):
+                w = self._conns.index(conn)
+                results[busy.pop(w)] = self._recv(w)
+                done += 1
+                if on_episode:
+                    on_episode(done, len(episodes))
+                hand_out(w)
+        return _evaluation(results)
+
+    def close(self) -> None:
+        """End every worker (asked first, terminated after 5 s); idempotent."""
+        for conn, proc in zip(self._conns, self._procs):
+            if proc.is_alive():
+                try:
+                    conn.send(("close", None, None))
+                except OSError:
+                    pass
+        for proc in self._procs:
+            proc.join(5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(5)
+        for conn in self._conns:
+            conn.close()
+        self._conns, self._procs = [], []
+
+
+class _PoolGroup:
+    """One group of a ``WorkerPool`` behind ``HostEnvs``' methods."""
+
+    def __init__(self, pool: WorkerPool, group: int):
+        self.pool, self.group = pool, group
+
+    def reset(self, keys):
+        return self.pool.reset(self.group, keys)
+
+    def step(self, actions):
+        return self.pool.step(self.group, actions)
+
+    def evaluate(self, policies, episodes, on_episode=None):
+        return self.pool.evaluate(policies, episodes, on_episode)
+
+
+def open_envs(make_env: Callable[[], Any], sizes: Sequence[int], workers: int) -> InProcess | WorkerPool:
+    """A program's host envs: group g of ``sizes[g]`` envs made by ``make_env``, in this process (``workers`` ≤ 1)
+    or spread over ``workers`` spawned processes (``make_env`` must then be picklable). Close it when done."""
+    return WorkerPool(make_env, sizes, workers) if workers > 1 else InProcess(make_env, sizes)

@@ -1,0 +1,89 @@
+"""Host envs over worker processes (dspear_jax.host_workers): the same numbers as in process, clear failures, no
+processes left behind. The pendulum stands in for robosuite (a module-level class: picklable for spawn)."""
+import dataclasses
+import multiprocessing
+import os
+
+import numpy as np
+import pytest
+
+from dspear_jax import algorithms, host_workers, runner, train
+from tests.pendulum_env import PendulumEnv
+
+# Three runs of one env each over two workers: slices of 2 and 1 envs; 3 x 2 evaluation episodes handed out.
+TC = train.TrainConfig(total_steps=300, warmup_steps=100, envs_per_seed=1, eval_every=100, eval_episodes=2)
+
+
+def sac():
+    c = algorithms.get("sac")
+    return {"sac": dataclasses.replace(c, hidden=(16, 16), replay=dataclasses.replace(c.replay, batch_size=16))}
+
+
+class DyingPendulum(PendulumEnv):
+    """Its worker process exits with status 7 at the first step."""
+
+    def step(self, state, action):
+        os._exit(7)
+
+
+class FailingPendulum(PendulumEnv):
+    def step(self, state, action):
+        raise ValueError("the pendulum broke\nsecond line")
+
+
+def no_children_left():
+    assert multiprocessing.active_children() == []
+
+
+def test_workers_train_and_evaluate_exactly_as_in_process():
+    """Env stepping is deterministic given the actions, and an episode depends on its policy and key alone, so 2
+    workers log what one process logs, bit for bit (training returns, updates, evaluation returns and metrics)."""
+    logs = {}
+    for workers in (0, 2):
+        program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1, 2], workers=workers)
+        logs[workers] = runner.train(program).logs["sac"]
+        no_children_left()
+    assert len(logs[0]) == len(logs[2]) == 3
+    for alone, spread in zip(logs[0], logs[2]):
+        for field in ("step", "eval_returns", "train_return", "finite"):
+            np.testing.assert_array_equal(getattr(spread, field), getattr(alone, field), err_msg=field)
+        for name in alone.metrics:
+            np.testing.assert_array_equal(spread.metrics[name], alone.metrics[name], err_msg=name)
+        np.testing.assert_array_equal(spread.eval_metrics["upright"], alone.eval_metrics["upright"])
+    assert np.asarray(logs[0][-1].eval_returns).shape == (3, 2)
+    assert len({tuple(np.asarray(r)) for r in logs[0][-1].eval_returns}) == 3  # each run its own policy
+
+
+def test_a_dying_worker_is_named_in_one_line_and_no_process_is_left():
+    pool = host_workers.open_envs(DyingPendulum, [3], workers=2)
+    assert isinstance(pool, host_workers.WorkerPool)
+    pool.groups[0].reset(np.zeros((3, 2), np.uint32))
+    with pytest.raises(host_workers.WorkerError, match=r"^host env worker \d \(pid \d+\) died \(exit code 7\)$"):
+        pool.groups[0].step(np.zeros((3, 1), np.float32))
+    no_children_left()
+
+
+def test_a_failing_env_reports_the_error_and_train_closes_the_workers():
+    program = runner.HostSteppedRunner(sac(), TC, FailingPendulum, seeds=[0, 1], workers=2)
+    with pytest.raises(host_workers.WorkerError) as err:
+        runner.train(program)
+    assert str(err.value).startswith("host env worker 0 (pid ")
+    assert str(err.value).endswith("failed: ValueError: the pendulum broke")
+    no_children_left()
+
+
+def test_train_closes_the_workers_when_a_callback_raises():
+    def stop(report):
+        raise KeyboardInterrupt
+
+    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=2)
+    with pytest.raises(KeyboardInterrupt):
+        runner.train(program, progress_fn=stop)
+    no_children_left()
+
+
+def test_workers_need_a_picklable_make_env():
+    with pytest.raises(ValueError, match="not picklable .* not a lambda"):
+        runner.HostSteppedRunner(sac(), TC, lambda: PendulumEnv(), seeds=[0], workers=2)
+    with pytest.raises(ValueError, match="workers must be an int >= 0"):
+        runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0], workers=-1)
