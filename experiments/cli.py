@@ -11,6 +11,7 @@ eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -20,9 +21,10 @@ from typing import Literal
 import jax
 import tyro
 
-from dspear_jax import algorithms, checkpoint, multihost, replay, runner, train
+from dspear_jax import algorithms, checkpoint, host_workers, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
 from experiments import logs, render, report
+from experiments.tasks import make_env  # the envs of every path (tests stand the pendulum in for it here)
 
 CHECKPOINT_DIR = "checkpoint"
 STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
@@ -107,6 +109,10 @@ class RunArgs:
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
     does not have)."""
+    workers: int | None = None
+    """robosuite backend: processes the envs are stepped in, in parallel (each owns a fixed slice of the training
+    envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Default: one per core, at
+    most one per training env (benchmarks/NOTES.md §12). Any count gives the same numbers."""
     out: str | None = None
     """Output directory (default runs/<env>). A folder that already holds a run is refused unless --resume or
     --overwrite."""
@@ -215,6 +221,11 @@ class RunArgs:
                 raise UsageError(f"--physics {self.physics!r}: {err}") from None
         if self.act_ahead and self.resolved_backend() == "mjx":
             raise UsageError("--act-ahead applies to the robosuite backend (host-stepped envs) only")
+        if self.workers is not None and self.workers < 0:
+            raise UsageError(f"--workers must be >= 0 (0 or 1: every env in this process), got {self.workers}")
+        if self.workers is not None and self.resolved_backend() == "mjx":
+            raise UsageError("--workers applies to the robosuite backend (host-stepped envs) only; MJX steps "
+                             "inside the compiled program")
         if self.distributed and self.resolved_backend() != "mjx":
             raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
         if self.warmup < self.batch_size:
@@ -230,16 +241,16 @@ class RunArgs:
             return self.backend
         return "mjx" if jax.default_backend() == "gpu" else "robosuite"
 
+    def resolved_workers(self) -> int:
+        """--workers, or its default: one per core, at most one per training env (a worker with none only
+        evaluates)."""
+        if self.workers is not None:
+            return self.workers
+        _, values = self.sweep()
+        return min(os.cpu_count() or 1, len(self.algos()) * self.seeds * len(values) * self.envs_per_seed)
+
     def out_dir(self) -> str:
         return self.resume or self.out or os.path.join("runs", self.env.lower())
-
-
-def make_env(name: str, backend: str, physics: str = ""):
-    import envs
-
-    if backend == "mjx":
-        return envs.make(name, backend=backend, physics=PhysicsConfig.parse(physics))
-    return envs.make(name, backend=backend)
 
 
 def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
@@ -254,8 +265,9 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
     if backend == "mjx":
         return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, args.physics), seeds,
                                   **options)
-    return runner.HostSteppedRunner(configs, args.train_config(), lambda: make_env(args.env, backend), seeds,
-                                    act_ahead=args.act_ahead, **options)
+    # A partial of a module-level function: the worker processes unpickle it to build their envs.
+    return runner.HostSteppedRunner(configs, args.train_config(), functools.partial(make_env, args.env, backend),
+                                    seeds, act_ahead=args.act_ahead, workers=args.resolved_workers(), **options)
 
 
 def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
@@ -310,13 +322,16 @@ def run(args: RunArgs) -> tuple[str, int]:
     def progress(report: runner.ChunkReport):
         if writer:
             writer.write_timing(report.step, report.seconds, report.seed_env_steps)
-        bar.update(tc.eval_every, report.seconds, report.eval_returns)
+        bar.chunk_done(report.step, report.seconds, report.eval_returns)
+
+    def moved(report: runner.StepReport):
+        bar.advance(report.step, f"eval {report.episodes_done}/{report.episodes}" if report.episodes else "")
 
     try:
         result = runner.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=bool(args.resume), time_budget_s=60 * args.time_budget or None,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
-                              progress_fn=progress)
+                              progress_fn=progress, step_fn=moved)
     finally:
         if writer:
             writer.close()
@@ -334,7 +349,7 @@ def run(args: RunArgs) -> tuple[str, int]:
 
 # Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
 LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "checkpoint_every", "devices", "distributed",
-                "dry_run", "lower")
+                "dry_run", "lower", "workers")
 RUN_FILES = ("config.json", logs.METRICS_CSV, logs.EPISODES_CSV, logs.TIMING_CSV, report.ROBOSUITE_CSV, "table.md",
              "curves.png", "stability.png", "tb", CHECKPOINT_DIR, "policies")
 
@@ -426,7 +441,8 @@ def main(argv=None, env: str | None = None) -> int:
                        else build_runner(args), args)
             return 0
         out, steps_done = run(args)
-    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError) as err:
+    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError,
+            host_workers.WorkerError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
     if steps_done < args.steps:

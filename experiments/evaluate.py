@@ -5,28 +5,27 @@
 
 Each algorithm's every seed plays ``--episodes`` deterministic episodes; returns go to RUN_DIR/robosuite_eval.csv
 (same layout as eval_episodes.csv) and the report is rewritten with a "(robosuite)" column beside ours. The
-(algorithm, seed) pairs are spread over ``--workers`` processes (default: every core), each with its own
-robosuite and JAX on the CPU, so a GPU machine's CPU cores evaluate a table while its GPU stays free.
+episodes are spread over ``--workers`` processes (default: every core; ``dspear_jax.host_workers``, the training
+loop's mechanism), each with its own robosuite and JAX on the CPU, so a GPU machine's CPU cores evaluate a table
+while its GPU stays free.
 ``--backend mjx`` replays the same evaluation in MJX (a check of the checkpoint) and prints it.
 The run may have been trained on either backend: its checkpoint is read with the program that wrote it.
 """
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import csv
 import dataclasses
 import functools
 import json
-import multiprocessing
 import os
 import sys
 
 import jax
 import numpy as np
 
-from dspear_jax import checkpoint, learners, policy
-from experiments import cli, report
+from dspear_jax import checkpoint, host_workers, policy
+from experiments import cli, render, report
 from experiments.logs import EPISODE_FIELDS
 
 
@@ -43,45 +42,17 @@ def load_policies(run_dir: str):
     return args, program, runs, host["chunks_done"] * args.eval_every
 
 
-def robosuite_returns(env, act, learner, episodes: int, seed: int) -> list[float]:
-    """Deterministic episode returns of one seed's policy on a host-stepped (robosuite) environment."""
-    policy = jax.jit(lambda obs: act(learner, obs, jax.random.PRNGKey(0), True))
-    returns = []
-    for e in range(episodes):
-        state = env.reset(jax.random.PRNGKey(10_000 * seed + e))
-        total = 0.0
-        for _ in range(env.horizon):
-            state = env.step(state, np.asarray(policy(np.asarray(state.obs, np.float32))))
-            total += float(state.reward)
-            if float(state.done):
-                break
-        returns.append(total)
-    return returns
-
-
-def _cpu_worker() -> None:
-    """A worker's JAX runs on the CPU: the policies are small, and the GPU belongs to the parent (or nobody)."""
-    jax.config.update("jax_platforms", "cpu")
-
-
-def _host_job(job) -> list[float]:
-    """One (algorithm, seed): its policy's returns over ``episodes`` episodes of ``make_env()`` (in a worker)."""
-    make_env, config, learner, episodes, seed = job
-    return robosuite_returns(make_env(), learners.make_policy(config), learner, episodes, seed)
-
-
 def host_returns(program, runs, pairs, make_env, episodes: int, workers: int) -> list[list[float]]:
-    """Each (label, algo, run, seed) of ``pairs``: its policy's returns on host envs made by ``make_env`` (picklable:
-    the workers are fresh processes), over ``workers`` processes (1: in this one)."""
-    jobs = [(make_env, program.trainers[algo].learner_config,
-             jax.device_get(jax.tree.map(lambda x, r=run: x[r], runs[algo].learner)), episodes, seed)
-            for _, algo, run, seed in pairs]
-    workers = min(workers, len(jobs))
-    if workers <= 1:
-        return [_host_job(job) for job in jobs]
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_cpu_worker) as pool:
-        return list(pool.map(_host_job, jobs))
+    """Each (label, algo, run, seed) of ``pairs``: its policy's deterministic returns over ``episodes`` episodes on
+    host envs made by ``make_env``, played over ``workers`` processes (1: in this one; ``make_env`` picklable:
+    the workers are spawned, ``dspear_jax.host_workers``), every episode on whichever worker is free."""
+    policies = [policy.from_train_state(program.trainers[algo].learner_config,
+                                        jax.tree.map(lambda x, r=run: x[r], runs[algo].learner),
+                                        obs_size=program.env.observation_size) for _, algo, run, _ in pairs]
+    keys = [(i, np.asarray(render.episode_key(seed, e))) for i, (*_, seed) in enumerate(pairs) for e in range(episodes)]
+    with host_workers.open_envs(make_env, [0], min(workers, len(keys))) as envs:
+        played = envs.groups[0].evaluate(policies, keys)
+    return played.returns.reshape(len(pairs), episodes).tolist()
 
 
 def evaluate_policy_file(path: str, backend: str, episodes: int) -> int:
@@ -95,16 +66,8 @@ def evaluate_policy_file(path: str, backend: str, episodes: int) -> int:
         return 2
     env = envs.make(pi.meta["task"], backend=backend)
     seed = int(pi.meta.get("seed", 0))
-    returns = []
-    for e in range(episodes):
-        state, total = env.reset(jax.random.PRNGKey(10_000 * seed + e)), 0.0
-        step = jax.jit(env.step) if backend == "mjx" else env.step
-        for _ in range(env.horizon):
-            state = step(state, pi.act(np.asarray(state.obs, np.float32)))
-            total += float(state.reward)
-            if float(state.done):
-                break
-        returns.append(total)
+    step = jax.jit(env.step) if backend == "mjx" else env.step
+    returns = [float(host_workers.play_episode(env, pi.act, render.episode_key(seed, e), step)[0]) for e in range(episodes)]
     print(f"{backend} {pi.meta.get('algorithm')} seed {seed} ({path}): mean return {np.mean(returns):.2f} over "
           f"{episodes} episodes: {', '.join(f'{r:.2f}' for r in returns)}")
     return 0

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import os
+import threading
 
 import numpy as np
 
@@ -89,24 +90,41 @@ class RunLogger:
 
 
 class Progress:
-    """A tqdm bar over environment steps per run, with steps/s, ETA and the latest evaluation per algorithm."""
+    """A tqdm bar over environment steps per run: steps done of the total, steps/s and ETA (tqdm's, averaged over
+    this launch, evaluations included), moved within each chunk by the runner's step reports; beside it the
+    evaluation in progress and the latest evaluation return per algorithm. Safe to call from the thread that
+    the fused program's reports arrive on."""
 
     def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False):
         """``enabled``: the bar; ``lines``: instead, one plain line per chunk (for logs of batch jobs)."""
         from tqdm import tqdm
 
-        self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True)
+        self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True,
+                        smoothing=0)
         self.lines, self.done, self.total = lines and not enabled, initial, total
+        self.returns: dict[str, float] = {}
+        self._lock = threading.Lock()
 
-    def update(self, steps: int, seconds: float, eval_returns: dict[str, float]):
-        self.done += steps
-        if self.lines:
-            returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items()) or "still running"
-            print(f"step {self.done:,}/{self.total:,}: {seconds:.1f} s, {steps / max(seconds, 1e-9):.0f} steps/s "
-                  f"per run; eval {returns}", flush=True)
-        self.bar.set_postfix({"steps/s": f"{steps / max(seconds, 1e-9):.0f}",
-                              **{a: f"{r:.1f}" for a, r in eval_returns.items()}})
-        self.bar.update(steps)
+    def _show(self, step: int, note: str) -> None:
+        if step > self.bar.n:  # a late report of an earlier step never moves the bar back
+            self.bar.update(step - self.bar.n)
+        self.bar.set_postfix_str(" ".join([note] * bool(note) + [f"{a} {r:.1f}" for a, r in self.returns.items()]))
+
+    def advance(self, step: int, note: str = "") -> None:
+        """Within a chunk: ``step`` steps per run done; ``note`` (say, the evaluation's episodes) beside the bar."""
+        with self._lock:
+            self._show(step, note)
+
+    def chunk_done(self, step: int, seconds: float, eval_returns: dict[str, float]) -> None:
+        """A chunk ended at ``step`` after ``seconds``, completing these evaluations (algorithm -> mean return)."""
+        with self._lock:
+            steps, self.done = step - self.done, step
+            self.returns.update(eval_returns)
+            if self.lines:
+                returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items()) or "still running"
+                print(f"step {step:,}/{self.total:,}: {seconds:.1f} s, {steps / max(seconds, 1e-9):.0f} steps/s "
+                      f"per run; eval {returns}", flush=True)
+            self._show(step, "")
 
     def close(self):
         self.bar.close()

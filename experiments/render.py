@@ -280,7 +280,8 @@ class _MjxView:
 
 
 def episode_key(seed: int, episode: int) -> jax.Array:
-    """The reset key of ``seed``'s episode ``episode``: the one ``experiments.evaluate.robosuite_returns`` uses."""
+    """The reset key of ``seed``'s episode ``episode``: the one ``experiments.evaluate`` plays (a run's own
+    evaluations use the training program's)."""
     return jax.random.PRNGKey(10_000 * seed + episode)
 
 

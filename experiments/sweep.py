@@ -16,13 +16,14 @@ import os
 import sys
 import time
 
-from dspear_jax import checkpoint, multihost
-from experiments import cli, report
-
 BASELINES = ("dspear", "sac", "td3", "ddpg")
 
 
 def main(argv=None) -> int:
+    # Imported here: host env workers (spawned) import this module again when it is run, and need none of these.
+    from dspear_jax import checkpoint, multihost
+    from experiments import cli, report
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
     parser.add_argument("--algos", default=",".join(BASELINES), help="comma list of algorithms")

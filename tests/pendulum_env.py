@@ -47,11 +47,17 @@ class PendulumEnv:
             metrics={"upright": upright})
 
 
+def make_env(name, backend, physics=""):
+    """``experiments.cli.make_env`` with the pendulum standing in for every task; module-level, so that the host
+    env workers (spawned processes) build it too."""
+    return PendulumEnv()
+
+
 def cli_main_on_pendulum(argv) -> int:
     """``experiments.cli.main(argv)`` with the pendulum standing in for every task (for module-scoped fixtures,
     which cannot use the function-scoped ``monkeypatch``)."""
     from experiments import cli
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+        mp.setattr(cli, "make_env", make_env)
         return cli.main(argv)

@@ -4,7 +4,8 @@ import os
 import numpy as np
 import pytest
 
-from experiments import cli, evaluate
+from experiments import cli, evaluate, render
+from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 SMALL = ["--steps", "400", "--warmup", "200", "--eval-every", "200", "--eval-episodes", "2", "--hidden", "16,16",
@@ -13,7 +14,7 @@ SMALL = ["--steps", "400", "--warmup", "200", "--eval-every", "200", "--eval-epi
 
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+    monkeypatch.setattr(cli, "make_env", pendulum_env.make_env)  # picklable: host env workers build it too
 
 
 @pytest.mark.parametrize("backend", ["robosuite", "mjx"])
@@ -49,7 +50,7 @@ def test_a_run_exports_its_policies_and_evaluate_plays_one(tmp_path, monkeypatch
     import jax
 
     import envs
-    from dspear_jax import policy
+    from dspear_jax import host_workers, policy
 
     out = str(tmp_path / "run")
     assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
@@ -65,5 +66,6 @@ def test_a_run_exports_its_policies_and_evaluate_plays_one(tmp_path, monkeypatch
     capsys.readouterr()
     assert evaluate.main([os.path.join(out, "policies", "sac_seed1.policy"), "--episodes", "2"]) == 0
     printed = capsys.readouterr().out
-    expected = evaluate.robosuite_returns(PendulumEnv(), program.trainers["sac"].act, learner, 2, 1)
+    greedy = jax.jit(lambda obs: program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True))
+    expected = [float(host_workers.play_episode(PendulumEnv(), greedy, render.episode_key(1, e))[0]) for e in (0, 1)]
     assert f"mean return {np.mean(expected):.2f}" in printed

@@ -47,8 +47,7 @@ def test_frames_of_robosuite_lift():
 
 def test_episode_returns_are_the_robosuite_evaluation_s():
     """The rendered episode is experiments.evaluate's episode 0 of that seed: the same reset, the same return."""
-    from dspear_jax import algorithms, learners
-    from experiments import evaluate
+    from dspear_jax import algorithms, host_workers, learners
     import envs
 
     config = algorithms.get("td3")
@@ -58,7 +57,9 @@ def test_episode_returns_are_the_robosuite_evaluation_s():
     for _ in render.iter_frames("Lift", "robosuite", lambda obs: np.asarray(act(ts, obs, jax.random.PRNGKey(0), True)),
                                 steps=5, width=16, height=16, seed=2, returns=returns):
         pass
-    expected = evaluate.robosuite_returns(envs.make("Lift", backend="robosuite", horizon=5), act, ts, 1, 2)
+    greedy = jax.jit(lambda obs: act(ts, obs, jax.random.PRNGKey(0), True))
+    expected = [float(host_workers.play_episode(envs.make("Lift", backend="robosuite", horizon=5), greedy,
+                                                render.episode_key(2, 0))[0])]
     assert returns == pytest.approx(expected, abs=1e-6)
 
 

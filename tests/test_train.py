@@ -1,5 +1,6 @@
 """The training program through the CLI, on the pure-JAX pendulum: outputs, resume, seeds, errors, K > 1, table."""
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -10,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, checkpoint, runner
-from experiments import cli, report
+from dspear_jax import algorithms, checkpoint, host_workers, runner
+from experiments import cli, render, report
+from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
@@ -21,7 +23,7 @@ SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-ep
 
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+    monkeypatch.setattr(cli, "make_env", pendulum_env.make_env)  # picklable: host env workers build it too
 
 
 def rows(run_dir, name="metrics.csv"):
@@ -227,6 +229,21 @@ def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahea
     assert float(metrics[-1]["lam"]) < 1.0  # priorities were written back: the anchor ratio moved
 
 
+def test_host_stepped_workers_log_what_one_process_logs(tmp_path):
+    """--workers 2 (the default for 2 envs on 2 or more cores) against every env in this process: the same CSVs."""
+    flags = ["--seeds", "2", "--algo", "sac", "--steps", "800", *[a if a != "mjx" else "robosuite" for a in SMALL[2:]]]
+    for workers in ("0", "2"):
+        assert cli.main([*flags, "--workers", workers, "--out", str(tmp_path / workers)]) == 0
+    for name in ("metrics.csv", "eval_episodes.csv"):
+        assert rows(tmp_path / "2", name) == rows(tmp_path / "0", name)
+    assert [int(r["step"]) for r in rows(tmp_path / "2")] == [400, 400, 800, 800]
+
+
+def test_workers_is_a_launch_flag():
+    saved = cli.RunArgs(backend="robosuite")
+    assert cli.resumed(saved, dataclasses.replace(saved, resume="runs/x", workers=3)).workers == 3
+
+
 class PoisonedPendulum(PendulumEnv):
     """Pendulum whose rewards turn NaN from its 6th training episode on (run step 500, inside the 2nd chunk)."""
 
@@ -268,6 +285,8 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--physics", "timestep=0.004,substeps=10", "--backend", "mjx"], "20 Hz control step"),
     (["--physics", "substepz=10", "--backend", "mjx"], "field one of timestep"),
     (["--physics", "timestep=0.002,substeps=25", "--backend", "robosuite"], "robosuite's own"),
+    (["--workers", "-1", "--backend", "robosuite"], "--workers must be >= 0"),
+    (["--workers", "2", "--backend", "mjx"], "--workers applies to the robosuite backend"),
 ])
 def test_bad_flags_fail_with_one_line(flags, expected, capsys):
     assert cli.main(flags) == 2
@@ -280,6 +299,21 @@ def test_bad_flag_exits_nonzero_without_traceback_from_the_shell():
                           text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "unknown --algo" in proc.stderr
+
+
+def test_progress_bar_moves_within_a_chunk_and_never_back(capsys):
+    from experiments import logs
+
+    bar = logs.Progress(total=1200, initial=0, enabled=True)
+    bar.advance(100)
+    bar.advance(250, "eval 1/4")
+    bar.advance(200)  # a late report of an earlier step
+    assert bar.bar.n == 250
+    bar.chunk_done(400, 2.0, {"sac": -3.25})
+    assert bar.bar.n == 400 and "sac -3.2" in str(bar.bar) and "eval" not in str(bar.bar)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "250/1200" in err and "eval 1/4" in err
 
 
 def test_table_markdown_on_fixture():
@@ -319,7 +353,9 @@ def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
     trainer = program.trainers["dspear"]
     for seed in (0, 1):
         learner = jax.tree.map(lambda x, s=seed: x[s], runs["dspear"].learner)
-        expected = evaluate.robosuite_returns(PendulumEnv(), trainer.act, learner, 2, seed)
+        greedy = jax.jit(lambda obs, ts=learner: trainer.act(ts, obs, jax.random.PRNGKey(0), True))
+        expected = [float(host_workers.play_episode(PendulumEnv(), greedy, render.episode_key(seed, e))[0])
+                    for e in range(2)]
         assert [float(r["return"]) for r in episodes if r["seed"] == str(seed)] == pytest.approx(expected, rel=1e-5)
     assert "dspear (robosuite)" in open(os.path.join(run_dir, "table.md")).read()
 
