@@ -29,19 +29,19 @@ def ints(text: str) -> list[int]:
 class HostJob:
     """The CLI's CPU path (``HostSteppedRunner``) on robosuite, warmed up and ready to time: ``runs`` runs of ``k``
     envs, in this process (``workers`` 0) or over that many worker processes, the replay filled past warm-up and
-    the update compiled (``compile_s``). ``block()`` times ``steps`` env steps per run with learning,
-    ``evaluate()`` one evaluation of ``eval_episodes`` deterministic episodes per run; ``close()`` ends its
-    envs and workers."""
+    the update compiled (``compile_s``), ``capacity`` replay slots per run (the main job's: 250,000).
+    ``block()`` times ``steps`` env steps per run with learning, ``evaluate()`` one evaluation of
+    ``eval_episodes`` deterministic episodes per run; ``close()`` ends its envs and workers."""
 
     def __init__(self, name: str, algo: str, runs: int, k: int, steps: int, act_ahead: bool, workers: int = 0,
-                 eval_episodes: int = 1):
+                 eval_episodes: int = 1, capacity: int = 250_000):
         import envs
 
         config = algorithms.get(algo)
         warmup = max(config.replay.batch_size, k)
         self.block_steps = max(steps // k, 1) * k
         tc = train.TrainConfig(total_steps=self.block_steps * 1000, warmup_steps=warmup, envs_per_seed=k,
-                               eval_every=self.block_steps, eval_episodes=eval_episodes)
+                               eval_every=self.block_steps, eval_episodes=eval_episodes, capacity=capacity)
         self.program = runner.HostSteppedRunner({algo: config}, tc,
                                                 functools.partial(envs.make, name, backend="robosuite"),
                                                 seeds=range(runs), act_ahead=act_ahead, workers=workers)
@@ -74,8 +74,10 @@ class HostJob:
 def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int, act_ahead: bool,
                  workers: int = 0) -> dict:
     """The same measurement for robosuite stepped on the host around the jitted learner (the CPU path: the CLI's
-    ``HostSteppedRunner``), its envs in this process (``workers`` 0) or over that many worker processes."""
-    job = HostJob(name, algo, runs, k, steps, act_ahead, workers)
+    ``HostSteppedRunner``), its envs in this process (``workers`` 0) or over that many worker processes. The
+    replay holds the steps the measurement takes (as the peers' buffers do)."""
+    block = max(steps // k, 1) * k
+    job = HostJob(name, algo, runs, k, steps, act_ahead, workers, capacity=block * (repeats + 3))
     try:
         seconds = sum(job.block() for _ in range(repeats)) / repeats
     finally:
