@@ -67,13 +67,15 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def require_peers() -> None:
-    """Exit with one line unless torch, stable-baselines3 and sbx all import."""
+    """Exit with one line naming every one of torch, stable-baselines3 and sbx that does not import."""
+    missing = []
     for name in PEER_MODULES:
         try:
             importlib.import_module(name)
         except ImportError as err:
-            raise SystemExit(f"benchmarks.peers: {name} is not installed ({err}); "
-                             f"run pip install -e \".[peers]\"") from None
+            missing.append(f"{name} ({err})")
+    if missing:
+        raise SystemExit(f"benchmarks.peers: not installed: {'; '.join(missing)}; run pip install -e \".[peers]\"")
 
 
 class _Truncate(gym.Wrapper):
