@@ -6,8 +6,9 @@ The pendulum (tests/pendulum.py) in the fused program as ``runner.FusedRunner`` 
 chunk, jitted, the state donated), one algorithm: a warm-up chunk fills the replay, then chunks of --iterations
 iterations with updates are timed --repeats times per variant, the variants interleaved so that a busy machine's
 drift hits all alike: no report (``on_steps=None``: no callback in the program), and ``jax.debug.callback``
-every N iterations (``--every``, default 1, 10 and iterations / runner.REPORTS_PER_CHUNK, the default). Prints
-the median ms per chunk and the overhead against no report; writes JSON.
+after every block of N iterations (``--every``, divisors of --iterations; default 1, 10 and
+``runner.report_interval``'s, what FusedRunner uses). Prints the median ms per chunk and the overhead against no
+report; writes JSON.
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--every", default="", help="report intervals in iterations (default 1,10,default)")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--capacity", type=int, default=0, help="replay slots per run (0: every step timed)")
     parser.add_argument("--out", default="benchmarks/out/progress.json")
     args = parser.parse_args(argv)
 
@@ -44,9 +46,10 @@ def main(argv=None) -> list[dict]:
                                  replay=dataclasses.replace(base.replay, batch_size=args.batch_size))
     chunk_steps = args.iterations * args.k
     tc = train.TrainConfig(total_steps=chunk_steps * (args.repeats + 2), warmup_steps=chunk_steps,
-                           envs_per_seed=args.k, eval_every=chunk_steps, eval_episodes=2)
-    default = max(1, args.iterations // runner.REPORTS_PER_CHUNK)
-    every = ints(args.every) if args.every else sorted({1, 10, default})
+                           envs_per_seed=args.k, eval_every=chunk_steps, eval_episodes=2,
+                           capacity=args.capacity or None)
+    every = ints(args.every) if args.every else sorted({1, 10, runner.report_interval(
+        args.iterations, jax.devices()[0].platform)} - {0})
     trainer = train.make_train(config, tc, PendulumEnv())
     heard = []
     chunks = {None: jax.jit(Group({args.algo: trainer}).chunk, donate_argnums=0)}

@@ -31,7 +31,8 @@ class Group:
     is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
 
     ``on_steps``: a host function that hears, from inside ``train_steps``' scan (``jax.debug.callback``), the
-    environment steps per run done after every ``report_every``-th iteration; None: the program has no callback.
+    environment steps per run done after every ``report_every`` iterations (a divisor of a chunk's: the scan runs
+    as blocks of that many, with no per-iteration branch); None: the program has no callback.
     """
 
     trainers: Mapping[str, Trainer]
@@ -136,14 +137,27 @@ class Group:
                 run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
                 evals = jax.vmap(self._advance)(run.evals, lane_state)
                 out[a] = (run.replace(env_state=train_state, evals=evals), stats)
-            if self.on_steps is not None:
-                done = step - start_step + k_envs
-                jax.lax.cond(done % (k_envs * self.report_every) == 0,
-                             lambda: jax.debug.callback(self.on_steps, step + k_envs), lambda: None)
             return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}
 
-        steps = start_step + k_envs * jnp.arange(n_steps // k_envs, dtype=jnp.int32)
-        runs, stats = jax.lax.scan(iteration, runs, steps)
+        n_iterations = n_steps // k_envs
+        steps = start_step + k_envs * jnp.arange(n_iterations, dtype=jnp.int32)
+        if self.on_steps is None:
+            runs, stats = jax.lax.scan(iteration, runs, steps)
+        else:
+            # Blocks of report_every iterations, the host told after each: a per-iteration lax.cond would cost
+            # every iteration (~10% of the pendulum's on a CPU, benchmarks/NOTES.md §13).
+            if n_iterations % self.report_every:
+                raise ValueError(f"Group: report_every ({self.report_every}) must divide the {n_iterations} "
+                                 "iterations of train_steps")
+
+            def block(runs, block_steps):
+                runs, stats = jax.lax.scan(iteration, runs, block_steps)
+                jax.debug.callback(self.on_steps, block_steps[-1] + k_envs)
+                return runs, stats
+
+            runs, stats = jax.lax.scan(block, runs, steps.reshape(n_iterations // self.report_every,
+                                                                  self.report_every))
+            stats = jax.tree.map(lambda x: x.reshape((n_iterations,) + x.shape[2:]), stats)
         metrics, returns = {}, {}
         for a, (m, trained, (ret_sum, ret_count)) in stats.items():  # leading axes [iterations, runs]
             weight = trained.astype(jnp.float32)

@@ -32,7 +32,18 @@ from dspear_jax import checkpoint, host_loop, host_workers, learners, multihost,
 from dspear_jax.group import Group
 from dspear_jax.train import ChunkLog, TrainConfig, make_train
 
-REPORTS_PER_CHUNK = 100  # how often a fused chunk tells the host how far it is
+# Iterations at least between a fused chunk's reports, by platform. On a CPU reporting at all costs a chunk
+# ~6 ms (the blocks' nested scan and the host hops; +7% on the small pendulum program's 500-iteration chunk),
+# each further report ~0.4 ms, so 200 there; an MJX iteration on a GPU is predicted at ~0.1 s, so 20 (a report
+# every ~2 s) cost next to nothing. benchmarks/NOTES.md §13.
+MIN_ITERATIONS_PER_REPORT = {"cpu": 200, "accelerator": 20}
+
+
+def report_interval(iterations: int, platform: str) -> int:
+    """Iterations between a fused chunk's reports on ``platform``: the smallest divisor of ``iterations`` (the scan
+    runs as blocks of it) of at least ``MIN_ITERATIONS_PER_REPORT``'s; 0 when only the whole chunk would do."""
+    least = MIN_ITERATIONS_PER_REPORT.get(platform, MIN_ITERATIONS_PER_REPORT["accelerator"])
+    return next((d for d in range(least, iterations) if iterations % d == 0), 0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,11 +195,12 @@ class FusedRunner(Runner):
 
     def __init__(self, learner_configs, train_config, env, seeds, **options):
         super().__init__(learner_configs, train_config, env, seeds, **options)
-        # All algorithms' environments step as one batch; the program reports its step ~REPORTS_PER_CHUNK times
-        # a chunk (benchmarks/NOTES.md §12: what that costs).
-        iterations = train_config.eval_every // train_config.envs_per_seed
-        group = Group(self.trainers, on_steps=lambda step: self._report(int(step)),
-                      report_every=max(1, iterations // REPORTS_PER_CHUNK))
+        # All algorithms' environments step as one batch; the program tells the host its step every few
+        # iterations (report_interval), unless a chunk is too short to report within.
+        every = report_interval(train_config.eval_every // train_config.envs_per_seed,
+                                self.mesh.devices.flat[0].platform)
+        group = Group(self.trainers, on_steps=(lambda step: self._report(int(step))) if every else None,
+                      report_every=every or 1)
         self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
         self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
         self.lag = next(iter(self.trainers.values())).lanes
@@ -283,7 +295,7 @@ class HostSteppedRunner(Runner):
 @dataclasses.dataclass(frozen=True)
 class StepReport:
     """What ``step_fn`` hears within a chunk: every ``host_loop.REPORT_EVERY_S`` seconds and after each evaluation
-    episode on the host path, ~``REPORTS_PER_CHUNK`` times a chunk from inside the fused program."""
+    episode on the host path, every ``report_interval(iterations)`` iterations from inside the fused program."""
 
     step: int  # environment steps per run done (several host-stepped algorithms: their mean)
     total_steps: int

@@ -131,6 +131,21 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
     np.testing.assert_array_equal(again.step, [0, 0])  # drained lanes are empty
 
 
+def test_reports_from_inside_a_chunk_change_nothing():
+    """A chunk run as blocks of 10 iterations, the host told after each, computes what the plain scan does
+    (warm-up, then updates from step 64)."""
+    heard = []
+    runs = {"dspear": jax.vmap(TRAINERS["dspear"].init)(jax.random.split(jax.random.PRNGKey(0), 2))}
+    plain = jax.jit(group.Group({"dspear": TRAINERS["dspear"]}).chunk)(runs, jnp.int32(0))
+    told = jax.jit(group.Group({"dspear": TRAINERS["dspear"]}, on_steps=heard.append, report_every=10).chunk)(
+        runs, jnp.int32(0))
+    jax.tree.map(np.testing.assert_array_equal, told, plain)
+    assert [int(s) for s in heard] == [20, 40, 60, 80, 100]  # K = 2: 20 steps per block of 10 iterations
+    with pytest.raises(ValueError, match="must divide"):
+        jax.eval_shape(group.Group({"dspear": TRAINERS["dspear"]}, on_steps=print, report_every=7).chunk,
+                       runs, jnp.int32(0))
+
+
 def test_group_needs_one_train_config_and_one_env():
     with pytest.raises(ValueError, match="another train config or environment"):
         group.Group({"a": trainer("sac"), "b": trainer("sac", dataclasses.replace(TC, eval_episodes=2))})

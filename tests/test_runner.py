@@ -81,6 +81,7 @@ def test_step_reports_arrive_within_every_chunk(kind, monkeypatch):
     """The progress bar's hook: several reports inside each chunk (the fused program's from a callback inside its
     scan), steps never going back; the host path also reports each evaluation episode."""
     monkeypatch.setattr(host_loop, "time", TickingClock())
+    monkeypatch.setitem(runner.MIN_ITERATIONS_PER_REPORT, "cpu", 10)  # 100-iteration chunks: a report every 10
     reports, heard_by_chunk = [], []
     runs = (runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]) if kind == "fused"
             else runner.HostSteppedRunner(configs("sac"), TC, PendulumEnv, seeds=[0, 1]))
