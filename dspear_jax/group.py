@@ -144,8 +144,8 @@ class Group:
         if self.on_steps is None:
             runs, stats = jax.lax.scan(iteration, runs, steps)
         else:
-            # Blocks of report_every iterations, the host told after each: a per-iteration lax.cond would cost
-            # every iteration (~10% of the pendulum's on a CPU, benchmarks/NOTES.md §13).
+            # Blocks of report_every iterations, the host told after each: a per-iteration lax.cond costs every
+            # iteration, reporting or not (benchmarks/NOTES.md §12-13: 6x what the blocks cost on a CPU).
             if n_iterations % self.report_every:
                 raise ValueError(f"Group: report_every ({self.report_every}) must divide the {n_iterations} "
                                  "iterations of train_steps")
