@@ -20,31 +20,44 @@ class PendulumState:
     metrics: dict
 
 
+@jax.jit
+def _reset(key) -> PendulumState:
+    k_physics, k_next = jax.random.split(key)
+    physics = pendulum.reset(k_physics)
+    obs = pendulum.observe(physics)
+    zero = jnp.float32(0)
+    return PendulumState(physics=physics, obs=obs, reward=zero, done=zero, truncated=zero,
+                         info={"rng": k_next, "final_obs": obs}, metrics={"upright": zero})
+
+
+@jax.jit
+def _step(state: PendulumState, action) -> PendulumState:
+    physics, reward, truncated = pendulum.step(state.physics, action)
+    final_obs = pendulum.observe(physics)
+    upright = (jnp.cos(physics.theta) > 0.9).astype(jnp.float32)  # of the step taken, before any restart
+    fresh = _reset(state.info["rng"])
+    restart = truncated > 0
+    physics = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh.physics, physics)
+    return PendulumState(
+        physics=physics, obs=jnp.where(restart, fresh.obs, final_obs), reward=reward, done=truncated,
+        truncated=truncated,
+        info={"rng": jnp.where(restart, fresh.info["rng"], state.info["rng"]), "final_obs": final_obs},
+        metrics={"upright": upright})
+
+
 class PendulumEnv:
+    """Jitted reset and step: the host-stepped path calls them once per env step, where the eager ops would cost
+    ~40x (1.9 ms a step against 0.05 ms on a CPU); inside the fused program they are traced as before."""
+
     observation_size = pendulum.OBS_SIZE
     action_size = pendulum.ACTION_SIZE
     horizon = pendulum.HORIZON
 
     def reset(self, key):
-        k_physics, k_next = jax.random.split(key)
-        physics = pendulum.reset(k_physics)
-        obs = pendulum.observe(physics)
-        zero = jnp.float32(0)
-        return PendulumState(physics=physics, obs=obs, reward=zero, done=zero, truncated=zero,
-                             info={"rng": k_next, "final_obs": obs}, metrics={"upright": zero})
+        return _reset(key)
 
     def step(self, state, action):
-        physics, reward, truncated = pendulum.step(state.physics, action)
-        final_obs = pendulum.observe(physics)
-        upright = (jnp.cos(physics.theta) > 0.9).astype(jnp.float32)  # of the step taken, before any restart
-        fresh = self.reset(state.info["rng"])
-        restart = truncated > 0
-        physics = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh.physics, physics)
-        return PendulumState(
-            physics=physics, obs=jnp.where(restart, fresh.obs, final_obs), reward=reward, done=truncated,
-            truncated=truncated,
-            info={"rng": jnp.where(restart, fresh.info["rng"], state.info["rng"]), "final_obs": final_obs},
-            metrics={"upright": upright})
+        return _step(state, action)
 
 
 def make_env(name, backend, physics=""):
