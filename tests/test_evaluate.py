@@ -17,12 +17,23 @@ def pendulum(monkeypatch):
     monkeypatch.setattr(cli, "make_env", pendulum_env.make_env)  # picklable: host env workers build it too
 
 
+@pytest.fixture(scope="module")
+def mjx_run(tmp_path_factory) -> str:
+    """One fused run the tests below only read (evaluate --backend mjx writes nothing into it)."""
+    out = str(tmp_path_factory.mktemp("runs") / "mjx")
+    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
+    return out
+
+
 @pytest.mark.parametrize("backend", ["robosuite", "mjx"])
-def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys):
+def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys, request):
     """Regression: evaluate rebuilt every run's program with the fused (mjx) layout, so a run trained on the CPU's
     default host-stepped backend could never be read back."""
-    out = str(tmp_path / backend)
-    assert cli_main_on_pendulum([*SMALL, "--backend", backend, "--out", out]) == 0
+    if backend == "mjx":
+        out = request.getfixturevalue("mjx_run")
+    else:
+        out = str(tmp_path / backend)
+        assert cli_main_on_pendulum([*SMALL, "--backend", backend, "--out", out]) == 0
     assert evaluate.main([out, "--backend", "mjx"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("mjx ")]
     assert sorted(line.split(":")[0] for line in lines) == [f"mjx {a} seed {s}" for a in ("dspear", "sac")
@@ -30,12 +41,10 @@ def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys):
     assert all(np.isfinite(float(line.rsplit(" ", 1)[1])) for line in lines)
 
 
-def test_host_evaluation_is_the_same_over_workers_as_in_process(tmp_path):
+def test_host_evaluation_is_the_same_over_workers_as_in_process(mjx_run):
     """The host-env evaluation (the pendulum stands in for robosuite) spread over 2 fresh processes gives exactly
     the returns one process does, each seed its own policy's."""
-    out = str(tmp_path / "run")
-    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
-    _, program, runs, _ = evaluate.load_policies(out)
+    _, program, runs, _ = evaluate.load_policies(mjx_run)
     pairs = [(label, algo, first + i, i) for label, (algo, first) in program.groups.items() for i in (0, 1)]
     alone = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=1)
     spread = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=2)
@@ -44,7 +53,7 @@ def test_host_evaluation_is_the_same_over_workers_as_in_process(tmp_path):
     assert len({tuple(r) for r in alone}) == 4  # four policies, four different sets of returns
 
 
-def test_a_run_exports_its_policies_and_evaluate_plays_one(tmp_path, monkeypatch, capsys):
+def test_a_run_exports_its_policies_and_evaluate_plays_one(mjx_run, monkeypatch, capsys):
     """Every run writes policies/<label>_seed<s>.policy; the loaded actor acts as the checkpoint's, and evaluate
     plays the file alone with the seeds of that seed's evaluation."""
     import jax
@@ -52,8 +61,7 @@ def test_a_run_exports_its_policies_and_evaluate_plays_one(tmp_path, monkeypatch
     import envs
     from dspear_jax import host_workers, policy
 
-    out = str(tmp_path / "run")
-    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
+    out = mjx_run
     assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "sac")
                                                                  for s in (0, 1)]
     _, program, runs, _ = evaluate.load_policies(out)
