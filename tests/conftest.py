@@ -1,4 +1,9 @@
-"""Test-wide settings: a persistent XLA compilation cache, so MJX programs compile once per machine.
+"""Test-wide settings: quicker compiles, and a persistent XLA compilation cache.
+
+The suite is compile-bound on a CPU (most tests build a small training program and run it briefly), so XLA's
+LLVM back end runs at -O1: the pendulum programs compile ~40% faster and run as fast (benchmarks/NOTES.md §14;
+-O0 compiles faster still but slows MJX's runs several-fold). Tests compare programs built under the same
+flags; XLA_FLAGS that already set the level win. Subprocesses the tests start inherit the flag.
 
 A clean CI run compiles everything once; the cache only saves later runs on the same machine.
 Set JAX_COMPILATION_CACHE_DIR to move it.
@@ -6,7 +11,10 @@ Set JAX_COMPILATION_CACHE_DIR to move it.
 import os
 import pathlib
 
-import jax
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # read when the backend starts
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=1".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ.get(
     "JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "dspear_jax" / "xla")))

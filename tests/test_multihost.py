@@ -47,8 +47,8 @@ def free_port() -> int:
 
 def two_processes(args, stop_after_first_save=False):
     """Launch the CLI in two processes of 2 CPU devices each; return their (returncode, stdout, stderr)."""
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": ROOT,
-           "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{free_port()}", "JAX_NUM_PROCESSES": "2"}
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2",
+           "PYTHONPATH": ROOT, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{free_port()}", "JAX_NUM_PROCESSES": "2"}
     env.pop("STOP_AFTER_FIRST_SAVE", None)
     if stop_after_first_save:
         env["STOP_AFTER_FIRST_SAVE"] = "1"

@@ -47,7 +47,8 @@ def one_device(tmp_path_factory):
 
 
 def four_devices(out, *flags):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "PYTHONPATH": ROOT}
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4",
+           "PYTHONPATH": ROOT}
     proc = subprocess.run([sys.executable, "-c", SCRIPT, "--out", out, *FLAGS, *flags], cwd=ROOT, env=env,
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -229,6 +229,7 @@ def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahea
     assert float(metrics[-1]["lam"]) < 1.0  # priorities were written back: the anchor ratio moved
 
 
+@pytest.mark.slow  # the library's own test (test_host_workers) proves the same on the runner; this adds the CLI
 def test_host_stepped_workers_log_what_one_process_logs(tmp_path):
     """--workers 2 (the default for 2 envs on 2 or more cores) against every env in this process: the same CSVs."""
     flags = ["--seeds", "2", "--algo", "sac", "--steps", "800", *[a if a != "mjx" else "robosuite" for a in SMALL[2:]]]
