@@ -53,8 +53,9 @@ def alone_and_together(n_runs: dict[str, int], n_steps: int):
     return alone, together
 
 
-@pytest.mark.parametrize("n_runs", [{"dspear": 2, "ddpg": 2}, {"dspear": 1, "ddpg": 3}],
-                         ids=["stacked", "concatenated"])
+@pytest.mark.parametrize("n_runs", [{"dspear": 2, "ddpg": 2},
+                                    pytest.param({"dspear": 1, "ddpg": 3}, marks=pytest.mark.slow)],
+                         ids=["stacked", "concatenated"])  # concatenated: the same comparison, another layout
 def test_warmup_steps_together_equal_each_algorithm_alone_exactly(n_runs):
     """All warm-up: actions and env resets depend on the keys alone, so actions and the physics state match bit
     for bit (observations, cos/sin of the angle, to rounding: XLA vectorises them by batch size)."""

@@ -212,7 +212,11 @@ def test_vmap_over_buffers_equals_separate_buffers(candidates):
     for i, key in enumerate(keys):
         alone = jax.jit(run)(key)
         for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(alone)):
-            np.testing.assert_array_equal(np.asarray(a)[i], np.asarray(b))
+            a, b = np.asarray(a)[i], np.asarray(b)
+            if np.issubdtype(b.dtype, np.floating):  # a batched reduction may round its last bit otherwise
+                np.testing.assert_allclose(a, b, rtol=1e-6, atol=0)
+            else:  # indices, counts: exactly, so no buffer's draw leaks into another's
+                np.testing.assert_array_equal(a, b)
     assert not np.array_equal(np.asarray(batched[1].critic_idx[0]), np.asarray(batched[1].critic_idx[1]))
 
 

@@ -18,7 +18,7 @@ def configs(*names):
     return out
 
 
-@pytest.mark.parametrize("kind", ["fused", "host"])
+@pytest.mark.parametrize("kind", ["fused", pytest.param("host", marks=pytest.mark.slow)])  # host: test_host_workers
 def test_train_from_python_logs_every_chunk_of_every_label(kind):
     heard, reports = [], []
     runs = (runner.FusedRunner(configs("dspear", "td3"), TC, PendulumEnv(), seeds=[3, 4]) if kind == "fused"
@@ -33,6 +33,7 @@ def test_train_from_python_logs_every_chunk_of_every_label(kind):
     assert [r.step for r in reports] == [200, 400, 600] and all(r.seed_env_steps == 200 * 4 for r in reports)
 
 
+@pytest.mark.slow  # the CLI's budget-and-resume test (test_train) runs this path fast
 def test_time_budget_then_resume_equals_one_call(tmp_path):
     whole = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]))
     ckpt = str(tmp_path / "ckpt")

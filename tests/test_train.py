@@ -143,6 +143,7 @@ def test_resume_of_a_checkpoint_with_another_layout_fails_in_one_line(reference_
     assert "another layout" in err and "start a new run" in err and "Traceback" not in err
 
 
+@pytest.mark.slow  # one run's budget stop and resume: test_time_budget_stops_checkpointed_and_resume_equals_...
 def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     from experiments import sweep
 
@@ -162,6 +163,7 @@ def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     assert os.path.exists(os.path.join(out, "table.md"))
 
 
+@pytest.mark.slow  # the sweep's every value taking effect stays fast (the test above)
 def test_replay_sweep_of_the_default_value_is_the_plain_run(reference_run, tmp_path):
     # The swept setting is an array of the replay state: one value equal to the config's gives the same program.
     out = str(tmp_path / "one-value")
@@ -212,7 +214,7 @@ def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
     assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
 
 
-@pytest.mark.parametrize("act_ahead", [False, True])
+@pytest.mark.parametrize("act_ahead", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahead):
     """The robosuite path (envs stepped on the host around jitted learner steps), with the pendulum on the host."""
     out = str(tmp_path / "host")
