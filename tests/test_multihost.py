@@ -77,6 +77,7 @@ def runs(tmp_path_factory):
     return dict(one=one, spread=spread, full=two_processes(["--out", spread, *FLAGS]))
 
 
+@pytest.mark.slow  # two-process launches (~80 s on 2 cores); test_sharding keeps a 4-device mesh fast
 def test_two_processes_split_the_runs_over_four_devices_and_match_one_device(runs):
     for code, out, err in runs["full"]:
         assert code == 0, err[-3000:]
