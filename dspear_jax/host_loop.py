@@ -25,6 +25,10 @@ from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
 REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
 
 
+def _key_and_action(run: RunState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return run.key, action
+
+
 class HostRunner:
     """Drives ``n_runs`` vmapped runs of ``trainer`` over host environments (``envs``, opened by its owner)."""
 
@@ -37,8 +41,16 @@ class HostRunner:
         self.trainer, self.n_runs, self.k = trainer, n_runs, tc.envs_per_seed
         # The n_runs × K training envs (run-major) and their evaluation, in this process or in workers.
         self.envs: host_workers.HostEnvs | None = None
-        self._choose = jax.jit(jax.vmap(trainer.choose_action, in_axes=(0, 0, None)))
+        # Only the runs' new keys and the actions come out: returning the whole RunState from a program that
+        # does not donate it copied every run's replay each iteration (179 of 301 ms for 5 seeds of 250,000
+        # slots; benchmarks/NOTES.md §15).
+        self._choose = jax.jit(jax.vmap(lambda run, obs, step: _key_and_action(*trainer.choose_action(run, obs, step)),
+                                        in_axes=(0, 0, None)))
         self._record = jax.jit(jax.vmap(trainer.record, in_axes=(0, 0, 0, None)), donate_argnums=0)
+
+    def _chosen(self, runs: RunState, obs: jax.Array, step: jax.Array) -> tuple[RunState, jax.Array]:
+        key, action = self._choose(runs, obs, step)
+        return runs.replace(key=key), action
 
     def _per_run(self, x: np.ndarray) -> jax.Array:
         """[n_runs * K, ...] -> [n_runs, K, ...] on the device."""
@@ -59,7 +71,7 @@ class HostRunner:
         stats = []
         n_iterations = n_steps // self.k
         last_report = time.monotonic()
-        runs, action = self._choose(runs, runs.env_state, jnp.int32(start_step))
+        runs, action = self._chosen(runs, runs.env_state, jnp.int32(start_step))
         for i in range(n_iterations):
             step = start_step + i * self.k
             stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
@@ -68,11 +80,11 @@ class HostRunner:
             next_obs = self._per_run(stepped.obs)
             more = i + 1 < n_iterations
             if more and self.act_ahead:
-                runs, next_action = self._choose(runs, next_obs, jnp.int32(step + self.k))
+                runs, next_action = self._chosen(runs, next_obs, jnp.int32(step + self.k))
             runs, stat = self._record(runs, action, outcome, jnp.int32(step))
             runs = runs.replace(env_state=next_obs)
             if more and not self.act_ahead:
-                runs, next_action = self._choose(runs, next_obs, jnp.int32(step + self.k))
+                runs, next_action = self._chosen(runs, next_obs, jnp.int32(step + self.k))
             stats.append(stat)
             if more:
                 action = next_action

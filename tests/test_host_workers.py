@@ -4,6 +4,8 @@ import dataclasses
 import multiprocessing
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -87,3 +89,15 @@ def test_workers_need_a_picklable_make_env():
         runner.HostSteppedRunner(sac(), TC, lambda: PendulumEnv(), seeds=[0], workers=2)
     with pytest.raises(ValueError, match="workers must be an int >= 0"):
         runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0], workers=-1)
+
+
+def test_choosing_actions_returns_no_replay():
+    """Regression: the host loop's jitted action choice returned the whole RunState without donating it, so XLA
+    copied every run's replay at every iteration (3.5x slower at 250,000 slots). Only keys and actions come out."""
+    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
+    try:
+        runs, host = program.init()["sac"], program.runners["sac"]
+        key, action = jax.eval_shape(host._choose, runs, runs.env_state, jnp.int32(0))
+        assert key.shape == runs.key.shape and action.shape == (2, TC.envs_per_seed, PendulumEnv.action_size)
+    finally:
+        program.close()
