@@ -37,7 +37,8 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--every", default="", help="report intervals in iterations (default 1,10,default)")
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--capacity", type=int, default=0, help="replay slots per run (0: every step timed)")
+    parser.add_argument("--capacity", type=int, default=0,
+                        help="replay slots per run (0: total_steps, room for every step)")
     parser.add_argument("--out", default="benchmarks/out/progress.json")
     args = parser.parse_args(argv)
 

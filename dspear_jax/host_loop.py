@@ -25,10 +25,6 @@ from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
 REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
 
 
-def _key_and_action(run: RunState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-    return run.key, action
-
-
 class HostRunner:
     """Drives ``n_runs`` vmapped runs of ``trainer`` over host environments (``envs``, opened by its owner)."""
 
@@ -44,8 +40,11 @@ class HostRunner:
         # Only the runs' new keys and the actions come out: returning the whole RunState from a program that
         # does not donate it copied every run's replay each iteration (179 of 301 ms for 5 seeds of 250,000
         # slots; benchmarks/NOTES.md §15).
-        self._choose = jax.jit(jax.vmap(lambda run, obs, step: _key_and_action(*trainer.choose_action(run, obs, step)),
-                                        in_axes=(0, 0, None)))
+        def choose(run, obs, step):
+            run, action = trainer.choose_action(run, obs, step)
+            return run.key, action
+
+        self._choose = jax.jit(jax.vmap(choose, in_axes=(0, 0, None)))
         self._record = jax.jit(jax.vmap(trainer.record, in_axes=(0, 0, 0, None)), donate_argnums=0)
 
     def _chosen(self, runs: RunState, obs: jax.Array, step: jax.Array) -> tuple[RunState, jax.Array]:

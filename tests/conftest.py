@@ -2,7 +2,7 @@
 
 The suite is compile-bound on a CPU (most tests build a small training program and run it briefly), so XLA's
 LLVM back end runs at -O1: the pendulum programs compile ~40% faster and run as fast (benchmarks/NOTES.md §14;
--O0 compiles faster still but slows MJX's runs several-fold). Tests compare programs built under the same
+-O0 compiles faster still, but MJX's reset_to then ran for over 5 minutes). Tests compare programs built under the same
 flags; XLA_FLAGS that already set the level win. Subprocesses the tests start inherit the flag.
 
 A clean CI run compiles everything once; the cache only saves later runs on the same machine.
