@@ -159,10 +159,10 @@ class Group:
                                                                   self.report_every))
             stats = jax.tree.map(lambda x: x.reshape((n_iterations,) + x.shape[2:]), stats)
         metrics, returns = {}, {}
-        for a, (m, trained, (ret_sum, ret_count)) in stats.items():  # leading axes [iterations, runs]
+        for a, (m, trained, (ret_sum, ret_count, diverged)) in stats.items():  # leading axes [iterations, runs]
             weight = trained.astype(jnp.float32)
             metrics[a] = jax.tree.map(lambda x: jnp.sum(x * weight, 0) / jnp.maximum(jnp.sum(weight, 0), 1.0), m)
-            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0))
+            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0), jnp.sum(diverged, 0))
         return runs, metrics, returns
 
     def evaluate(self, learners_: dict, keys: dict) -> dict:
@@ -188,7 +188,7 @@ class Group:
         done, current, out = {}, {}, {}
         for a, t in self.trainers.items():
             run = runs[a]
-            ret_sum, count = returns[a]
+            ret_sum, count, diverged = returns[a]
             params = (run.learner.actor_params, run.learner.critic_params)
             finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
                                         for x in jax.tree.leaves(params)]), axis=0)
@@ -196,6 +196,7 @@ class Group:
             current[a] = ChunkLog(step=run.step, eval_returns=no_eval,
                                   eval_metrics={m: no_eval for m in run.evals.metric_sums},
                                   train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
+                                  train_diverged=diverged,
                                   metrics=metrics[a], finite=finite)
             done[a] = jax.tree.map(lambda x: x[:, lane], jax.vmap(lanes.completed)(run.evals))
             out[a] = jax.vmap(lambda r, log, t=t: self._start_lane(t, r, log, lane))(run, current[a])

@@ -65,7 +65,8 @@ class HostRunner:
         """``n_steps`` environment steps of every run, each with its update (after warm-up).
 
         ``on_steps(steps done so far in this call)`` is heard about every ``REPORT_EVERY_S`` seconds.
-        Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns).
+        Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns, count
+        of diverged steps).
         """
         stats = []
         n_iterations = n_steps // self.k
@@ -75,7 +76,7 @@ class HostRunner:
             step = start_step + i * self.k
             stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
             outcome = Outcome(*(self._per_run(x) for x in (stepped.reward, stepped.done, stepped.truncated,
-                                                           stepped.final_obs)))
+                                                           stepped.final_obs, stepped.diverged)))
             next_obs = self._per_run(stepped.obs)
             more = i + 1 < n_iterations
             if more and self.act_ahead:
@@ -90,16 +91,17 @@ class HostRunner:
             if on_steps and time.monotonic() - last_report >= REPORT_EVERY_S:
                 on_steps((i + 1) * self.k)
                 last_report = time.monotonic()
-        metrics, trained, (ret_sum, ret_count) = jax.tree.map(lambda *x: np.stack(x, 1), *jax.device_get(stats))
+        metrics, trained, (ret_sum, ret_count, diverged) = jax.tree.map(lambda *x: np.stack(x, 1),
+                                                                        *jax.device_get(stats))
         weight = trained.astype(np.float32)
         metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
-        return runs, metrics, (ret_sum.sum(1), ret_count.sum(1))
+        return runs, metrics, (ret_sum.sum(1), ret_count.sum(1), diverged.sum(1))
 
     def chunk(self, runs: RunState, start_step: int, on_steps: Callable[[int], None] | None = None,
               on_episode: Callable[[int, int], None] | None = None) -> tuple[RunState, ChunkLog]:
         """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``. The
         callbacks: ``train_steps``' and ``evaluate``'s."""
-        runs, metrics, (ret_sum, count) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every,
+        runs, metrics, (ret_sum, count, diverged) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every,
                                                            on_steps)
         returns, eval_metrics = self.evaluate(runs, start_step, on_episode)
         finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
@@ -107,6 +109,7 @@ class HostRunner:
              jax.tree.map(lambda a: a[r], runs.learner.critic_params)))) for r in range(self.n_runs)])
         log = ChunkLog(step=np.asarray(runs.step), eval_returns=returns, eval_metrics=eval_metrics,
                        train_return=np.where(count > 0, ret_sum / np.maximum(count, 1.0), np.nan),
+                       train_diverged=diverged,
                        metrics=metrics, finite=finite)
         return runs, log
 

@@ -41,6 +41,7 @@ class Stepped(NamedTuple):
     done: np.ndarray
     truncated: np.ndarray
     final_obs: np.ndarray  # the observation the step reached, before an auto-reset replaced it
+    diverged: np.ndarray  # 1 where the step's simulation diverged (the env's metrics["diverged"]; 0 if it has none)
 
 
 class Evaluation(NamedTuple):
@@ -73,7 +74,7 @@ def _f32(x) -> np.ndarray:
 def _stack(states) -> Stepped:
     return Stepped(*(np.stack([_f32(f(s)) for s in states]) for f in (
         lambda s: s.obs, lambda s: s.reward, lambda s: s.done, lambda s: s.truncated,
-        lambda s: s.info["final_obs"])))
+        lambda s: s.info["final_obs"], lambda s: s.metrics.get("diverged", 0.0))))
 
 
 def play_episode(env, act: Callable[[Any], Any], key, step: Callable | None = None

@@ -23,7 +23,9 @@ update-to-data ratio stays 1 and the step budget is unchanged.
 
 The environment is any object with ``reset(key)``, ``step(state, action)``, ``observation_size``,
 ``action_size`` and ``horizon`` whose states carry ``obs``, ``reward``, ``done``, ``truncated`` and
-``info["final_obs"]`` (the observation that ended the step, before an auto-reset replaced ``obs``); see ``Env``.
+``info["final_obs"]`` (the observation that ended the step, before an auto-reset replaced ``obs``); see ``Env``. A
+state's ``metrics["diverged"]``, where the env reports it, counts the training envs whose simulation diverged (and
+restarted) in each chunk: ``ChunkLog.train_diverged``.
 ``dspear_jax`` imports no environment package.
 """
 from __future__ import annotations
@@ -45,6 +47,7 @@ class EnvState(Protocol):
     done: jax.Array
     truncated: jax.Array
     info: dict[str, Any]
+    metrics: dict[str, jax.Array]  # may hold "diverged" (1.0: the step's simulation diverged; the env restarted)
 
 
 class Env(Protocol):
@@ -127,6 +130,7 @@ class ChunkLog:
     eval_returns: jax.Array  # float32[eval_episodes]
     eval_metrics: dict[str, jax.Array]  # per-episode mean of each env metric (e.g. success), [eval_episodes]
     train_return: jax.Array  # float32, mean return of training episodes finished in the chunk (NaN if none)
+    train_diverged: jax.Array  # float32, training env steps of the chunk whose simulation diverged (env restarted)
     metrics: dict[str, jax.Array]
     finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
 
@@ -139,11 +143,14 @@ class Outcome:
     done: jax.Array
     truncated: jax.Array
     final_obs: jax.Array  # the observation the step reached, before an auto-reset replaced it
+    diverged: jax.Array  # 1.0 where the step's simulation diverged and the env restarted (0 if it never reports it)
 
     @classmethod
     def of(cls, env_state) -> "Outcome":
+        metrics = getattr(env_state, "metrics", None) or {}
         return cls(reward=env_state.reward, done=env_state.done, truncated=env_state.truncated,
-                   final_obs=env_state.info["final_obs"])
+                   final_obs=env_state.info["final_obs"],
+                   diverged=metrics.get("diverged", jnp.zeros_like(env_state.reward)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +181,8 @@ class Trainer:
     def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
 
-        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns).
+        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns, count of
+        diverged environment steps).
         """
         runs, metrics, returns = _group_of(self).train_steps({"": _batch_of_one(run)}, start_step, n_steps)
         return _unbatch(runs[""]), _unbatch(metrics[""]), _unbatch(returns[""])
@@ -237,7 +245,7 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
             steps=jnp.int32(env.horizon)))(jax.random.split(key, lanes))
         no_eval = jnp.zeros(cfg.eval_episodes)
         pending = ChunkLog(step=jnp.int32(0), eval_returns=no_eval, eval_metrics={m: no_eval for m in done.metric_sums},
-                           train_return=jnp.float32(jnp.nan),
+                           train_return=jnp.float32(jnp.nan), train_diverged=jnp.float32(0),
                            metrics=jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes),
                            finite=jnp.bool_(True))
         return done.replace(pending=jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes,) + x.shape), pending))
@@ -268,7 +276,8 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
     def record(run: RunState, action, outcome, step: jax.Array):
         """Store the K transitions from ``run``'s current observations and do K updates (none during warm-up).
 
-        ``outcome`` holds the step's ``reward``, ``done``, ``truncated`` and ``final_obs`` (leading axis K).
+        ``outcome`` holds the step's ``reward``, ``done``, ``truncated``, ``final_obs`` and ``diverged`` (leading
+        axis K).
         The observations are read from ``run`` rather than passed in, so a caller that donates ``run`` never
         hands the same buffer in twice.
         """
@@ -284,7 +293,7 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         ts, rs, metrics = jax.lax.cond(warm, lambda: (run.learner, rs, zeros),
                                        lambda: learn(run.learner, rs, k_learn))
         episode_return = run.episode_return + transition.reward
-        finished = (jnp.sum(episode_return * done), jnp.sum(done))
+        finished = (jnp.sum(episode_return * done), jnp.sum(done), jnp.sum(outcome.diverged.astype(jnp.float32)))
         run = run.replace(learner=ts, buffer=rs, key=k_next, step=run.step + k_envs,
                           episode_return=episode_return * (1.0 - done))
         return run, (metrics, ~warm, finished)

@@ -28,7 +28,8 @@ class Door(MjxEnv):
       State.pipeline_state: ``mjx.Data``. State.info: ``steps``, ``rng``, ``placement`` (door_pos,
         door_quat), ``initial_joint``, ``grip``, ``final_obs`` (as in ``envs.lift.Lift``).
       State.metrics: ``reach`` = 1 - tanh(10 |eef - handle|), ``handle`` = min(|latch angle| / (pi/2), 1),
-        ``open`` in {0, 1} (hinge > 0.3 rad), ``success`` (= open).
+        ``open`` in {0, 1} (hinge > 0.3 rad), ``success`` (= open),
+        ``diverged`` in {0, 1} (the step's simulation diverged: see ``MjxEnv.step``).
       Reward: 1 if open, else 0.25 reach + 0.25 handle (robosuite's shaped reward, reward_scale 1).
     """
 

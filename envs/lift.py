@@ -27,7 +27,8 @@ class Lift(MjxEnv):
         ``final_obs`` (the observation the finished step reached; equals ``obs`` unless the step ended
         the episode, when ``obs`` is already the next episode's first observation).
       State.metrics: ``reach`` = 1 - tanh(10 |eef - cube|), ``grasp`` in {0, 1} (both finger pads touch
-        the cube), ``lift`` in {0, 1} (cube more than 4 cm above the table), ``success`` (= lift).
+        the cube), ``lift`` in {0, 1} (cube more than 4 cm above the table), ``success`` (= lift),
+        ``diverged`` in {0, 1} (the step's simulation diverged: see ``MjxEnv.step``).
       Reward: 1 if lifted, else (reach + 0.25 grasp) / 2.25 (robosuite's shaped reward, reward_scale 1).
     """
 

@@ -119,7 +119,8 @@ class MjxEnv(abc.ABC):
     # ----- public API -----------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> State:
         """A new episode: noisy initial arm joints, open gripper, object placed by robosuite's sampler."""
-        return self._sample_start(key, complete=True)
+        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+            return self._sample_start(key, complete=True)
 
     def _sample_start(self, key: jax.Array, complete: bool) -> State:
         qpos, placement, k_next = self.sample_initial(key)
@@ -147,7 +148,8 @@ class MjxEnv(abc.ABC):
         if placement is None:
             _, placement = self._place(k_place, jnp.asarray(qpos, jnp.float32))
         placement = {k: jnp.asarray(v, jnp.float32) for k, v in placement.items()}
-        return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
+        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+            return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 20 Hz control step (``substeps`` physics steps), auto-resetting when the episode ends.
@@ -157,6 +159,10 @@ class MjxEnv(abc.ABC):
         """
         checks.expect_shape(f"{type(self).__name__}.step", "action", action, (self.action_size,),
                             " (one env's action; vmap step over a batch of envs)")
+        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+            return self._step(state, action)
+
+    def _step(self, state: State, action: jax.Array) -> State:
         info = state.info
         model = self._episode_model(info["placement"])
         grip = osc.grip_command(info["grip"], action[3], self.config.osc)
@@ -187,7 +193,14 @@ class MjxEnv(abc.ABC):
         obs = self._observe(data)
         reward, metrics = self._reward(data)
         steps = info["steps"] + 1
-        truncated = (steps >= self.config.horizon).astype(jnp.float32)
+        diverged = self.diverged(data)
+        # A diverged step ends the episode as a truncation: it reports the last sound observation (the step's
+        # own is meaningless), zero reward and zero terms, and diverged = 1; then the env restarts.
+        obs = jnp.where(diverged, state.obs, obs)
+        reward = jnp.where(diverged, 0.0, reward)
+        metrics = {**{k: jnp.where(diverged, 0.0, v) for k, v in metrics.items()},
+                   "diverged": diverged.astype(jnp.float32)}
+        truncated = ((steps >= self.config.horizon) | diverged).astype(jnp.float32)
         finished = State(pipeline_state=data, obs=obs, reward=reward, done=truncated, truncated=truncated,
                          info={**info, "steps": steps, "grip": grip, "final_obs": obs}, metrics=metrics)
 
@@ -197,6 +210,11 @@ class MjxEnv(abc.ABC):
                                     info={**fresh.info, "final_obs": obs})
 
         return jax.lax.cond(truncated > 0, restart, lambda _: finished, None)
+
+    def diverged(self, data: mjx.Data) -> jax.Array:
+        """Whether a simulation state has diverged: a non-finite qpos or qvel, or a speed above ``max_speed``."""
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        return ~(finite & (jnp.max(jnp.abs(data.qvel)) <= self.config.physics.max_speed))
 
     def arm_torques(self, model: mjx.Model, data: mjx.Data, goal_pos: jax.Array, goal_mat: jax.Array,
                     initial_joint: jax.Array) -> jax.Array:
@@ -224,6 +242,7 @@ class MjxEnv(abc.ABC):
         data = mjx.fwd_velocity(model, mjx.fwd_position(model, data)) if complete else mjx.kinematics(model, data)
         obs = self._observe(data)
         _, metrics = self._reward(data)
+        metrics = {**metrics, "diverged": jnp.zeros(())}
         info = {"steps": jnp.zeros((), jnp.int32), "rng": key, "placement": placement,
                 "initial_joint": qpos[self._arm_qpos], "grip": jnp.zeros(2), "final_obs": obs}
         zero = jnp.zeros(())

@@ -15,6 +15,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import robosuite
 from robosuite.controllers import load_composite_controller_config
@@ -106,6 +107,7 @@ class RobosuiteEnv:
         self.action_size = int(self.raw.action_dim)
         self.observation_size = int(self._flatten(self.raw._get_observations(force_update=True)).size)
         self._last: State | None = None  # robosuite cannot rewind: step only continues this state
+        self._diverged = 0.0  # whether C MuJoCo reset a diverged state during the last step (metrics["diverged"])
 
     @property
     def horizon(self) -> int:
@@ -123,7 +125,8 @@ class RobosuiteEnv:
         robosuite's ``_check_success`` (cube > table + 0.04), success = lift. Door: reach = 1 - tanh(10
         |eef - handle|), handle = min(|latch angle| / (pi/2), 1), open = ``_check_success`` (hinge >
         0.3), success = open. The shaped reward is (reach + 0.25 grasp) / 2.25 or 1 (Lift) and
-        0.25 reach + 0.25 handle or 1 (Door).
+        0.25 reach + 0.25 handle or 1 (Door). diverged = 1 after a step in which C MuJoCo found the state
+        diverged and reset it (its BADQPOS/BADQVEL/BADQACC warnings), else 0.
         """
         env = self.raw
         gripper = env.robots[0].gripper
@@ -137,7 +140,16 @@ class RobosuiteEnv:
             latch = env.sim.data.qpos[env.handle_qpos_addr] if self.config.use_latch else 0.0
             terms = dict(reach=1.0 - np.tanh(10.0 * dist), handle=min(abs(latch) / (0.5 * np.pi), 1.0), open=success)
         terms["success"] = success
+        terms["diverged"] = self._diverged
         return {k: np.float32(v) for k, v in terms.items()}
+
+    def _bad_states(self) -> int:
+        """How often C MuJoCo has found this sim's qpos, qvel or qacc non-finite or beyond 1e10 (it then resets
+        the state to the model's reference pose and warns)."""
+        warning = self.raw.sim.data._data.warning
+        return sum(int(warning[int(w)].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
+                                                         mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                         mujoco.mjtWarning.mjWARN_BADQACC))
 
     def _state(self, obs_dict, reward, done, truncated, key, steps) -> State:
         obs = self._flatten(obs_dict)
@@ -158,6 +170,7 @@ class RobosuiteEnv:
         key, sub = jax.random.split(key)
         saved = np.random.get_state()  # robosuite draws from numpy's global RNG
         np.random.seed(_seed_from_key(sub))
+        self._diverged = 0.0
         try:
             obs_dict = self.raw.reset()
         finally:
@@ -205,6 +218,7 @@ class RobosuiteEnv:
         sim.data.qvel[:] = qvel
         sim.forward()
         env.timestep, env.cur_time, env.done = 0, 0, False
+        self._diverged = 0.0
         env._obs_cache = {}
         for observable in env._observables.values():
             observable.reset()
@@ -217,7 +231,9 @@ class RobosuiteEnv:
         action = np.asarray(action, np.float64)
         checks.expect_shape("RobosuiteEnv.step", "action", action, (self.action_size,),
                             " (one env's action: robosuite steps one env at a time)")
+        bad_before = self._bad_states()
         obs_dict, reward, done, _ = self.raw.step(action)
+        self._diverged = float(self._bad_states() > bad_before)
         steps = int(state.info["steps"]) + 1
         if not done:
             return self._state(obs_dict, reward, 0.0, 0.0, state.info["rng"], steps)

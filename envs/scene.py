@@ -84,6 +84,13 @@ class PhysicsConfig:
         never waits for the host inside a physics step; longer to compile.
       cube_half_size: Lift cube half-size in m. robosuite re-samples it from U[0.020, 0.022] at every hard
         reset; MJX needs one model, so the midpoint is used (mass and inertia follow at density 1000).
+      matmul_precision: JAX matmul precision the physics and the controller are traced with. "highest" is float32
+        throughout; "default" lets an Ampere or Hopper GPU round every matmul's inputs to TF32 (10 mantissa
+        bits), which C MuJoCo never does and which made MJX Lift envs diverge on an H200 (docs/design.md,
+        "Physics precision and diverged states"). The learners keep JAX's default either way.
+      max_speed: a step whose state has any |qvel| above this (m/s or rad/s) or any non-finite qpos/qvel has
+        diverged: the env restarts and reports ``metrics["diverged"] = 1`` (C MuJoCo resets at 1e10; the Panda's
+        joints are limited to ~2.6 rad/s, so 100 is far beyond any sound state of these scenes).
     """
 
     timestep: float = 0.002
@@ -95,6 +102,8 @@ class PhysicsConfig:
     cone: str = "elliptic"
     cube_half_size: float = 0.021
     unrolled: bool = False
+    matmul_precision: str = "highest"
+    max_speed: float = 100.0
 
     def __post_init__(self):
         control_dt = self.timestep * self.substeps
@@ -104,6 +113,10 @@ class PhysicsConfig:
         if self.solver not in _SOLVERS or self.cone not in _CONES:
             raise ValueError(f"solver must be one of {sorted(_SOLVERS)} and cone one of {sorted(_CONES)}; got "
                              f"{self.solver!r}, {self.cone!r}")
+        if self.matmul_precision not in _PRECISIONS:
+            raise ValueError(f"matmul_precision must be one of {_PRECISIONS}; got {self.matmul_precision!r}")
+        if not self.max_speed > 0:
+            raise ValueError(f"max_speed must be > 0; got {self.max_speed}")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError(f"iterations and ls_iterations must be >= 1; got {self.iterations}, "
                              f"{self.ls_iterations}")
@@ -125,6 +138,7 @@ class PhysicsConfig:
         return cls(**values)
 
 
+_PRECISIONS = ("highest", "high", "default")
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 

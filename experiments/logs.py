@@ -32,7 +32,8 @@ class RunLogger:
     """Appends one row per (chunk, algo, seed) to metrics.csv, one per evaluation episode to eval_episodes.csv and
     one per chunk to timing.csv.
 
-    metrics.csv columns: step, algo, seed, eval_return (mean over the evaluation's episodes), train_return, one
+    metrics.csv columns: step, algo, seed, eval_return (mean over the evaluation's episodes), train_return,
+    train_diverged (training env steps of the chunk whose simulation diverged and restarted), one
     ``eval_<m>`` per environment metric (mean over episode steps, averaged over episodes), then every learner
     metric (averaged over the chunk's updates).
     """
@@ -56,7 +57,8 @@ class RunLogger:
         rows = []
         for i in range(returns.shape[0]):
             row = {"step": int(np.asarray(log.step)[i]), "algo": algo, "seed": seed0 + i,
-                   "eval_return": float(returns[i].mean()), "train_return": float(np.asarray(log.train_return)[i])}
+                   "eval_return": float(returns[i].mean()), "train_return": float(np.asarray(log.train_return)[i]),
+                   "train_diverged": float(np.asarray(log.train_diverged)[i])}
             row.update({f"eval_{k}": float(np.asarray(v)[i].mean()) for k, v in sorted(log.eval_metrics.items())})
             row.update({k: float(np.asarray(v)[i]) for k, v in sorted(log.metrics.items())})
             rows.append(row)

@@ -100,7 +100,7 @@ def test_lift_sizes_and_observation_equal_robosuite_at_the_same_state(lift):
     state = lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(0))
     assert state.obs.shape == (53,) and state.obs.dtype == jnp.float32
     np.testing.assert_allclose(state.obs, lift["rs_obs"], atol=1e-5)
-    assert set(state.metrics) == {"reach", "grasp", "lift", "success"}
+    assert set(state.metrics) == {"reach", "grasp", "lift", "success", "diverged"}
     assert float(state.done) == 0 and float(state.truncated) == 0 and int(state.info["steps"]) == 0
 
 
@@ -164,11 +164,55 @@ def test_lift_step_controls_and_auto_reset(lift):
         assert np.linalg.norm(end.info["final_obs"][:3] - end.obs[:3]) > 1e-3
         assert np.abs(np.asarray(end.obs[10:17]) - env._init_arm).max() < 0.1
         assert float(jnp.abs(end.info["grip"]).max()) == 0
-        assert np.all(np.isfinite(end.reward)) and set(end.metrics) == {"reach", "grasp", "lift", "success"}
+        assert np.all(np.isfinite(end.reward)) and set(end.metrics) == {"reach", "grasp", "lift", "success", "diverged"}
     assert np.linalg.norm(ends[0].obs[:3] - ends[1].obs[:3]) > 1e-3  # different per episode key
 
     again = step(ends[0], actions[0])  # the next episode runs on
     assert float(again.done) == 0 and int(again.info["steps"]) == 1
+
+
+def test_a_diverged_step_restarts_the_env_and_says_so(lift):
+    """A state MJX cannot integrate (here: the cube flung at 500 m/s) ends the episode as a truncation with
+    diverged = 1, zero reward and terms, the last sound observation as final_obs, and a fresh episode."""
+    env, step = lift["env"], lift["step"]
+    qvel = lift["qvel"].copy()
+    qvel[env.mj_model.jnt_dofadr[env.mj_model.joint(env.robosuite_env.cube.joints[0]).id]] = 500.0
+    flung = lift["reset_to"](lift["qpos"], qvel, jax.random.PRNGKey(5))
+    out = step(flung, jnp.zeros(4))
+    assert float(out.metrics["diverged"]) == 1 and float(out.done) == 1 and float(out.truncated) == 1
+    assert float(out.reward) == 0 and all(float(v) == 0 for k, v in out.metrics.items() if k != "diverged")
+    np.testing.assert_array_equal(out.info["final_obs"], flung.obs)
+    assert int(out.info["steps"]) == 0 and np.all(np.isfinite(out.obs))
+    assert float(env.diverged(out.pipeline_state)) == 0  # the restarted physics is sound
+    calm = step(lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(5)), jnp.zeros(4))
+    assert float(calm.metrics["diverged"]) == 0 and float(calm.done) == 0
+
+
+def _dot_precisions(jaxpr) -> list:
+    """The precision of every dot_general in a jaxpr and its sub-jaxprs (scan, cond, pjit bodies)."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            found.append(eqn.params["precision"])
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    found += _dot_precisions(sub.jaxpr)
+                elif isinstance(sub, jax.extend.core.Jaxpr):
+                    found += _dot_precisions(sub)
+    return found
+
+
+def test_physics_matmuls_are_float32(lift):
+    """Every matmul of MJX's physics and the OSC controller is traced at PhysicsConfig.matmul_precision ("highest"
+    by default): at JAX's default an Ampere/Hopper GPU rounds their inputs to TF32. Only MJX's box-box collider
+    asks for HIGH itself."""
+    env = lift["env"]
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    highest, high = (jax.lax.Precision.HIGHEST,) * 2, (jax.lax.Precision.HIGH,) * 2
+    for jaxpr in (jax.make_jaxpr(env.step)(state, jnp.zeros(4)), jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0))):
+        precisions = _dot_precisions(jaxpr.jaxpr)
+        assert precisions.count(highest) > 20 and set(precisions) <= {highest, high}, set(precisions)
 
 
 def test_initial_state_distribution_matches_robosuite_samplers(lift, door):
@@ -199,7 +243,7 @@ def test_door_sizes_and_observation_equal_robosuite_at_the_same_state(door):
     assert (env.observation_size, env.action_size) == (57, 4)
     state = door["reset_to"](door["qpos"], door["qvel"], jax.random.PRNGKey(0), door["placement"])
     np.testing.assert_allclose(state.obs, door["rs_obs"], atol=1e-5)
-    assert set(state.metrics) == {"reach", "handle", "open", "success"}
+    assert set(state.metrics) == {"reach", "handle", "open", "success", "diverged"}
 
 
 def test_door_reward_terms_on_constructed_states(door):

@@ -215,3 +215,27 @@ def test_a_chunk_with_lanes_handles_zero_size_state_arrays():
     assert runs["dspear"].env_state.info["empty"].shape == (2, TC.envs_per_seed, 3, 0)
     assert runs["dspear"].evals.env_state.info["empty"].shape == (2, t.lanes, TC.eval_episodes, 3, 0)
     assert np.all(np.asarray(log["dspear"].step) == TC.eval_every)
+
+
+class FlaggingPendulum(PendulumEnv):
+    """The pendulum reporting metrics["diverged"] = 1 wherever the action's torque is positive (a stand-in for an
+    env whose simulation diverged and restarted), so the count has an oracle: the stored actions."""
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        return out.replace(metrics={**out.metrics, "diverged": (action[0] > 0).astype(jnp.float32)})
+
+    def reset(self, key):
+        out = super().reset(key)
+        return out.replace(metrics={**out.metrics, "diverged": jnp.float32(0)})
+
+
+def test_diverged_training_steps_are_counted_per_chunk():
+    t = trainer("sac", env=FlaggingPendulum())
+    runs = {"sac": init(t, [0, 1])}
+    chunk = jax.jit(group.Group({"sac": t}).chunk)
+    for start in (0, TC.eval_every):  # a warm-up chunk, then one that learns
+        runs, _, current = chunk(runs, jnp.int32(start))
+        actions = np.asarray(runs["sac"].buffer.data.action[:, start:start + TC.eval_every, 0])
+        np.testing.assert_array_equal(current["sac"].train_diverged, (actions > 0).sum(1))
+        assert 0 < current["sac"].train_diverged.min() < TC.eval_every

@@ -47,7 +47,7 @@ def test_workers_train_and_evaluate_exactly_as_in_process():
         no_children_left()
     assert len(logs[0]) == len(logs[2]) == 3
     for alone, spread in zip(logs[0], logs[2]):
-        for field in ("step", "eval_returns", "train_return", "finite"):
+        for field in ("step", "eval_returns", "train_return", "train_diverged", "finite"):
             np.testing.assert_array_equal(getattr(spread, field), getattr(alone, field), err_msg=field)
         for name in alone.metrics:
             np.testing.assert_array_equal(spread.metrics[name], alone.metrics[name], err_msg=name)

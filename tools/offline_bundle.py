@@ -25,6 +25,7 @@ REQUIRED = ("mujoco", "mujoco-mjx", "glfw", "pyopengl", "trimesh", "termcolor", 
             "typeguard", "tensorboardX", "flashbax", "cpprb", "pynput", "python-xlib", "mink")
 # import name -> distributions (that import first, then what it needs); 'optional/<import>.txt' lists them.
 OPTIONAL = {"tqdm": ("tqdm",), "gymnasium": ("gymnasium", "cloudpickle", "farama-notifications"), "h5py": ("h5py",),
+            "nest_asyncio": ("nest_asyncio",),
             "matplotlib": ("matplotlib", "contourpy", "cycler", "fonttools", "kiwisolver", "pyparsing",
                            "python-dateutil")}
 PLATFORMS = ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64",
