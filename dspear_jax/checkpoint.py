@@ -2,8 +2,13 @@
 
 The pytree is stored as its flat list of leaves; restoring needs a template of the same structure (the state a
 fresh ``init`` builds), which also restores what orbax cannot store: zero-size arrays (MJX data has several) and
-typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON. A checkpoint is written to a
-temporary name and renamed when complete, so a run killed mid-save keeps its last good checkpoint.
+typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON.
+
+A run killed at any instant keeps its last complete checkpoint. A checkpoint is complete once its ``host.json``
+exists: ``save`` writes the state into ``DIR.saving``, then ``host.json`` atomically (last), then swaps
+``DIR.saving`` in (``DIR`` -> ``DIR.old``, ``DIR.saving`` -> ``DIR``), and every folder it deletes loses its
+``host.json`` first. So at every step of a save one of ``DIR.saving`` (newest), ``DIR``, ``DIR.old`` (oldest) is
+complete, and ``exists``/``restore``/``read_host`` read the newest complete one.
 
 Several processes (``dspear_jax.multihost``) save and restore together into one shared directory: each writes
 its own shards through orbax, process 0 alone prepares, completes and swaps the directory, between barriers.
@@ -47,13 +52,23 @@ def _layout(state: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+SAVING, OLD = ".saving", ".old"
+
+
+def _remove(path: str) -> None:
+    """Delete a checkpoint folder, its ``host.json`` first: a half-deleted folder never looks complete."""
+    if os.path.exists(os.path.join(path, HOST_FILE)):
+        os.remove(os.path.join(path, HOST_FILE))
+    shutil.rmtree(path, ignore_errors=True)
+
+
 def save(directory: str, state: Any, host: dict) -> None:
     """Write ``state`` (pytree of arrays) and ``host`` (JSON-able dict) to ``directory``, replacing what was there."""
     host = {**host, "layout": _layout(state)}
     directory = os.path.abspath(directory)
-    tmp = directory + ".saving"
+    tmp, old = directory + SAVING, directory + OLD
     if multihost.is_writer():
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
         os.makedirs(tmp)
     multihost.barrier("checkpoint-prepared")
     checkpointer = ocp.StandardCheckpointer()
@@ -61,25 +76,36 @@ def save(directory: str, state: Any, host: dict) -> None:
     checkpointer.wait_until_finished()
     multihost.barrier("checkpoint-written")
     if multihost.is_writer():
-        with open(os.path.join(tmp, HOST_FILE), "w") as f:
+        with open(os.path.join(tmp, HOST_FILE + ".part"), "w") as f:
             json.dump(host, f)
-        old = directory + ".old"
-        shutil.rmtree(old, ignore_errors=True)
+        os.replace(os.path.join(tmp, HOST_FILE + ".part"), os.path.join(tmp, HOST_FILE))  # now complete
+        _remove(old)
         if os.path.exists(directory):
             os.rename(directory, old)
         os.rename(tmp, directory)
-        shutil.rmtree(old, ignore_errors=True)
+        _remove(old)
     multihost.barrier("checkpoint-swapped")
 
 
+def latest(directory: str) -> str | None:
+    """The newest complete checkpoint of ``directory`` (itself, or a save's leftovers), or None."""
+    directory = os.path.abspath(directory)
+    for path in (directory + SAVING, directory, directory + OLD):
+        if os.path.exists(os.path.join(path, HOST_FILE)):
+            return path
+    return None
+
+
 def exists(directory: str) -> bool:
-    return os.path.exists(os.path.join(directory, HOST_FILE))
+    return latest(directory) is not None
 
 
 def restore(directory: str, template: Any) -> tuple[Any, dict]:
     """(state, host) from ``directory``; ``template`` is a state of the same structure, shapes and dtypes."""
-    if not exists(directory):
+    found = latest(directory)
+    if found is None:
         raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
+    directory = found
     if read_host(directory).get("layout") != _layout(template):
         raise LayoutError(f"the checkpoint in {directory!r} holds a training state of another layout than this "
                           "program builds (written by another version of dspear-jax, or with other settings); "
@@ -100,6 +126,9 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
 
 
 def read_host(directory: str) -> dict:
-    """The host-side dict saved with the checkpoint in ``directory``."""
-    with open(os.path.join(directory, HOST_FILE)) as f:
+    """The host-side dict saved with the newest complete checkpoint of ``directory``."""
+    found = latest(directory)
+    if found is None:
+        raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
+    with open(os.path.join(found, HOST_FILE)) as f:
         return json.load(f)
