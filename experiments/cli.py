@@ -275,8 +275,15 @@ def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
     return build_runner(args, runner.checkpoint_runs(ckpt_dir) or args.seeds)
 
 
+def checkpointed(run_dir: str) -> bool:
+    """Whether the run in ``run_dir`` has a checkpoint (a run killed before its first has only config.json)."""
+    return checkpoint.exists(os.path.join(run_dir, CHECKPOINT_DIR))
+
+
 def finished(run_dir: str) -> bool:
     """Whether the run in ``run_dir`` has checkpointed all its steps."""
+    if not checkpointed(run_dir):
+        return False
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)["args"]
     chunks_done = checkpoint.read_host(os.path.join(run_dir, CHECKPOINT_DIR))["chunks_done"]
@@ -293,10 +300,12 @@ def run(args: RunArgs) -> tuple[str, int]:
         os.makedirs(out, exist_ok=True)
     multihost.barrier("output-directory")
     tc = args.train_config()
-    program = restoring_runner(args, ckpt_dir) if args.resume else build_runner(args)
-    done_chunks = runner.chunks_done(ckpt_dir) if args.resume else 0
+    # A resumed run without a checkpoint (killed before its first) starts again from step 0 with its saved flags.
+    restored = bool(args.resume) and checkpointed(out)
+    program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
+    done_chunks = runner.chunks_done(ckpt_dir) if restored else 0
     # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
-    drained = bool(args.resume) and finished(out)
+    drained = restored and finished(out)
     config_path = os.path.join(out, "config.json")
     if writer_process and not args.resume:
         with open(config_path, "w") as f:
@@ -329,7 +338,7 @@ def run(args: RunArgs) -> tuple[str, int]:
 
     try:
         result = runner.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
-                              resume=bool(args.resume), time_budget_s=60 * args.time_budget or None,
+                              resume=restored, time_budget_s=60 * args.time_budget or None,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
                               progress_fn=progress, step_fn=moved)
     finally:
@@ -357,8 +366,8 @@ RUN_FILES = ("config.json", logs.METRICS_CSV, logs.EPISODES_CSV, logs.TIMING_CSV
 def saved_args(run_dir: str) -> RunArgs:
     """The flags saved in ``run_dir``/config.json; a one-line UsageError if there is no run or it is unreadable."""
     path = os.path.join(run_dir, "config.json")
-    if not checkpoint.exists(os.path.join(run_dir, CHECKPOINT_DIR)):
-        raise UsageError(f"--resume {run_dir}: no checkpoint there ({os.path.join(run_dir, CHECKPOINT_DIR)})")
+    if not os.path.exists(path) and not checkpointed(run_dir):
+        raise UsageError(f"--resume {run_dir}: no run there (no config.json, no checkpoint)")
     try:
         with open(path) as f:
             return RunArgs(**json.load(f)["args"])

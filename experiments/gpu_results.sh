@@ -50,7 +50,7 @@ bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
 }
 code=0
 PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine compiled and ran the program's smoke
-if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ] && [ -d "$RUN/checkpoint" ]; then
+if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ]; then  # started here: resume (from step 0 if never checkpointed)
   python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" --resume 2>&1 | quiet
   code=${PIPESTATUS[0]}
 else
@@ -67,7 +67,7 @@ else
     rm -rf "$SMOKE" && mkdir -p "$(dirname "$PASSED")" && touch "$PASSED"
     echo "smoke passed after $(( $(date +%s) - started )) s"
   fi
-  rm -rf "$RUN"  # a start that never checkpointed
+  rm -rf "$RUN"  # not started on this machine (the smoke had not passed here): nothing of it to keep
   echo "starting $PROGRAM"
   python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" 2>&1 | quiet
   code=${PIPESTATUS[0]}

@@ -58,23 +58,25 @@ def test_smoke_run_writes_every_output(reference_run):
     assert metrics[-1]["critic_loss"] != metrics[-2]["critic_loss"]
 
 
-def kill_on_third_chunk_then_resume(out, flags, monkeypatch):
-    """Run until the third chunk starts, die there (after two checkpoints), then --resume to the end."""
+def kill_on_third_chunk_then_resume(out, flags, monkeypatch, chunk: int = 3):
+    """Run until chunk number ``chunk`` starts, die there (after ``chunk`` - 1 checkpoints), then --resume to the
+    end."""
     calls = []
     reals = {cls: cls.chunk for cls in (runner.FusedRunner, runner.HostSteppedRunner)}
     for cls, real in reals.items():
-        def dies_on_third_chunk(self, runs, start_step, real_chunk=real):
+        def dies_on_that_chunk(self, runs, start_step, real_chunk=real):
             calls.append(start_step)
-            if len(calls) == 3:
+            if len(calls) == chunk:
                 raise KeyboardInterrupt("killed")
             return real_chunk(self, runs, start_step)
 
-        monkeypatch.setattr(cls, "chunk", dies_on_third_chunk)
+        monkeypatch.setattr(cls, "chunk", dies_on_that_chunk)
     with pytest.raises(KeyboardInterrupt):
         cli.main(["--out", out, *flags])
     for cls, real in reals.items():
         monkeypatch.setattr(cls, "chunk", real)
-    assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 2
+    assert not checkpoint.exists(os.path.join(out, "checkpoint")) if chunk == 1 else \
+        checkpoint.read_host(os.path.join(out, "checkpoint"))["chunks_done"] == chunk - 1
     assert cli.main(["--resume", out, "--no-progress"]) == 0
 
 
@@ -84,6 +86,14 @@ def test_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch):
     assert rows(out) == rows(reference_run)
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
     assert [r["step"] for r in rows(out, "timing.csv")] == ["400", "800", "1200"]  # re-timed chunk not doubled
+
+
+def test_a_run_killed_before_its_first_checkpoint_resumes_from_step_0(reference_run, tmp_path, monkeypatch):
+    """Only config.json was written: --resume starts it again with its saved flags (no --overwrite needed)."""
+    out = str(tmp_path / "early")
+    kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *SMALL], monkeypatch, chunk=1)
+    assert rows(out) == rows(reference_run)
+    assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
 
 
 class SlowClock:
@@ -279,7 +289,7 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--hidden", "wide"], "--hidden"),
     (["--warmup", "10"], "--warmup"),
     (["--act-ahead", "--backend", "mjx"], "--act-ahead"),
-    (["--resume", "/nonexistent/run"], "no checkpoint"),
+    (["--resume", "/nonexistent/run"], "no run there"),
     (["--replay-sweep", "tau=0.1,0.2"], "FIELD one of alpha_critic"),
     (["--replay-sweep", "lambda_min=0.5,x"], "FIELD=V1,V2"),
     (["--replay-sweep", "lambda_min=0.5,1.5"], "lambda_min"),
