@@ -3,8 +3,8 @@
     python tools/offline_bundle.py BUNDLE_DIR [--python 3.12]
 
 Writes into BUNDLE_DIR:
-- ``*.whl``: the packages of ``REQUIRED`` at the versions installed here (the project's pins), for that Python on
-  manylinux x86_64, installed there always;
+- ``*.whl``: the packages of ``REQUIRED`` (and of ``BENCH`` where installed here) at the versions installed here
+  (the project's pins), for that Python on manylinux x86_64, installed there always;
 - ``optional/*.whl``: packages such an image usually has (``OPTIONAL``, keyed by their import name), installed
   there only where the import fails, so the image's own versions are never shadowed;
 - ``robosuite_trimmed.tar.xz``: robosuite's wheel (150 MB, every robot's meshes) is too large to carry, so this is
@@ -22,7 +22,9 @@ import sys
 import tarfile
 
 REQUIRED = ("mujoco", "mujoco-mjx", "glfw", "pyopengl", "trimesh", "termcolor", "tyro", "docstring_parser",
-            "typeguard", "tensorboardX", "flashbax", "cpprb", "pynput", "python-xlib", "mink")
+            "typeguard", "tensorboardX", "pynput", "python-xlib", "mink")
+# The replay benchmark's peers (the ``bench`` extra): bundled, as required wheels, where they are installed here.
+BENCH = ("flashbax", "cpprb")
 # import name -> distributions (that import first, then what it needs); 'optional/<import>.txt' lists them.
 OPTIONAL = {"tqdm": ("tqdm",), "gymnasium": ("gymnasium", "cloudpickle", "farama-notifications"), "h5py": ("h5py",),
             "nest_asyncio": ("nest_asyncio",),
@@ -30,6 +32,14 @@ OPTIONAL = {"tqdm": ("tqdm",), "gymnasium": ("gymnasium", "cloudpickle", "farama
                            "python-dateutil")}
 PLATFORMS = ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64",
              "manylinux_2_5_x86_64", "manylinux1_x86_64", "any")
+
+
+def _installed(name: str) -> bool:
+    try:
+        importlib.metadata.version(name)
+        return True
+    except importlib.metadata.PackageNotFoundError:
+        return False
 
 
 def download(names, dest: str, python: str) -> list[str]:
@@ -73,7 +83,11 @@ def main() -> int:
         return 2
     optional = os.path.join(a.bundle_dir, "optional")
     os.makedirs(optional)
-    print("required:", ", ".join(download(REQUIRED, a.bundle_dir, a.python)))
+    bench = [name for name in BENCH if _installed(name)]
+    print("required:", ", ".join(download(REQUIRED + tuple(bench), a.bundle_dir, a.python)))
+    if len(bench) < len(BENCH):
+        print(f"not bundled (not installed here; pip install -e '.[bench]' adds them): "
+              f"{', '.join(n for n in BENCH if n not in bench)}")
     for module, names in OPTIONAL.items():
         print(f"optional ({module}):", ", ".join(download(names, optional, a.python)))
         with open(os.path.join(optional, f"{module}.txt"), "w") as f:
