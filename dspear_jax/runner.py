@@ -348,7 +348,8 @@ def checkpoint_runs(checkpoint_dir: str) -> int | None:
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
           time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
           progress_fn: Callable[[ChunkReport], None] | None = None,
-          step_fn: Callable[[StepReport], None] | None = None) -> Result:
+          step_fn: Callable[[StepReport], None] | None = None,
+          checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
     """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
 
     ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
@@ -356,18 +357,21 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
     ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
-    JAX's runtime, while the main thread waits for the chunk). Every process of a multi-process run calls this;
+    JAX's runtime, while the main thread waits for the chunk); ``checkpoint_fn(runs, steps done)`` after every
+    checkpoint is saved (say, to export the policies beside it). Every process of a multi-process run calls this;
     logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
     """
     runner.step_fn = step_fn
     try:
-        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn)
+        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
+                      checkpoint_fn)
     finally:
         runner.step_fn = None
         runner.close()
 
 
-def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn) -> Result:
+def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
+           checkpoint_fn) -> Result:
     tc = runner.train_config
     if resume:
         if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
@@ -384,6 +388,8 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_
 
     def save():
         checkpoint.save(checkpoint_dir, runs, {"chunks_done": done, "runs": runner.n_runs})
+        if checkpoint_fn:
+            checkpoint_fn(runs, done * tc.eval_every)
 
     for c in range(start, tc.n_chunks):
         # Every process stops at the same chunk: process 0's clock decides.

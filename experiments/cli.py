@@ -336,22 +336,26 @@ def run(args: RunArgs) -> tuple[str, int]:
     def moved(report: runner.StepReport):
         bar.advance(report.step, f"eval {report.episodes_done}/{report.episodes}" if report.episodes else "")
 
+    def export_policies(runs: dict, steps: int):
+        """Each (algorithm, seed)'s actor alone beside every checkpoint, loadable with dspear_jax.policy.load, so a
+        stopped or killed run has its latest policies; gathered by every process (a run's arrays may span
+        several), written by process 0."""
+        learners = multihost.gather({a: r.learner for a, r in runs.items()})
+        if writer_process:
+            for pi in render.policies_of(args, program, learners, steps):
+                pi.save(os.path.join(out, render.POLICY_DIR,
+                                     render.policy_filename(pi.meta["algorithm"], pi.meta["seed"])), overwrite=True)
+
     try:
         result = runner.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=restored, time_budget_s=60 * args.time_budget or None,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
-                              progress_fn=progress, step_fn=moved)
+                              progress_fn=progress, step_fn=moved, checkpoint_fn=export_policies)
     finally:
         if writer:
             writer.close()
         bar.close()
-    # Each (algorithm, seed)'s actor alone, loadable with dspear_jax.policy.load (the run's own files); gathered
-    # by every process (a run's arrays may span several), written by process 0.
-    learners = multihost.gather({a: r.learner for a, r in result.runs.items()})
     if writer_process:
-        for pi in render.policies_of(args, program, learners, result.steps_done):
-            pi.save(os.path.join(out, render.POLICY_DIR, render.policy_filename(pi.meta["algorithm"], pi.meta["seed"])),
-                    overwrite=True)
         report.write_report(out)
     return out, result.steps_done
 

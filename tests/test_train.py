@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, checkpoint, host_workers, runner
+from dspear_jax import algorithms, checkpoint, host_workers, policy, runner
 from experiments import cli, render, report
 from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
@@ -120,6 +120,9 @@ def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(referenc
     assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
     assert "stopped by --time-budget at step 400 of 1,200" in capsys.readouterr().err
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1  # saved on stopping
+    # ... with each seed's policy of that checkpoint beside it
+    stopped = [policy.load(os.path.join(out, render.POLICY_DIR, render.policy_filename("dspear", s))) for s in (0, 1)]
+    assert [p.meta["steps"] for p in stopped] == [400, 400]
     # Chunk 1's evaluation runs during chunk 2 (lanes.EvalLanes): nothing is logged but its timing yet.
     assert not os.path.exists(os.path.join(out, "metrics.csv")) and len(rows(out, "timing.csv")) == 1
     assert cli.main(["--resume", out, "--no-progress"]) == 0
