@@ -434,13 +434,14 @@ def main(argv=None, env: str | None = None) -> int:
     """Entry point: parse flags (``env`` fixes the task for experiments.lift/door), run, exit status."""
     defaults = RunArgs(env=env) if env else RunArgs()
     try:
-        args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__)
+        prog = f"python -m experiments.{env.lower() if env else 'cli'}"  # not the file path argparse would show
+        args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__, prog=prog)
         if args.distributed:
             multihost.initialize()  # before anything asks JAX for its devices
         if args.resume:
             # Parsed again over the saved flags, so a field that differs from them is one this launch set.
             saved = saved_args(args.resume)
-            given = tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume),
+            given = tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume), prog=prog,
                              description=__doc__)
             # This launch's own flags come from this launch (or their defaults), never from the saved run.
             args = dataclasses.replace(resumed(saved, given), **{f: getattr(args, f) for f in LAUNCH_FLAGS})

@@ -445,3 +445,10 @@ def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_l
     assert cli_main_on_pendulum(["--gamma", "1.5", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "--gamma 1.5" in err and "gamma must lie in [0, 1]" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("env, prog", [("Lift", "python -m experiments.lift"), (None, "python -m experiments.cli")])
+def test_help_names_the_module_to_run(env, prog, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["--help"], env=env)
+    assert capsys.readouterr().out.startswith(f"usage: {prog} ")
