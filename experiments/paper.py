@@ -11,7 +11,8 @@ A results folder holds run directories (the CLI's outputs; checkpoints need not 
 Written: ``table.md`` (ours beside the paper's Table III, the robosuite-evaluation column where
 ``experiments.evaluate`` ran, robosuite's published SAC benchmark, and a bootstrap 95% interval of each
 D-SPEAR − baseline difference over seeds), ``curves.png``, ``ablation.png``, ``envs_per_seed.png``, each run's own
-report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept).
+report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept);
+it names on stderr every file it wrote over.
 """
 from __future__ import annotations
 
@@ -139,14 +140,16 @@ def _plot_labelled(labelled, path: str) -> None:
     plt.close(fig)
 
 
-def generate(results: str) -> str:
-    """Regenerate every report of ``results``; returns the generated Markdown block."""
+def generate(results: str) -> tuple[str, list[str]]:
+    """Regenerate every report of ``results``; returns (the generated Markdown block, the files it wrote over,
+    relative to ``results``)."""
     table, ablation = run_dirs(os.path.join(results, "table")), run_dirs(os.path.join(results, "ablation"))
     k_dirs = run_dirs(os.path.join(results, "envs_per_seed"))
     if not (table or ablation or k_dirs):
         raise FileNotFoundError(f"{results}: no run directories under table/, ablation/ or envs_per_seed/")
     for d in table + ablation + k_dirs:
         report.write_report(d)
+    written = [f"{os.path.relpath(d, results)}/ (its report)" for d in table + ablation + k_dirs]
     lines = []
     if table:
         ours, robosuite = report.collect(table)
@@ -155,22 +158,26 @@ def generate(results: str) -> str:
         lines += ["", published] if published else []
         lines += ["", "D-SPEAR against each baseline, over seeds:", ""] + differences_markdown(ours)
         report.plot_curves(table, os.path.join(results, "curves.png"))
+        written.append("curves.png")
         lines += ["", "![curves](curves.png)", "", "Made by:"] + protocol_lines(table)
     if ablation:
         ours, robosuite = report.collect(ablation)
         lines += ["", "## Ablations", "", report.table_markdown(ours, robosuite or None).rstrip(), ""]
         lines += differences_markdown(ours)
         report.plot_curves(ablation, os.path.join(results, "ablation.png"), title="Ablations")
+        written.append("ablation.png")
         lines += ["", "![ablations](ablation.png)", "", "Made by:"] + protocol_lines(ablation)
     if k_dirs:
         lines += envs_per_seed_section(k_dirs, os.path.join(results, "envs_per_seed.png"))
+        written.append("envs_per_seed.png")
         lines += ["", "Made by:"] + protocol_lines(k_dirs)
     block = "\n".join(lines) + "\n"
     if table or ablation:
         with open(os.path.join(results, "table.md"), "w") as f:
             f.write(block)
+        written.append("table.md")
     write_readme_block(os.path.join(results, "README.md"), block)
-    return block
+    return block, written + ["README.md (between its GENERATED markers)"]
 
 
 def write_readme_block(path: str, block: str) -> None:
@@ -190,7 +197,9 @@ def main(argv=None) -> int:
     parser.add_argument("results", nargs="?", default=os.path.join("experiments", "results"))
     args = parser.parse_args(argv)
     try:
-        print(generate(args.results))
+        block, written = generate(args.results)
+        print(block)
+        print(f"rewrote in {args.results}: {', '.join(written)}", file=sys.stderr)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -72,11 +72,13 @@ def results(tmp_path):
     return base
 
 
-def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_reading(results):
+def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_reading(results, capsys):
     readme = os.path.join(results, "README.md")
     with open(readme, "w") as f:
         f.write(f"# Results\n\nintro kept\n\n{paper.BEGIN}\nstale\n{paper.END}\n\n## Reading\nhand-written\n")
     assert paper.main([results]) == 0
+    said = capsys.readouterr().err  # it says what it wrote over
+    assert said.startswith(f"rewrote in {results}: ") and "table/lift/ (its report)" in said and "README.md" in said
     text = open(readme).read()
     assert "intro kept" in text and "hand-written" in text and "stale" not in text
     assert "| Lift | 310.00 ± 8.16 | 305.44 | 160.00 ± 8.16 | 156.91 | 310.00 ± 4.08 | 164.87 |" in text
