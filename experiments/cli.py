@@ -310,7 +310,7 @@ def run(args: RunArgs) -> tuple[str, int]:
     if writer_process and not args.resume:
         with open(config_path, "w") as f:
             json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
-                       "algorithms": {a: repr(args.learner_config(a)) for a in program.algos},
+                       "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
                        "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
                        "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
                        "processes": jax.process_count(), "jax": jax.__version__}, f, indent=2)

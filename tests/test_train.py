@@ -42,6 +42,8 @@ def test_smoke_run_writes_every_output(reference_run):
     for name in ("config.json", "metrics.csv", "eval_episodes.csv", "table.md", "curves.png", "stability.png"):
         assert os.path.getsize(os.path.join(reference_run, name)) > 0, name
     assert any(f.startswith("events") for f in os.listdir(os.path.join(reference_run, "tb")))
+    # config.json names the replay the run allocated (its 1,200 steps), not the registry's placeholder
+    assert "capacity=1200," in json.load(open(os.path.join(reference_run, "config.json")))["algorithms"]["dspear"]
     assert checkpoint.exists(os.path.join(reference_run, "checkpoint"))
     metrics = rows(reference_run)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
