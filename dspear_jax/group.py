@@ -115,8 +115,8 @@ class Group:
     def train_steps(self, runs: dict, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) of every run from ``start_step``, each followed
         by its update, the evaluation lanes advancing one step in the same environment batch. Returns (runs,
-        {algo: metrics averaged over each run's updates [runs]}, {algo: (sum, count) of each run's finished
-        training-episode returns})."""
+        {algo: metrics averaged over each run's updates [runs]}, {algo: (sum and count of each run's finished
+        training-episode returns, count of its diverged environment steps)})."""
         k_envs, n_lanes = self._cfg.envs_per_seed, self._lanes
 
         def iteration(runs, step):

@@ -65,8 +65,8 @@ class HostRunner:
         """``n_steps`` environment steps of every run, each with its update (after warm-up).
 
         ``on_steps(steps done so far in this call)`` is heard about every ``REPORT_EVERY_S`` seconds.
-        Returns (runs, metrics averaged over the updates per run, (sum, count) of finished episode returns, count
-        of diverged steps).
+        Returns (runs, metrics averaged over the updates per run, (sum and count of finished episode returns, count
+        of diverged steps)).
         """
         stats = []
         n_iterations = n_steps // self.k

@@ -181,8 +181,8 @@ class Trainer:
     def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
         """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
 
-        Returns (run, metrics averaged over the updates, (sum, count) of finished training-episode returns, count of
-        diverged environment steps).
+        Returns (run, metrics averaged over the updates, (sum and count of finished training-episode returns, count
+        of diverged environment steps)).
         """
         runs, metrics, returns = _group_of(self).train_steps({"": _batch_of_one(run)}, start_step, n_steps)
         return _unbatch(runs[""]), _unbatch(metrics[""]), _unbatch(returns[""])

@@ -154,6 +154,10 @@ class MjxEnv(abc.ABC):
     def step(self, state: State, action: jax.Array) -> State:
         """One 20 Hz control step (``substeps`` physics steps), auto-resetting when the episode ends.
 
+        The episode ends at the horizon or where the step's simulation diverged (``diverged``): then the step is
+        a truncation with zero reward and terms, ``metrics["diverged"] = 1`` and the observation it started from
+        as ``info["final_obs"]``, and the env restarts. Traced at ``physics.matmul_precision``.
+
         ``action`` is one env's float[action_size]; vmap ``step`` for a batch. Any other shape raises a one-line
         ValueError at trace time (``dspear_jax.checks``: nothing at run time).
         """
