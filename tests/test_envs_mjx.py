@@ -210,9 +210,9 @@ def test_physics_matmuls_are_float32(lift):
     env = lift["env"]
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     highest, high = (jax.lax.Precision.HIGHEST,) * 2, (jax.lax.Precision.HIGH,) * 2
-    for jaxpr in (jax.make_jaxpr(env.step)(state, jnp.zeros(4)), jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0))):
-        precisions = _dot_precisions(jaxpr.jaxpr)
-        assert precisions.count(highest) > 20 and set(precisions) <= {highest, high}, set(precisions)
+    # step holds the whole physics and, in its auto-reset branch, the episode start that reset runs too
+    precisions = _dot_precisions(jax.make_jaxpr(env.step)(state, jnp.zeros(4)).jaxpr)
+    assert precisions.count(highest) > 20 and set(precisions) <= {highest, high}, set(precisions)
 
 
 def test_initial_state_distribution_matches_robosuite_samplers(lift, door):
