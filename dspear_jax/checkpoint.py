@@ -100,13 +100,23 @@ def exists(directory: str) -> bool:
     return latest(directory) is not None
 
 
-def restore(directory: str, template: Any) -> tuple[Any, dict]:
-    """(state, host) from ``directory``; ``template`` is a state of the same structure, shapes and dtypes."""
+def _latest_or_raise(directory: str) -> str:
     found = latest(directory)
     if found is None:
         raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
-    directory = found
-    if read_host(directory).get("layout") != _layout(template):
+    return found
+
+
+def _read_host_file(path: str) -> dict:
+    with open(os.path.join(path, HOST_FILE)) as f:
+        return json.load(f)
+
+
+def restore(directory: str, template: Any) -> tuple[Any, dict]:
+    """(state, host) from ``directory``; ``template`` is a state of the same structure, shapes and dtypes."""
+    directory = _latest_or_raise(directory)
+    host = _read_host_file(directory)
+    if host.get("layout") != _layout(template):
         raise LayoutError(f"the checkpoint in {directory!r} holds a training state of another layout than this "
                           "program builds (written by another version of dspear-jax, or with other settings); "
                           "resume it with the version that wrote it, or start a new run in another directory")
@@ -122,13 +132,9 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
             restored.append(jax.random.wrap_key_data(stored[str(i)], impl=jax.random.key_impl(x)))
         else:
             restored.append(stored[str(i)])
-    return jax.tree.unflatten(treedef, restored), read_host(directory)
+    return jax.tree.unflatten(treedef, restored), host
 
 
 def read_host(directory: str) -> dict:
     """The host-side dict saved with the newest complete checkpoint of ``directory``."""
-    found = latest(directory)
-    if found is None:
-        raise FileNotFoundError(f"no checkpoint in {directory!r} (expected {HOST_FILE} and {STATE_DIR}/)")
-    with open(os.path.join(found, HOST_FILE)) as f:
-        return json.load(f)
+    return _read_host_file(_latest_or_raise(directory))
