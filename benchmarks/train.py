@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from dspear_jax import algorithms, runner, train
+from dspear_jax import algorithms, group, runner, train
 
 
 def ints(text: str) -> list[int]:
@@ -46,7 +46,7 @@ class HostJob:
                                                 functools.partial(envs.make, name, backend="robosuite"),
                                                 seeds=range(runs), act_ahead=act_ahead, workers=workers)
         try:
-            self.host = self.program.runners[algo]
+            self.host = self.program.host.runners[algo]
             self.state = self.program.init()[algo]  # opens the envs (and starts the workers)
             self.state, _, _ = self.host.train_steps(self.state, 0, -(-warmup // k) * k)
             t0 = time.perf_counter()
@@ -94,9 +94,10 @@ def measure(env, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict
                            eval_every=block, eval_episodes=1)
     trainer = train.make_train(config, tc, env)
     run_state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(0), runs))
-    fill = jax.jit(jax.vmap(lambda r, s: trainer.train_steps(r, s, -(-warmup // k) * k)[0], in_axes=(0, None)))
+    runs = group.Group({algo: trainer})  # the runs of one algorithm, their envs as one batch
+    fill = jax.jit(lambda r, s: runs.train_steps({algo: r}, s, -(-warmup // k) * k)[0][algo])
     run_state = jax.block_until_ready(fill(run_state, jnp.int32(0)))
-    step = jax.jit(jax.vmap(lambda r, s: trainer.train_steps(r, s, block), in_axes=(0, None)), donate_argnums=0)
+    step = jax.jit(lambda r, s: tuple(d[algo] for d in runs.train_steps({algo: r}, s, block)), donate_argnums=0)
     t0 = time.perf_counter()
     run_state, metrics, _ = jax.block_until_ready(step(run_state, jnp.int32(tc.warmup_steps)))
     compile_s = time.perf_counter() - t0

@@ -2,7 +2,9 @@
 
 This module owns ``Group``: each iteration every algorithm chooses its actions, then all environments of all
 runs of all algorithms (training envs and evaluation lanes) step as one batch, then each algorithm stores and
-updates. A single run is the group of one (``Trainer.chunk`` and friends), so both are one mechanism.
+updates. It is built on the single run's pieces (``dspear_jax.train``): a run alone is a group of one algorithm with
+one run, so there is one mechanism, and one meaning of a chunk (``Group.chunk``; the host-stepped loop's chunk,
+``dspear_jax.host_loop``, returns the same).
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import numpy as np
 
 from dspear_jax import lanes
 from dspear_jax.lanes import EvalLanes
-from dspear_jax.train import ChunkLog, Env, Outcome, RunState, TrainConfig, Trainer, _batch_of_one
+from dspear_jax.train import ChunkLog, Env, Outcome, RunState, TrainConfig, Trainer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,8 +29,8 @@ class Group:
     then each algorithm stores and updates: on a GPU a small batch of MJX environments costs nearly what one
     does (the step is latency-bound), so stepping the algorithms' environments together instead of one
     algorithm after the other divides the environment time by the number of algorithms. The evaluations in
-    flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (``Trainer.chunk``
-    is the group of one algorithm's one run); ``evaluate`` runs one lane per run on its own.
+    flight (``EvalLanes``) join the same batch. Per run the result is that of the run alone (a group of one
+    algorithm's one run); ``evaluate`` runs one lane per run on its own.
 
     ``on_steps``: a host function that hears, from inside ``train_steps``' scan (``jax.debug.callback``), the
     environment steps per run done after every ``report_every`` iterations (a divisor of a chunk's: the scan runs
@@ -169,7 +171,7 @@ class Group:
         """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, at once (one lane each), all
         runs' episodes stepped together: {algo: (returns [runs, episodes], {metric: per-episode mean})}."""
         cfg, env = self._cfg, self._env
-        lane = lambda ts, k: _batch_of_one(lanes.fresh(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
+        lane = lambda ts, k: jax.tree.map(lambda x: x[None], lanes.fresh(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
         evals = {a: jax.vmap(lane)(learners_[a], keys[a]) for a in self.trainers}
         evals = self._step_lanes(learners_, evals, env.horizon)
         return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], lanes.means(ev))) for a, ev in evals.items()}

@@ -1,6 +1,6 @@
 """Training with environments stepped on the host (robosuite itself), around the same compiled pieces.
 
-The fused program (``Trainer.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
+The fused program (``group.Group.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
 on the host — robosuite on a CPU, where it steps ~6× faster than MJX — is driven here instead: per iteration one
 jitted, vmapped ``choose_action`` for every run, a host step of each run's K environments, then one jitted,
 vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes on separate host environments.
@@ -13,7 +13,7 @@ cannot be, so a resumed host run starts new training episodes where it stopped.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -97,22 +97,6 @@ class HostRunner:
         metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
         return runs, metrics, (ret_sum.sum(1), ret_count.sum(1), diverged.sum(1))
 
-    def chunk(self, runs: RunState, start_step: int, on_steps: Callable[[int], None] | None = None,
-              on_episode: Callable[[int, int], None] | None = None) -> tuple[RunState, ChunkLog]:
-        """``eval_every`` steps of every run, then an evaluation; the same log as ``Trainer.chunk``. The
-        callbacks: ``train_steps``' and ``evaluate``'s."""
-        runs, metrics, (ret_sum, count, diverged) = self.train_steps(runs, start_step, self.trainer.train_config.eval_every,
-                                                           on_steps)
-        returns, eval_metrics = self.evaluate(runs, start_step, on_episode)
-        finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
-            (jax.tree.map(lambda a: a[r], runs.learner.actor_params),
-             jax.tree.map(lambda a: a[r], runs.learner.critic_params)))) for r in range(self.n_runs)])
-        log = ChunkLog(step=np.asarray(runs.step), eval_returns=returns, eval_metrics=eval_metrics,
-                       train_return=np.where(count > 0, ret_sum / np.maximum(count, 1.0), np.nan),
-                       train_diverged=diverged,
-                       metrics=metrics, finite=finite)
-        return runs, log
-
     def evaluate(self, runs: RunState, start_step: int, on_episode: Callable[[int, int], None] | None = None):
         """Each run's deterministic episodes on the host: (returns [runs, episodes], per-episode metric means).
         ``on_episode(episodes played, episodes)`` is heard after each episode."""
@@ -126,3 +110,37 @@ class HostRunner:
         per_run = lambda x: x.reshape(self.n_runs, tc.eval_episodes)  # noqa: E731
         lengths = per_run(played.lengths)
         return per_run(played.returns), {name: per_run(total) / lengths for name, total in played.metric_sums.items()}
+
+
+class HostGroup:
+    """Several algorithms' runs over host environments, chunk by chunk: the host-stepped counterpart of
+    ``group.Group`` with the same ``chunk`` (its evaluations complete at once, so the completed log is the current
+    one). The algorithms go one after another; ``runners[a].envs`` are set by the owner of the envs."""
+
+    def __init__(self, trainers: Mapping[str, Trainer], n_runs: int, act_ahead: bool = False):
+        self.runners = {a: HostRunner(t, n_runs, act_ahead=act_ahead) for a, t in trainers.items()}
+        self.train_config = next(iter(trainers.values())).train_config
+        self.n_runs = n_runs
+
+    def chunk(self, runs: dict, start_step: int, report: Callable[..., None] | None = None
+              ) -> tuple[dict, dict, dict]:
+        """``eval_every`` steps of every algorithm's runs, then their evaluations: (runs, {algo: completed ChunkLog},
+        {algo: this chunk's ChunkLog}), the two logs the same. ``report(steps, episodes_done=0, episodes=0)`` hears
+        how far the chunk is: steps per run done in it (the algorithms' mean) and, while evaluating, the episodes
+        played of the chunk's evaluation."""
+        tc, n = self.train_config, len(self.runners)
+        episodes = n * self.n_runs * tc.eval_episodes
+        out, logs = {}, {}
+        for i, (a, r) in enumerate(self.runners.items()):
+            run, metrics, (ret_sum, count, diverged) = r.train_steps(
+                runs[a], start_step, tc.eval_every, report and (lambda done, i=i: report((i * tc.eval_every + done) // n)))
+            returns, eval_metrics = r.evaluate(run, start_step, report and (
+                lambda done, total, i=i: report((i + 1) * tc.eval_every // n, i * total + done, episodes)))
+            finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
+                (jax.tree.map(lambda x, k=k: x[k], run.learner.actor_params),
+                 jax.tree.map(lambda x, k=k: x[k], run.learner.critic_params)))) for k in range(self.n_runs)])
+            out[a] = run
+            logs[a] = ChunkLog(step=np.asarray(run.step), eval_returns=returns, eval_metrics=eval_metrics,
+                               train_return=np.where(count > 0, ret_sum / np.maximum(count, 1.0), np.nan),
+                               train_diverged=diverged, metrics=metrics, finite=finite)
+        return out, logs, logs

@@ -123,6 +123,8 @@ class Policy:
       meta: a dict of JSON values (algorithm, seed, task, steps, dspear_jax_version, ...).
       params: the actor's Flax parameters (jax arrays).
       source: the file it was loaded from, or "<memory>".
+      apply: ``(params, obs) -> action``, the pure jitted function ``act`` calls (one per actor shape), for callers
+        that trace the policy inside their own program.
     """
 
     def __init__(self, actor: str, hidden: tuple[int, ...], obs_size: int, action_size: int, params,
@@ -139,7 +141,7 @@ class Policy:
         if problem:
             raise ValueError(f"{source}: {problem}")
         self.params = jax.tree.map(jnp.asarray, params)
-        self._act = _deterministic_action(actor, self.hidden, self.action_size)
+        self.apply = _deterministic_action(actor, self.hidden, self.action_size)
 
     @property
     def n_parameters(self) -> int:
@@ -151,7 +153,7 @@ class Policy:
         if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_size:
             raise ValueError(f"obs must have shape [{self.obs_size}] or [batch, {self.obs_size}], got "
                              f"{list(obs.shape)}")
-        return np.asarray(self._act(self.params, obs))
+        return np.asarray(self.apply(self.params, obs))
 
     __call__ = act
 

@@ -41,20 +41,23 @@ ACTOR_STREAMS = ("inverse", "uniform", "shared")
 ANCHOR_MODES = ("adaptive", "fixed", "none")
 
 
+def _need(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(f"ReplayConfig: {message}")
+
+
 @dataclasses.dataclass(frozen=True)
-class ReplayConfig:
-    """Replay settings; defaults are the paper's (Table II) with N = 256.
+class ReplayStatic:
+    """The settings a compiled replay is specialised on: sizes and modes. A ``ReplayState`` holds these as its
+    ``config``; its numbers (α_c, β_a, λ_min, ε) it holds only as arrays, in ``ReplayState.params``, so what a state
+    says it samples with is what it samples with, also when a sweep set them per run.
 
     Attributes:
       capacity: slots in the buffer (oldest overwritten when full; the paper's protocol never overwrites).
       batch_size: N, the size of both the critic and the actor batch.
       candidates: the paper's candidate sampling ratio: the streams are drawn from ``candidates * N`` slots drawn
         uniformly from the buffer. 0 draws them from the whole buffer through two sum-trees instead.
-      alpha_critic: α_c, critic stream P_C(i) ∝ |δ_i|^α_c.
-      beta_actor: β_a, actor stream P_A(i) ∝ (|δ_i| + ε)^-β_a.
-      lambda_min: minimum anchor ratio; λ = 1 - clip(CV, 0, 1 - λ_min).
       n_cv: number of stored |δ| drawn uniformly to estimate the CV at each sample.
-      eps: ε in the CV denominator and the actor priority.
       critic_stream: "priority" (P_C) or "uniform".
       actor_stream: "inverse" (P_A), "uniform", or "shared" (the actor batch is the critic batch).
       anchor: "adaptive" (λ from the CV), "fixed" (λ = λ_min) or "none" (λ = 0: no anchor).
@@ -67,11 +70,7 @@ class ReplayConfig:
     capacity: int
     batch_size: int = 256
     candidates: int = 4
-    alpha_critic: float = 1.0
-    beta_actor: float = 1.0
-    lambda_min: float = 0.5
     n_cv: int = 1000
-    eps: float = 1e-6
     critic_stream: str = "priority"
     actor_stream: str = "inverse"
     anchor: str = "adaptive"
@@ -79,34 +78,57 @@ class ReplayConfig:
     initial_priority: float = 1.0
 
     def __post_init__(self):
-        def need(ok: bool, message: str):
-            if not ok:
-                raise ValueError(f"ReplayConfig: {message}")
-
         for name in ("capacity", "batch_size", "candidates", "n_cv"):
             value = getattr(self, name)
-            need(isinstance(value, int) and not isinstance(value, bool), f"{name} must be an int, got {value!r}")
-        need(self.capacity >= 1, f"capacity must be >= 1, got {self.capacity}")
-        need(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
-        need(self.batch_size <= self.capacity,
-             f"batch_size ({self.batch_size}) cannot exceed capacity ({self.capacity}); raise capacity")
-        need(self.candidates >= 0, f"candidates must be >= 0 (0 = whole buffer via sum-trees), got {self.candidates}")
-        need(self.n_cv >= 2, f"n_cv must be >= 2 to estimate a standard deviation, got {self.n_cv}")
-        need(0.0 <= self.lambda_min <= 1.0, f"lambda_min must lie in [0, 1], got {self.lambda_min}")
-        need(self.alpha_critic >= 0.0, f"alpha_critic must be >= 0 (0 = uniform), got {self.alpha_critic}")
-        need(self.beta_actor >= 0.0, f"beta_actor must be >= 0 (0 = uniform), got {self.beta_actor}")
-        need(self.eps > 0.0, f"eps must be > 0 (it keeps (|δ| + eps)^-beta finite), got {self.eps}")
-        need(self.initial_priority > 0.0, f"initial_priority must be > 0, got {self.initial_priority}")
-        need(self.critic_stream in CRITIC_STREAMS,
-             f"critic_stream must be one of {CRITIC_STREAMS}, got {self.critic_stream!r}")
-        need(self.actor_stream in ACTOR_STREAMS,
-             f"actor_stream must be one of {ACTOR_STREAMS}, got {self.actor_stream!r}")
-        need(self.anchor in ANCHOR_MODES, f"anchor must be one of {ANCHOR_MODES}, got {self.anchor!r}")
+            _need(isinstance(value, int) and not isinstance(value, bool), f"{name} must be an int, got {value!r}")
+        _need(self.capacity >= 1, f"capacity must be >= 1, got {self.capacity}")
+        _need(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
+        _need(self.batch_size <= self.capacity,
+              f"batch_size ({self.batch_size}) cannot exceed capacity ({self.capacity}); raise capacity")
+        _need(self.candidates >= 0, f"candidates must be >= 0 (0 = whole buffer via sum-trees), got {self.candidates}")
+        _need(self.n_cv >= 2, f"n_cv must be >= 2 to estimate a standard deviation, got {self.n_cv}")
+        _need(self.initial_priority > 0.0, f"initial_priority must be > 0, got {self.initial_priority}")
+        _need(self.critic_stream in CRITIC_STREAMS,
+              f"critic_stream must be one of {CRITIC_STREAMS}, got {self.critic_stream!r}")
+        _need(self.actor_stream in ACTOR_STREAMS,
+              f"actor_stream must be one of {ACTOR_STREAMS}, got {self.actor_stream!r}")
+        _need(self.anchor in ANCHOR_MODES, f"anchor must be one of {ANCHOR_MODES}, got {self.anchor!r}")
 
     @property
     def uses_trees(self) -> bool:
         """Whether the streams are drawn from the whole buffer (sum-trees) rather than a candidate set."""
         return self.candidates == 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig(ReplayStatic):
+    """Replay settings; defaults are the paper's (Table II) with N = 256: ``ReplayStatic``'s fields and the numbers.
+
+    Attributes (besides ``ReplayStatic``'s):
+      alpha_critic: α_c, critic stream P_C(i) ∝ |δ_i|^α_c.
+      beta_actor: β_a, actor stream P_A(i) ∝ (|δ_i| + ε)^-β_a.
+      lambda_min: minimum anchor ratio; λ = 1 - clip(CV, 0, 1 - λ_min).
+      eps: ε in the CV denominator and the actor priority.
+    ``init`` keeps ``static()`` in the state and the numbers as ``ReplayParams`` arrays.
+    """
+
+    alpha_critic: float = 1.0
+    beta_actor: float = 1.0
+    lambda_min: float = 0.5
+    eps: float = 1e-6
+
+    def __post_init__(self):
+        super().__post_init__()
+        _need(0.0 <= self.lambda_min <= 1.0, f"lambda_min must lie in [0, 1], got {self.lambda_min}")
+        _need(self.alpha_critic >= 0.0, f"alpha_critic must be >= 0 (0 = uniform), got {self.alpha_critic}")
+        _need(self.beta_actor >= 0.0, f"beta_actor must be >= 0 (0 = uniform), got {self.beta_actor}")
+        _need(self.eps > 0.0, f"eps must be > 0 (it keeps (|δ| + eps)^-beta finite), got {self.eps}")
+
+    def static(self) -> ReplayStatic:
+        return ReplayStatic(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ReplayStatic)})
+
+    def params(self) -> "ReplayParams":
+        return ReplayParams(**{f.name: jnp.float32(getattr(self, f.name)) for f in dataclasses.fields(ReplayParams)})
 
 
 @struct.dataclass
@@ -129,7 +151,7 @@ class ReplayState:
       insert_pos: int32, next slot to write.
       size: int32, number of filled slots.
       max_td: float32, largest |δ| seen so far: the priority of new slots.
-      params: numeric settings (see ReplayParams).
+      params: the numeric settings it samples with (``ReplayParams``; per run where a sweep set them).
       critic_tree, actor_tree: sum-trees over |δ|^α_c and (|δ|+ε)^-β_a of the filled slots (global mode only).
     """
 
@@ -141,7 +163,7 @@ class ReplayState:
     params: ReplayParams
     critic_tree: sumtree.SumTree | None
     actor_tree: sumtree.SumTree | None
-    config: ReplayConfig = struct.field(pytree_node=False)
+    config: ReplayStatic = struct.field(pytree_node=False)
 
 
 @struct.dataclass
@@ -175,12 +197,6 @@ def init(config: ReplayConfig, example: Any) -> ReplayState:
         raise ValueError("replay.init: the example transition has no arrays")
     data = jax.tree_util.tree_map(
         lambda x: jnp.zeros((config.capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example)
-    params = ReplayParams(
-        alpha_critic=jnp.float32(config.alpha_critic),
-        beta_actor=jnp.float32(config.beta_actor),
-        lambda_min=jnp.float32(config.lambda_min),
-        eps=jnp.float32(config.eps),
-    )
     tree = sumtree.init(config.capacity) if config.uses_trees else None
     return ReplayState(
         data=data,
@@ -188,10 +204,10 @@ def init(config: ReplayConfig, example: Any) -> ReplayState:
         insert_pos=jnp.int32(0),
         size=jnp.int32(0),
         max_td=jnp.float32(config.initial_priority),
-        params=params,
+        params=config.params(),
         critic_tree=tree,
         actor_tree=tree,
-        config=config,
+        config=config.static(),
     )
 
 

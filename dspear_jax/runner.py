@@ -1,21 +1,21 @@
-"""The training API: several algorithms × seeds trained side by side, chunk by chunk, with checkpoints and logs.
+"""The runners: several algorithms × seeds side by side, advanced one chunk at a time on a mesh of devices.
 
-    from dspear_jax import algorithms, runner, train
+    from dspear_jax import algorithms, loop, runner, train
     runs = runner.FusedRunner({"dspear": algorithms.get("dspear"), "sac": algorithms.get("sac")},
                               train.TrainConfig(total_steps=50_000, envs_per_seed=10), env, seeds=range(3))
-    result = runner.train(runs, checkpoint_dir="runs/mine/checkpoint", progress_fn=print)
+    result = loop.train(runs, checkpoint_dir="runs/mine/checkpoint", progress_fn=print)
     result.logs["dspear"]          # [ChunkLog], in step order, each batched over the 3 seeds
 
-This module owns the runners and the loop that drives them. A runner holds every algorithm's runs (seeds, and
+This module owns the runners; ``dspear_jax.loop`` the loop that drives them. A runner holds every algorithm's runs (seeds, and
 values of a swept replay setting) on a mesh of devices and advances them one chunk (``eval_every`` environment
 steps and its evaluation) at a time:
 - ``FusedRunner``: a JAX environment (MJX, or any jittable task) stepped inside one compiled program per chunk,
   all algorithms' environments and evaluations as one batch (``group.Group``); a chunk's evaluation completes
   ``lag`` chunks later (``lanes.EvalLanes``).
 - ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
-  compiled learner pieces (``host_loop.HostRunner``); evaluations complete at once (``lag`` 0).
-``train(runner, ...)`` drives either: resume from a checkpoint, finiteness checks before each checkpoint, a time
-budget, and callbacks for each completed log and each chunk. Nothing here writes files but checkpoints.
+  compiled learner pieces (``host_loop.HostGroup``); evaluations complete at once (``lag`` 0).
+Both have one ``chunk(runs, start_step, on_step)``: (runs, the logs completed by this chunk, this chunk's logs).
+Nothing here writes files.
 """
 from __future__ import annotations
 
@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dspear_jax import checkpoint, host_loop, host_workers, learners, multihost, replay
+from dspear_jax import host_loop, host_workers, learners, multihost, replay
 from dspear_jax.group import Group
-from dspear_jax.train import ChunkLog, TrainConfig, make_train
+from dspear_jax.train import TrainConfig, make_train
 
 # Iterations at least between a fused chunk's reports, by platform. On a CPU reporting at all costs a chunk
 # ~6 ms (the blocks' nested scan and the host hops; +7% on the small pendulum program's 500-iteration chunk),
@@ -70,7 +70,6 @@ class Runner:
     runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
 
     lag = 0  # chunks between a chunk and the completion of its log
-    step_fn: Callable[[StepReport], None] | None = None  # hears how far a chunk is (``train`` sets it)
 
     def __init__(self, learner_configs: Mapping[str, learners.LearnerConfig], train_config: TrainConfig, env,
                  seeds: Sequence[int], *, sweep: Sweep | None = None, devices: Sequence[jax.Device] | None = None,
@@ -172,9 +171,12 @@ class Runner:
             "state_bytes": nbytes(template),
         }
 
-    def chunk(self, runs: dict, start_step: int) -> tuple[dict, dict, dict]:
+    def chunk(self, runs: dict, start_step: int, on_step: Callable[[StepReport], None] | None = None
+              ) -> tuple[dict, dict, dict]:
         """(runs, the logs completed by this chunk, this chunk's logs), dicts keyed by algorithm, batched over
-        runs. A completed log of step 0 is an empty pipeline slot."""
+        runs. A completed log of step 0 is an empty pipeline slot. ``on_step`` hears ``StepReport``s within the
+        chunk (on the fused path from a thread of JAX's runtime, possibly after this returns, while the caller
+        waits for the chunk's results)."""
         raise NotImplementedError
 
     def drain(self, runs: dict) -> tuple[dict, list[dict]]:
@@ -184,10 +186,10 @@ class Runner:
     def close(self) -> None:
         """Release what the runs ran on (host env worker processes); the next ``restart`` opens it again."""
 
-    def _report(self, step: int, episodes_done: int = 0, episodes: int = 0) -> None:
-        if self.step_fn:
-            self.step_fn(StepReport(step=step, total_steps=self.train_config.total_steps,
-                                    episodes_done=episodes_done, episodes=episodes))
+    def _report(self, on_step, step: int, episodes_done: int = 0, episodes: int = 0) -> None:
+        if on_step:
+            on_step(StepReport(step=step, total_steps=self.train_config.total_steps, episodes_done=episodes_done,
+                               episodes=episodes))
 
 
 class FusedRunner(Runner):
@@ -199,7 +201,10 @@ class FusedRunner(Runner):
         # iterations (report_interval), unless a chunk is too short to report within.
         every = report_interval(train_config.eval_every // train_config.envs_per_seed,
                                 self.mesh.devices.flat[0].platform)
-        group = Group(self.trainers, on_steps=(lambda step: self._report(int(step))) if every else None,
+        # The compiled program calls back into the latest chunk's ``on_step`` (a chunk's callbacks can run after
+        # ``chunk`` returned: the program runs asynchronously).
+        self._on_step = None
+        group = Group(self.trainers, on_steps=(lambda step: self._report(self._on_step, int(step))) if every else None,
                       report_every=every or 1)
         self._chunk = jax.jit(group.chunk, out_shardings=self.run_sharding, donate_argnums=0)
         self._drain = jax.jit(group.drain, out_shardings=self.run_sharding, donate_argnums=0)
@@ -225,7 +230,8 @@ class FusedRunner(Runner):
             plan["lowered_s"] = round(time.perf_counter() - t0, 1)
         return plan
 
-    def chunk(self, runs, start_step):
+    def chunk(self, runs, start_step, on_step=None):
+        self._on_step = on_step
         return self._chunk(runs, jnp.int32(start_step))
 
     def drain(self, runs):
@@ -252,8 +258,7 @@ class HostSteppedRunner(Runner):
             host_workers.picklable(make_env)  # refused now rather than at the first chunk
         super().__init__(learner_configs, train_config, make_env(), seeds, host_stepped=True, **options)
         self.make_env, self.workers = make_env, workers
-        self.runners = {a: host_loop.HostRunner(t, self.n_runs, act_ahead=act_ahead)
-                        for a, t in self.trainers.items()}
+        self.host = host_loop.HostGroup(self.trainers, self.n_runs, act_ahead=act_ahead)
         self.restart_seed = self.seeds[0]
         self._envs: host_workers.InProcess | host_workers.WorkerPool | None = None
 
@@ -262,165 +267,33 @@ class HostSteppedRunner(Runner):
 
     def restart(self, runs, chunks_done):
         if self._envs is None:
+            runners = self.host.runners.values()
             self._envs = host_workers.open_envs(self.make_env, [self.n_runs * self.train_config.envs_per_seed]
-                                                * len(self.runners), self.workers)
-            for r, envs in zip(self.runners.values(), self._envs.groups):
+                                                * len(runners), self.workers)
+            for r, envs in zip(runners, self._envs.groups):
                 r.envs = envs
         key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
         return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
-                for a, r in self.runners.items()}
+                for a, r in self.host.runners.items()}
 
     def close(self):
         if self._envs is not None:
             self._envs.close()
             self._envs = None
-            for r in self.runners.values():
+            for r in self.host.runners.values():
                 r.envs = None
 
-    def chunk(self, runs, start_step):
-        # The algorithms' runners go one after another: a report counts each one's share of the chunk.
-        tc, n = self.train_config, len(self.runners)
-        episodes = n * self.n_runs * tc.eval_episodes
-        out = {}
-        for i, (a, r) in enumerate(self.runners.items()):
-            out[a] = r.chunk(
-                runs[a], start_step,
-                on_steps=lambda done, i=i: self._report(start_step + (i * tc.eval_every + done) // n),
-                on_episode=lambda done, total, i=i: self._report(start_step + (i + 1) * tc.eval_every // n,
-                                                                 i * total + done, episodes))
-        logs = {a: log for a, (_, log) in out.items()}
-        return {a: r for a, (r, _) in out.items()}, logs, logs
+    def chunk(self, runs, start_step, on_step=None):
+        return self.host.chunk(runs, start_step, report=on_step and (
+            lambda steps, *episodes: self._report(on_step, start_step + steps, *episodes)))
 
 
 @dataclasses.dataclass(frozen=True)
 class StepReport:
-    """What ``step_fn`` hears within a chunk: every ``host_loop.REPORT_EVERY_S`` seconds and after each evaluation
+    """What a chunk's ``on_step`` hears: every ``host_loop.REPORT_EVERY_S`` seconds and after each evaluation
     episode on the host path, every ``report_interval(iterations)`` iterations from inside the fused program."""
 
     step: int  # environment steps per run done (several host-stepped algorithms: their mean)
     total_steps: int
     episodes_done: int = 0  # host path, evaluating: the chunk's evaluation episodes played so far (all runs)
     episodes: int = 0  # ... and how many it plays (0: not evaluating, or the fused program's lanes)
-
-
-@dataclasses.dataclass
-class ChunkReport:
-    """What ``progress_fn`` hears after each chunk."""
-
-    step: int  # environment steps per run done
-    total_steps: int
-    seconds: float  # this chunk's wall-clock (the first includes compilation)
-    seed_env_steps: int  # environment steps of the logged runs in this chunk
-    eval_returns: dict[str, float]  # label -> mean return of the evaluations completed in this chunk
-
-
-@dataclasses.dataclass
-class Result:
-    """What ``train`` returns."""
-
-    runs: dict  # every algorithm's final RunStates (batched over runs, padding included)
-    logs: dict[str, list[ChunkLog]]  # label -> the logs completed in this call, in step order (padding dropped)
-    steps_done: int  # environment steps per run done (fewer than total_steps if the time budget stopped it)
-    chunks_done: int
-
-
-def check_finite(label: str, log, first_seed: int) -> None:
-    """Stop with a clear message if any run's parameters or losses went non-finite."""
-    quantities = {"parameters": ~np.asarray(log.finite)}
-    for name in ("critic_loss", "actor_loss", "q_mean"):
-        quantities[name] = ~np.isfinite(np.asarray(log.metrics[name]))
-    for name, bad in quantities.items():
-        if bad.any():
-            seed = first_seed + int(np.argmax(bad))
-            raise FloatingPointError(f"{label} seed {seed}: non-finite {name} by step "
-                                     f"{int(np.asarray(log.step)[0])}; the last good checkpoint is kept")
-
-
-def chunks_done(checkpoint_dir: str) -> int:
-    return checkpoint.read_host(checkpoint_dir)["chunks_done"]
-
-
-def checkpoint_runs(checkpoint_dir: str) -> int | None:
-    """Runs per algorithm of the checkpoint in ``checkpoint_dir`` (to build the runner that restores it)."""
-    return checkpoint.read_host(checkpoint_dir).get("runs")
-
-
-def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
-          time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
-          progress_fn: Callable[[ChunkReport], None] | None = None,
-          step_fn: Callable[[StepReport], None] | None = None,
-          checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
-    """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
-
-    ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
-    ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
-    checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
-    hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
-    ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
-    JAX's runtime, while the main thread waits for the chunk); ``checkpoint_fn(runs, steps done)`` after every
-    checkpoint is saved (say, to export the policies beside it). Every process of a multi-process run calls this;
-    logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
-    """
-    runner.step_fn = step_fn
-    try:
-        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
-                      checkpoint_fn)
-    finally:
-        runner.step_fn = None
-        runner.close()
-
-
-def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
-           checkpoint_fn) -> Result:
-    tc = runner.train_config
-    if resume:
-        if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
-            raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")
-        runs, host = checkpoint.restore(checkpoint_dir, runner.template())
-        start = host["chunks_done"]
-        runs = runner.restart(runner.place(runs), start)
-    else:
-        runs, start = runner.init(), 0
-    deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
-    all_logs: dict[str, list] = {label: [] for label in runner.groups}
-    chunk_s, done, saved = 0.0, start, start
-    first_seed = runner.seeds[0]
-
-    def save():
-        checkpoint.save(checkpoint_dir, runs, {"chunks_done": done, "runs": runner.n_runs})
-        if checkpoint_fn:
-            checkpoint_fn(runs, done * tc.eval_every)
-
-    for c in range(start, tc.n_chunks):
-        # Every process stops at the same chunk: process 0's clock decides.
-        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
-            break
-        t0 = time.perf_counter()
-        runs, completed, current = runner.chunk(runs, c * tc.eval_every)
-        for label, log in runner.split_logs(multihost.gather(current)).items():
-            check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
-        completed = [multihost.gather(completed)]
-        if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
-            runs, drained = runner.drain(runs)
-            completed += drained
-        evaluated = {}
-        for chunk_logs in completed:
-            if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
-                continue  # the pipeline is still filling
-            for label, log in runner.split_logs(chunk_logs).items():
-                log = jax.device_get(log)
-                all_logs[label].append(log)
-                if log_fn:
-                    log_fn(label, log)
-                evaluated[label] = float(np.mean(log.eval_returns))
-        chunk_s = time.perf_counter() - t0
-        done = c + 1
-        if progress_fn:
-            progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
-                                    seed_env_steps=tc.eval_every * runner.n_logged_runs, eval_returns=evaluated))
-        if checkpoint_dir and (done % checkpoint_every == 0 or done == tc.n_chunks):
-            save()
-            saved = done
-    if checkpoint_dir and saved < done:  # stopped by the time budget between checkpoints
-        save()
-    return Result(runs=runs, logs=all_logs, steps_done=done * tc.eval_every, chunks_done=done)

@@ -1,22 +1,20 @@
-"""The single run: its config, state, logs, and the compiled pieces of one run (warm-up, one update per environment
-step, periodic evaluation, in chunks). This module owns ``TrainConfig``, ``RunState``, ``ChunkLog``, the ``Env``
-protocol and ``make_train``; the evaluation lanes are ``dspear_jax.lanes``, groups of algorithms
-``dspear_jax.group``, and the loop that trains, checkpoints and logs them ``dspear_jax.runner``.
+"""The single run: its config, state and logs, and the pure pieces of one run's training program. This module owns
+``TrainConfig``, ``RunState``, ``ChunkLog``, ``Outcome``, the ``Env`` protocol and ``make_train``; everything that
+runs many of them is built on it: ``dspear_jax.group`` (several algorithms' batches of runs as one compiled program,
+chunk by chunk, evaluations in ``dspear_jax.lanes``), ``dspear_jax.host_loop`` (environments stepped on the host)
+and ``dspear_jax.runner`` (the loop that trains, checkpoints and logs them). Nothing here imports those.
 
 ``make_train(learner_config, train_config, env)`` returns a ``Trainer`` of pure functions for ONE run (seed):
 
-    trainer.init(key)                     -> RunState
-    trainer.chunk(run_state, start_step)  -> (RunState, completed ChunkLog, this chunk's ChunkLog)
-    trainer.drain(run_state)              -> (RunState, the last L ChunkLogs)
+    trainer.init(key)                             -> RunState
+    trainer.choose_action(run, obs, step)         -> (RunState, K actions: uniform-random in warm-up, else the policy's)
+    trainer.record(run, action, outcome, step)    -> (RunState, stats): store K transitions, then K updates
+    trainer.act(learner, obs, key, deterministic) -> actions
 
-A chunk is ``eval_every`` environment steps; its evaluation then runs in a lane during the next chunks
-(``lanes.EvalLanes``), so a chunk completes the log of the chunk L earlier and ``drain`` the last ones.
-
-Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are
-``jax.vmap(trainer.chunk, in_axes=(0, None))``; several algorithms' batches of runs are one ``group.Group``, whose
-chunk steps all their environments as one batch; ``start_step`` is shared and unbatched, so the warm-up test stays a
-real branch (``lax.cond``) under vmap instead of a select that would run the updates anyway. Host work (logging,
-checkpoints, progress) happens only between chunks (``runner.train`` drives them).
+Seeds (and configs that differ only in numbers, e.g. a λ_min sweep through ``ReplayState.params``) are a vmap of
+these over runs; ``start_step`` stays shared and unbatched, so the warm-up test is a real branch (``lax.cond``)
+under vmap instead of a select that would run the updates anyway. Host work (logging, checkpoints, progress) happens
+only between chunks (``loop.train`` drives them).
 
 With ``envs_per_seed`` K > 1 an iteration steps K environments, stores K transitions and does K updates: the
 update-to-data ratio stays 1 and the step budget is unchanged.
@@ -155,8 +153,7 @@ class Outcome:
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """The compiled-program pieces of one run; see the module docstring. ``chunk``, ``train_steps`` and
-    ``evaluate`` are those of a ``Group`` of this one run."""
+    """The pure pieces of one run's training program; see the module docstring."""
 
     learner_config: learners.LearnerConfig
     train_config: TrainConfig
@@ -165,31 +162,7 @@ class Trainer:
     choose_action: Callable[..., tuple[RunState, jax.Array]]  # (run, obs, step) -> (run, K actions)
     record: Callable[..., tuple[RunState, tuple]]  # (run, action, Outcome, step): store K transitions, K updates
     act: Callable[..., jax.Array]  # (learner, obs, key, deterministic) -> actions
-    lanes: int  # evaluation lanes L (EvalLanes)
-
-    def chunk(self, run: RunState, start_step: jax.Array) -> tuple[RunState, ChunkLog, ChunkLog]:
-        """(run, the log completed by this chunk (of the chunk L earlier; step 0 if none), this chunk's log
-        without its evaluation)."""
-        runs, done, current = _group_of(self).chunk({"": _batch_of_one(run)}, start_step)
-        return _unbatch(runs[""]), _unbatch(done[""]), _unbatch(current[""])
-
-    def drain(self, run: RunState) -> tuple[RunState, ChunkLog]:
-        """Finish the evaluations in flight: (run, their L logs, leading axis L, step 0 where a lane was empty)."""
-        runs, logs = _group_of(self).drain({"": _batch_of_one(run)})
-        return _unbatch(runs[""]), _unbatch(logs[""])
-
-    def train_steps(self, run: RunState, start_step: jax.Array, n_steps: int):
-        """``n_steps`` environment steps (static, a multiple of K) from ``start_step``, each with its update.
-
-        Returns (run, metrics averaged over the updates, (sum and count of finished training-episode returns, count
-        of diverged environment steps)).
-        """
-        runs, metrics, returns = _group_of(self).train_steps({"": _batch_of_one(run)}, start_step, n_steps)
-        return _unbatch(runs[""]), _unbatch(metrics[""]), _unbatch(returns[""])
-
-    def evaluate(self, ts: learners.TrainState, key: jax.Array):
-        """``eval_episodes`` deterministic episodes of ``horizon`` steps as a batch; (returns, metric means)."""
-        return _unbatch(_group_of(self).evaluate({"": _batch_of_one(ts)}, {"": key[None]})[""])
+    lanes: int  # evaluation lanes L a fused program needs (``lanes.EvalLanes``)
 
 
 def _check_env(env) -> None:
@@ -300,17 +273,3 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
 
     return Trainer(learner_config=learner_config, train_config=cfg, env=env, init=init,
                    choose_action=choose_action, record=record, act=act, lanes=lanes)
-
-
-def _group_of(trainer: Trainer):
-    from dspear_jax.group import Group  # the group imports this module: the single run's types come first
-
-    return Group({"": trainer})
-
-
-def _batch_of_one(tree):
-    return jax.tree.map(lambda x: x[None], tree)
-
-
-def _unbatch(tree):
-    return jax.tree.map(lambda x: x[0], tree)

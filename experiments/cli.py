@@ -12,21 +12,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
-import shutil
 import sys
 from typing import Literal
 
 import jax
 import tyro
 
-from dspear_jax import algorithms, checkpoint, host_workers, multihost, replay, runner, train
+from dspear_jax import algorithms, checkpoint, host_workers, loop, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
-from experiments import logs, render, report
+from experiments import logs, report, rundir
 from experiments.tasks import make_env  # the envs of every path (tests stand the pendulum in for it here)
 
-CHECKPOINT_DIR = "checkpoint"
 STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 
 
@@ -272,55 +269,37 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
 
 def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
     """The runner of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
-    return build_runner(args, runner.checkpoint_runs(ckpt_dir) or args.seeds)
-
-
-def checkpointed(run_dir: str) -> bool:
-    """Whether the run in ``run_dir`` has a checkpoint (a run killed before its first has only config.json)."""
-    return checkpoint.exists(os.path.join(run_dir, CHECKPOINT_DIR))
-
-
-def finished(run_dir: str) -> bool:
-    """Whether the run in ``run_dir`` has checkpointed all its steps."""
-    if not checkpointed(run_dir):
-        return False
-    with open(os.path.join(run_dir, "config.json")) as f:
-        saved = json.load(f)["args"]
-    chunks_done = checkpoint.read_host(os.path.join(run_dir, CHECKPOINT_DIR))["chunks_done"]
-    return chunks_done * saved["eval_every"] >= saved["steps"]
+    return build_runner(args, loop.checkpoint_runs(ckpt_dir) or args.seeds)
 
 
 def run(args: RunArgs) -> tuple[str, int]:
     """Train, log and report; returns the output directory and the steps per run done so far (fewer than
     ``--steps`` where ``--time-budget`` stopped the run)."""
     out = args.out_dir()
-    ckpt_dir = os.path.join(out, CHECKPOINT_DIR)
+    ckpt_dir = rundir.checkpoint_dir(out)
     writer_process = multihost.is_writer()
     if writer_process:
         os.makedirs(out, exist_ok=True)
     multihost.barrier("output-directory")
     tc = args.train_config()
     # A resumed run without a checkpoint (killed before its first) starts again from step 0 with its saved flags.
-    restored = bool(args.resume) and checkpointed(out)
+    restored = bool(args.resume) and rundir.checkpointed(out)
     program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
-    done_chunks = runner.chunks_done(ckpt_dir) if restored else 0
+    done_chunks = loop.chunks_done(ckpt_dir) if restored else 0
     # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
-    drained = restored and finished(out)
-    config_path = os.path.join(out, "config.json")
+    drained = restored and rundir.finished(out)
     if writer_process and not args.resume:
-        with open(config_path, "w") as f:
-            json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
-                       "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
-                       "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
-                       "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
-                       "processes": jax.process_count(), "jax": jax.__version__}, f, indent=2)
+        rundir.write_config(out, {
+            "args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
+            "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
+            "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
+            "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
+            "processes": jax.process_count(), "jax": jax.__version__})
     elif writer_process and args.steps != saved_args(out).steps:  # extended: the config says how far it goes
-        with open(config_path) as f:
-            config = json.load(f)
+        config = rundir.read_config(out)
         config["args"].update(steps=args.steps, capacity=args.capacity)
         config["train"] = dataclasses.asdict(tc)
-        with open(config_path, "w") as f:
-            json.dump(config, f, indent=2)
+        rundir.write_config(out, config)
     # Logs run behind the chunks by the runner's lag (the pipelined evaluation); a finished run drained them all.
     logged_chunks = done_chunks if drained or done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
@@ -328,7 +307,7 @@ def run(args: RunArgs) -> tuple[str, int]:
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
                         enabled=args.progress and writer_process, lines=writer_process)
 
-    def progress(report: runner.ChunkReport):
+    def progress(report: loop.ChunkReport):
         if writer:
             writer.write_timing(report.step, report.seconds, report.seed_env_steps)
         bar.chunk_done(report.step, report.seconds, report.eval_returns)
@@ -342,12 +321,10 @@ def run(args: RunArgs) -> tuple[str, int]:
         several), written by process 0."""
         learners = multihost.gather({a: r.learner for a, r in runs.items()})
         if writer_process:
-            for pi in render.policies_of(args, program, learners, steps):
-                pi.save(os.path.join(out, render.POLICY_DIR,
-                                     render.policy_filename(pi.meta["algorithm"], pi.meta["seed"])), overwrite=True)
+            rundir.write_policies(out, rundir.policies_of(program, learners, steps, args.env))
 
     try:
-        result = runner.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
+        result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=restored, time_budget_s=60 * args.time_budget or None,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
                               progress_fn=progress, step_fn=moved, checkpoint_fn=export_policies)
@@ -363,25 +340,22 @@ def run(args: RunArgs) -> tuple[str, int]:
 # Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
 LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "checkpoint_every", "devices", "distributed",
                 "dry_run", "lower", "workers")
-RUN_FILES = ("config.json", logs.METRICS_CSV, logs.EPISODES_CSV, logs.TIMING_CSV, report.ROBOSUITE_CSV, "table.md",
-             "curves.png", "stability.png", "tb", CHECKPOINT_DIR, "policies")
 
 
-def saved_args(run_dir: str) -> RunArgs:
-    """The flags saved in ``run_dir``/config.json; a one-line UsageError if there is no run or it is unreadable."""
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path) and not checkpointed(run_dir):
-        raise UsageError(f"--resume {run_dir}: no run there (no config.json, no checkpoint)")
+def saved_args(folder: str) -> RunArgs:
+    """The flags saved in ``folder``/config.json; a one-line UsageError if there is no run or it is unreadable."""
+    path = rundir.path(folder, rundir.CONFIG)
+    if not os.path.exists(path) and not rundir.checkpointed(folder):
+        raise UsageError(f"--resume {folder}: no run there (no config.json, no checkpoint)")
     try:
-        with open(path) as f:
-            return RunArgs(**json.load(f)["args"])
+        return RunArgs(**rundir.read_config(folder)["args"])
     except FileNotFoundError:
-        raise UsageError(f"--resume {run_dir}: {path} is missing; a run folder holds the config.json it was "
+        raise UsageError(f"--resume {folder}: {path} is missing; a run folder holds the config.json it was "
                          "started with") from None
     except (ValueError, KeyError, TypeError) as err:  # bad JSON, no "args", unknown or missing fields
-        raise UsageError(f"--resume {run_dir}: {path} is not a readable run config ({type(err).__name__}: "
+        raise UsageError(f"--resume {folder}: {path} is not a readable run config ({type(err).__name__}: "
                          f"{str(err).splitlines()[0][:120]}); restore it, or start afresh with --out "
-                         f"{run_dir} --overwrite") from None
+                         f"{folder} --overwrite") from None
 
 
 def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
@@ -405,15 +379,13 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
 def claim_out_dir(args: RunArgs) -> None:
     """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs)."""
     out = args.out_dir()
-    present = [name for name in RUN_FILES if os.path.exists(os.path.join(out, name))]
+    present = rundir.present(out)
     if not present:
         return
     if not args.overwrite:
         raise UsageError(f"{out} already holds a run ({', '.join(present[:3])}{', ...' if len(present) > 3 else ''}); "
                          f"continue it with --resume {out}, start afresh with --overwrite, or choose another --out")
-    for name in present:
-        path = os.path.join(out, name)
-        shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    rundir.remove_run(out)
 
 
 def print_plan(program: runner.Runner, args: RunArgs) -> None:
@@ -451,7 +423,7 @@ def main(argv=None, env: str | None = None) -> int:
         if not args.resume and not args.dry_run and multihost.is_writer():
             claim_out_dir(args)
         if args.dry_run:
-            print_plan(restoring_runner(args, os.path.join(args.resume, CHECKPOINT_DIR)) if args.resume
+            print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)
             return 0
         out, steps_done = run(args)

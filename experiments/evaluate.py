@@ -1,82 +1,106 @@
-"""Evaluate a run's trained policies (its last checkpoint) in robosuite itself, and add that column to table.md.
+"""Evaluate a run's exported policies in the backend asked for; robosuite's returns become table.md's column.
 
-    python -m experiments.evaluate RUN_DIR --backend robosuite [--episodes 10] [--workers N]
-    python -m experiments.evaluate RUN_DIR/policies/dspear_seed0.policy [--episodes 10]   # one exported policy
+    python -m experiments.evaluate RUN_DIR [--backend robosuite|mjx] [--episodes 10] [--workers N]
+    python -m experiments.evaluate RUN_DIR/policies/dspear_seed0.policy [--backend mjx] [--episodes 10]
 
-Each algorithm's every seed plays ``--episodes`` deterministic episodes; returns go to RUN_DIR/robosuite_eval.csv
-(same layout as eval_episodes.csv) and the report is rewritten with a "(robosuite)" column beside ours. The
-episodes are spread over ``--workers`` processes (default: every core; ``dspear_jax.host_workers``, the training
-loop's mechanism), each with its own robosuite and JAX on the CPU, so a GPU machine's CPU cores evaluate a table
-while its GPU stays free.
-``--backend mjx`` replays the same evaluation in MJX (a check of the checkpoint) and prints it.
-The run may have been trained on either backend: its checkpoint is read with the program that wrote it.
+Only the policy files are read (RUN_DIR/policies, written at every checkpoint, so a stopped or killed run has its
+latest): never the checkpoint, the replay or the training program, so a run trained on either backend is evaluated
+on either. Each policy plays ``--episodes`` deterministic episodes from the resets ``episode_key(seed, e)``.
+
+- ``robosuite``: robosuite itself on the host, the episodes spread over ``--workers`` processes (default: every
+  core; ``dspear_jax.host_workers``, the training loop's mechanism), so a GPU machine's CPU cores evaluate a table
+  while its GPU stays free. A run directory's returns go to RUN_DIR/robosuite_eval.csv (eval_episodes.csv's
+  layout) and its report is rewritten with a "(robosuite)" column beside ours.
+- ``mjx``: a policy's episodes as one jitted batch (minutes of compilation on a CPU, once per actor shape), with
+  the run's own ``--physics`` where it trained on MJX; printed, nothing written.
 """
 from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import functools
-import json
 import os
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from dspear_jax import checkpoint, host_workers, policy
-from experiments import cli, render, report
+from dspear_jax import host_workers, policy as policy_lib
+from experiments import report, rundir
 from experiments.logs import EPISODE_FIELDS
+from experiments.tasks import make_env  # the envs of every path (tests stand the pendulum in for it here)
+
+BACKENDS = ("robosuite", "mjx")
 
 
-def load_policies(run_dir: str):
-    """(args, program, runs at the last checkpoint, steps trained) of a run directory."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        args = cli.RunArgs(**json.load(f)["args"])
-    ckpt_dir = os.path.join(run_dir, cli.CHECKPOINT_DIR)
-    # The backend that trained the run (config.json's, "auto" resolved then): the checkpoint's layout is its.
-    with open(os.path.join(run_dir, "config.json")) as f:
-        backend = json.load(f).get("backend", "mjx")
-    program = cli.restoring_runner(dataclasses.replace(args, backend=backend, devices=0), ckpt_dir)
-    runs, host = checkpoint.restore(ckpt_dir, program.template())
-    return args, program, runs, host["chunks_done"] * args.eval_every
+def episode_key(seed: int, episode: int) -> jax.Array:
+    """The reset key of ``seed``'s evaluation episode ``episode`` here and in ``experiments.render`` (a run's own
+    evaluations during training use the training program's keys)."""
+    return jax.random.PRNGKey(10_000 * seed + episode)
 
 
-def host_returns(program, runs, pairs, make_env, episodes: int, workers: int) -> list[list[float]]:
-    """Each (label, algo, run, seed) of ``pairs``: its policy's deterministic returns over ``episodes`` episodes on
-    host envs made by ``make_env``, played over ``workers`` processes (1: in this one; ``make_env`` picklable:
-    the workers are spawned, ``dspear_jax.host_workers``), every episode on whichever worker is free."""
-    policies = [policy.from_train_state(program.trainers[algo].learner_config,
-                                        jax.tree.map(lambda x, r=run: x[r], runs[algo].learner),
-                                        obs_size=program.env.observation_size) for _, algo, run, _ in pairs]
-    keys = [(i, np.asarray(render.episode_key(seed, e))) for i, (*_, seed) in enumerate(pairs) for e in range(episodes)]
-    with host_workers.open_envs(make_env, [0], min(workers, len(keys))) as envs:
+def _keys(pi: policy_lib.Policy, episodes: int) -> list[jax.Array]:
+    return [episode_key(int(pi.meta.get("seed", 0)), e) for e in range(episodes)]
+
+
+def host_returns(policies: list[policy_lib.Policy], make: functools.partial, episodes: int,
+                 workers: int) -> list[list[float]]:
+    """Each policy's deterministic returns over ``episodes`` episodes on host envs made by ``make()``, played over
+    ``workers`` processes (1: in this one; ``make`` picklable: the workers are spawned), every episode on whichever
+    worker is free."""
+    keys = [(i, np.asarray(k)) for i, pi in enumerate(policies) for k in _keys(pi, episodes)]
+    with host_workers.open_envs(make, [0], max(1, min(workers, len(keys)))) as envs:
         played = envs.groups[0].evaluate(policies, keys)
-    return played.returns.reshape(len(pairs), episodes).tolist()
+    return played.returns.reshape(len(policies), episodes).tolist()
 
 
-def evaluate_policy_file(path: str, backend: str, episodes: int) -> int:
-    """Play an exported policy's deterministic episodes (seeded as a run's evaluation of its seed) and print them."""
-    import envs
+@functools.lru_cache(maxsize=None)
+def _batched_episodes(env, apply):
+    """jit of (params, keys[E]) -> returns[E]: E deterministic episodes of ``env`` (a JAX env) at once, each summed
+    until its first ``done`` or ``horizon`` steps, as ``host_workers.play_episode`` sums one (float32)."""
+    def episode(params, key):
+        def step(carry, _):
+            state, total, alive = carry
+            state = env.step(state, apply(params, state.obs))
+            return (state, total + alive * state.reward, alive * (1.0 - state.done)), None
 
-    try:
-        pi = policy.load(path)
-    except (ValueError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    env = envs.make(pi.meta["task"], backend=backend)
-    seed = int(pi.meta.get("seed", 0))
-    step = jax.jit(env.step) if backend == "mjx" else env.step
-    returns = [float(host_workers.play_episode(env, pi.act, render.episode_key(seed, e), step)[0]) for e in range(episodes)]
-    print(f"{backend} {pi.meta.get('algorithm')} seed {seed} ({path}): mean return {np.mean(returns):.2f} over "
-          f"{episodes} episodes: {', '.join(f'{r:.2f}' for r in returns)}")
-    return 0
+        start = (env.reset(key), jnp.float32(0), jnp.float32(1))
+        return jax.lax.scan(step, start, None, length=env.horizon)[0][1]
+
+    return jax.jit(jax.vmap(episode, in_axes=(None, 0)))
+
+
+def jax_returns(policies: list[policy_lib.Policy], env, episodes: int) -> list[list[float]]:
+    """Each policy's deterministic returns over ``episodes`` episodes of the JAX env ``env``, all of one policy's
+    episodes as one batch (one compilation per actor shape)."""
+    return [np.asarray(_batched_episodes(env, pi.apply)(pi.params, jnp.stack(_keys(pi, episodes)))).tolist()
+            for pi in policies]
+
+
+def returns(policies: list[policy_lib.Policy], task: str, backend: str, episodes: int, workers: int = 1,
+            physics: str = "") -> list[list[float]]:
+    """Each policy's deterministic returns on ``task`` in ``backend`` ("robosuite": host envs over ``workers``
+    processes; "mjx": batched in JAX with the MJX overrides ``physics``)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "mjx":
+        return jax_returns(policies, make_env(task, backend, physics), episodes)
+    return host_returns(policies, functools.partial(make_env, task, backend), episodes, workers)
+
+
+def _check_task(policies: list[policy_lib.Policy], source: str) -> str:
+    tasks = {p.meta.get("task") for p in policies}
+    if len(tasks) != 1 or None in tasks:
+        raise ValueError(f"{source}: the policies name the tasks {sorted(map(str, tasks))}; one task per evaluation")
+    return tasks.pop()
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run_dir")
-    parser.add_argument("--backend", choices=("robosuite", "mjx"), default="robosuite")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     prog="python -m experiments.evaluate")
+    parser.add_argument("source", metavar="RUN_DIR_OR_POLICY_FILE")
+    parser.add_argument("--backend", choices=BACKENDS, default="robosuite")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=0,
                         help="processes for the robosuite episodes (0 = one per core, 1 = in this process)")
@@ -85,35 +109,32 @@ def main(argv=None) -> int:
         print(f"error: --episodes must be >= 1 and --workers >= 0, got {a.episodes} and {a.workers}",
               file=sys.stderr)
         return 2
-    if os.path.isfile(a.run_dir):  # an exported policy (dspear_jax.policy): its returns, printed
-        return evaluate_policy_file(a.run_dir, a.backend, a.episodes)
-    if not checkpoint.exists(os.path.join(a.run_dir, cli.CHECKPOINT_DIR)):
-        print(f"error: {a.run_dir} has no checkpoint to evaluate", file=sys.stderr)
+    is_run = not os.path.isfile(a.source)
+    try:
+        policies = rundir.read_policies(a.source) if is_run else [policy_lib.load(a.source)]
+        task = _check_task(policies, a.source)
+        physics = ""
+        if is_run and os.path.isfile(rundir.path(a.source, rundir.CONFIG)):
+            config = rundir.read_config(a.source)
+            physics = config["args"].get("physics", "") if config.get("backend") == "mjx" else ""
+        results = returns(policies, task, a.backend, a.episodes, a.workers or os.cpu_count() or 1, physics)
+    except (ValueError, OSError, host_workers.WorkerError) as err:
+        print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
-    args, program, runs, step = load_policies(a.run_dir)
-    pairs = [(label, algo, first + i, args.seed + i) for label, (algo, first) in program.groups.items()
-             for i in range(args.seeds)]
-    if a.backend == "robosuite":
-        import envs
-
-        results = host_returns(program, runs, pairs, functools.partial(envs.make, args.env, backend="robosuite"),
-                               a.episodes, a.workers or os.cpu_count() or 1)
-    else:
-        results = [np.asarray(jax.jit(program.trainers[algo].evaluate)(
-            jax.tree.map(lambda x, r=run: x[r], runs[algo].learner), jax.random.PRNGKey(seed))[0])
-            for _, algo, run, seed in pairs]
     rows = []
-    for (label, _, _, seed), returns in zip(pairs, results):
-        rows += [{"step": step, "algo": label, "seed": seed, "episode": e, "return": float(r)}
-                 for e, r in enumerate(returns)]
-        print(f"{a.backend} {label} seed {seed}: mean return {np.mean(returns):.2f}")
-    if a.backend == "robosuite":
-        with open(os.path.join(a.run_dir, report.ROBOSUITE_CSV), "w", newline="") as f:
+    for pi, played in zip(policies, results):
+        label, seed = pi.meta.get("algorithm"), int(pi.meta.get("seed", 0))
+        rows += [{"step": pi.meta.get("steps", 0), "algo": label, "seed": seed, "episode": e, "return": float(r)}
+                 for e, r in enumerate(played)]
+        print(f"{a.backend} {label} seed {seed}: mean return {np.mean(played):.2f} over {a.episodes} episodes: "
+              f"{', '.join(f'{r:.2f}' for r in played)}")
+    if is_run and a.backend == "robosuite":
+        with open(rundir.path(a.source, rundir.ROBOSUITE_CSV), "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
             w.writeheader()
             w.writerows(rows)
-        report.write_report(a.run_dir)
-        print(open(os.path.join(a.run_dir, "table.md")).read())
+        report.write_report(a.source)
+        print(open(rundir.path(a.source, rundir.TABLE_MD)).read())
     return 0
 
 

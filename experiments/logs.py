@@ -7,10 +7,9 @@ import threading
 
 import numpy as np
 
-METRICS_CSV = "metrics.csv"
-EPISODES_CSV = "eval_episodes.csv"
+from experiments.rundir import EPISODES_CSV, METRICS_CSV, TB_DIR, TIMING_CSV
+
 EPISODE_FIELDS = ["step", "algo", "seed", "episode", "return"]
-TIMING_CSV = "timing.csv"
 TIMING_FIELDS = ["step", "chunk_s", "seed_env_steps_per_s"]
 
 
@@ -50,7 +49,7 @@ class RunLogger:
         _keep_rows_up_to(self.timing_path, truncate_after_step if timing_after_step is None else timing_after_step)
         from tensorboardX import SummaryWriter
 
-        self.tb = SummaryWriter(os.path.join(out, "tb"))
+        self.tb = SummaryWriter(os.path.join(out, TB_DIR))
 
     def write(self, algo: str, seed0: int, log) -> None:
         returns = np.asarray(log.eval_returns)  # [seeds, episodes]

@@ -17,13 +17,12 @@ it names on stderr every file it wrote over.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
 
-from experiments import report
+from experiments import report, rundir
 
 # robosuite's published SAC benchmark (robosuite.ai benchmarking page: Panda, OSC_POSE, 250k steps; approximate,
 # read off its curves). A different controller from ours (OSC_POSITION), so a reference point, not a target.
@@ -57,12 +56,11 @@ def run_dirs(folder: str) -> list[str]:
     if not os.path.isdir(folder):
         return []
     return sorted(os.path.join(folder, d) for d in os.listdir(folder)
-                  if os.path.exists(os.path.join(folder, d, "config.json")))
+                  if os.path.exists(os.path.join(folder, d, rundir.CONFIG)))
 
 
 def config(run_dir: str) -> dict:
-    with open(os.path.join(run_dir, "config.json")) as f:
-        return json.load(f)
+    return rundir.read_config(run_dir)
 
 
 def protocol_lines(dirs: list[str]) -> list[str]:
@@ -106,7 +104,7 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
         return []
     labelled = []
     for d in dirs:
-        episodes = report.read_csv(os.path.join(d, report.EPISODES_CSV))
+        episodes = report.read_csv(os.path.join(d, rundir.EPISODES_CSV))
         for algo, by_seed in report.final_scores(episodes).items():
             labelled.append((f"{algo}, K={config(d)['args']['envs_per_seed']}", by_seed, d, algo))
     lines = ["", "### What K (environments per seed) changes", "", "| run | final return | seeds |", "|---|---|---|"]
@@ -129,7 +127,7 @@ def _plot_labelled(labelled, path: str) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, _, run_dir, algo in labelled:
-        steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, report.METRICS_CSV)),
+        steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, rundir.METRICS_CSV)),
                                           "eval_return")[algo]
         ax.plot(steps, mean, label=label)
         ax.fill_between(steps, mean - std, mean + std, alpha=0.2)

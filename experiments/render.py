@@ -1,12 +1,11 @@
-"""Videos and stills of a trained policy, rendered headless with MuJoCo; and exporting a run's policies.
+"""Videos and stills of a trained policy, rendered headless with MuJoCo.
 
     python -m experiments.render runs/lift --out lift.mp4                     # first algorithm, first seed
     python -m experiments.render runs/lift --algo td3 --seed 1 --episodes 3 --out td3.mp4
     python -m experiments.render runs/lift/policies/dspear_seed0.policy --still lift.png --steps 60
-    python -m experiments.render runs/lift --export                           # RUN_DIR/policies/<label>_seed<s>.policy
 
-SOURCE is a run directory (its last checkpoint; ``--algo`` picks a label of the run, ``--seed`` one of its seeds)
-or a ``.policy`` file (``dspear_jax.policy``). Each episode starts from the reset ``experiments.evaluate`` uses
+SOURCE is a run directory (the policies it wrote at its last checkpoint, ``experiments.rundir``; ``--algo`` picks a
+label of the run, ``--seed`` one of its seeds) or a ``.policy`` file (``dspear_jax.policy``). Each episode starts from the reset ``experiments.evaluate`` uses
 for that seed's episode e (key ``PRNGKey(10_000 * seed + e)``), so with the robosuite backend and ``--steps 500``
 the video shows exactly the episodes of the robosuite evaluation; the policy acts deterministically.
 
@@ -30,7 +29,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (MuJoCo p
 import argparse  # noqa: E402
 import collections  # noqa: E402
 import copy  # noqa: E402
-import re  # noqa: E402
 from typing import Callable, Iterator  # noqa: E402
 
 import jax  # noqa: E402
@@ -39,12 +37,13 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dspear_jax import policy as policy_lib  # noqa: E402
+from experiments import rundir  # noqa: E402
+from experiments.evaluate import episode_key  # noqa: E402
 
 BACKENDS = ("robosuite", "mjx")
 SCENES = ("visual", "collision")
 DEFAULT_CAMERA = "sideview"  # shows the arm, the table and the cube / door from the side (robosuite's cameras)
 FPS = 20  # robosuite's 20 Hz control: real time
-POLICY_DIR = "policies"
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
@@ -56,55 +55,7 @@ def _one_line(err: BaseException) -> str:
     return " ".join(str(err).split()) or type(err).__name__
 
 
-# ----- policies of a run ---------------------------------------------------------------------------------------
-
-def policy_filename(label: str, seed: int) -> str:
-    """``<label>_seed<seed>.policy`` with the label's characters outside [A-Za-z0-9._-] as "_" (sweep labels)."""
-    return f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label).strip('_')}_seed{seed}{policy_lib.SUFFIX}"
-
-
-def run_policies(run_dir: str) -> list[policy_lib.Policy]:
-    """Every (label, seed) policy of a run directory's last checkpoint, in the run's order (labels, then seeds)."""
-    from dspear_jax import checkpoint
-    from experiments import cli, evaluate
-
-    if not os.path.isfile(os.path.join(run_dir, "config.json")) or not checkpoint.exists(
-            os.path.join(run_dir, cli.CHECKPOINT_DIR)):
-        raise FileNotFoundError(f"{run_dir} is not a run directory with a checkpoint (config.json, checkpoint/)")
-    args, program, runs, step = evaluate.load_policies(run_dir)
-    return policies_of(args, program, {a: r.learner for a, r in runs.items()}, step)
-
-
-def policies_of(args, program, learners: dict, step: int) -> list[policy_lib.Policy]:
-    """Every (label, seed) policy of a runner's ``learners`` ({algo: TrainState batched over runs}, whole on this
-    process; ``args``: the run's RunArgs), in the run's order."""
-    out = []
-    for label, (algo, first) in program.groups.items():
-        trainer = program.trainers[algo]
-        learner = jax.device_get(learners[algo])
-        for i in range(args.seeds):
-            ts = jax.tree.map(lambda x, r=first + i: x[r], learner)
-            meta = {"algorithm": label, "learner": algo, "seed": args.seed + i, "task": args.env, "steps": int(step)}
-            out.append(policy_lib.from_train_state(trainer.learner_config, ts,
-                                                   obs_size=int(trainer.env.observation_size), meta=meta))
-    return out
-
-
-def export_run(run_dir: str, out_dir: str | None = None, *, overwrite: bool = False) -> list[str]:
-    """Write every (label, seed) policy of ``run_dir``'s last checkpoint to ``out_dir`` (default RUN_DIR/policies)
-    as ``policy_filename(label, seed)``; returns the paths. Refuses (FileExistsError, before writing any) to
-    replace existing files unless ``overwrite``."""
-    out_dir = out_dir or os.path.join(run_dir, POLICY_DIR)
-    policies = run_policies(run_dir)
-    paths = [os.path.join(out_dir, policy_filename(p.meta["algorithm"], p.meta["seed"])) for p in policies]
-    existing = [p for p in paths if os.path.exists(p)]
-    if existing and not overwrite:
-        raise FileExistsError(f"{existing[0]} exists ({len(existing)} of the {len(paths)} policy files do); "
-                              "pass overwrite=True (--overwrite) to replace them")
-    for pi, path in zip(policies, paths):
-        pi.save(path, overwrite=overwrite)
-    return paths
-
+# ----- the policy to render ---------------------------------------------------------------------------------
 
 def pick_policy(source: str, algo: str | None = None, seed: int | None = None) -> policy_lib.Policy:
     """The policy to render: a ``.policy`` file (``algo``/``seed``, if given, must match its meta) or one of a run
@@ -118,7 +69,7 @@ def pick_policy(source: str, algo: str | None = None, seed: int | None = None) -
         return pi
     if not os.path.isdir(source):
         raise FileNotFoundError(f"{source}: no such run directory or policy file")
-    policies = run_policies(source)
+    policies = rundir.read_policies(source)
     labels = list(dict.fromkeys(p.meta["algorithm"] for p in policies))
     algo = labels[0] if algo is None else algo
     seeds = [p.meta["seed"] for p in policies if p.meta["algorithm"] == algo]
@@ -279,12 +230,6 @@ class _MjxView:
         return model, data
 
 
-def episode_key(seed: int, episode: int) -> jax.Array:
-    """The reset key of ``seed``'s episode ``episode``: the one ``experiments.evaluate`` plays (a run's own
-    evaluations use the training program's)."""
-    return jax.random.PRNGKey(10_000 * seed + episode)
-
-
 def iter_frames(env_name: str, backend: str, act: Callable[[np.ndarray], np.ndarray], *, steps: int,
                 width: int, height: int, seed: int = 0, episodes: int = 1, camera: str = DEFAULT_CAMERA,
                 scene: str = "visual", returns: list | None = None) -> Iterator[np.ndarray]:
@@ -430,24 +375,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--still", help="also save one frame as an image (.png)")
     p.add_argument("--still-step", type=int, default=-1,
                    help="which frame of the first episode --still saves (0 = the reset state; -1 = its last)")
-    p.add_argument("--overwrite", action="store_true", help="replace existing --out/--still/policy files")
-    p.add_argument("--export", action="store_true",
-                   help="write every policy of the run directory to --export-dir (default RUN_DIR/policies) and exit")
-    p.add_argument("--export-dir")
+    p.add_argument("--overwrite", action="store_true", help="replace existing --out/--still files")
     return p
 
 
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     try:
-        if a.export:
-            if os.path.isfile(a.source):
-                raise ValueError(f"--export writes a run directory's policies; {a.source} is a file")
-            for path in export_run(a.source, a.export_dir, overwrite=a.overwrite):
-                print(f"wrote {path}")
-            return 0
         if not a.out and not a.still:
-            raise ValueError("nothing to write: pass --out FILE.mp4|FILE.gif and/or --still FILE.png (or --export)")
+            raise ValueError("nothing to write: pass --out FILE.mp4|FILE.gif and/or --still FILE.png")
         if a.episodes < 1 or a.steps < 0 or a.fps < 1 or a.width < 1 or a.height < 1:
             raise ValueError("--episodes, --fps, --width and --height must be >= 1 and --steps >= 0")
         if not -(a.steps + 1) <= a.still_step <= a.steps:

@@ -19,9 +19,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from experiments.logs import EPISODES_CSV, METRICS_CSV
+from experiments.rundir import (CONFIG, CURVES_PNG, EPISODES_CSV, METRICS_CSV, ROBOSUITE_CSV, STABILITY_PNG,
+                                TABLE_MD)
 
-ROBOSUITE_CSV = "robosuite_eval.csv"
 PAPER = {  # Table III of the paper: final returns
     "Lift": {"dspear": 305.44, "sac": 156.91, "td3": 164.87, "ddpg": 24.64},
     "Door": {"dspear": 210.37, "sac": 149.27, "td3": 164.40, "ddpg": 11.35},
@@ -78,7 +78,7 @@ def table_markdown(results: dict[str, dict[str, dict[int, float]]],
 
 
 def _env_of(run_dir: str) -> str:
-    with open(os.path.join(run_dir, "config.json")) as f:
+    with open(os.path.join(run_dir, CONFIG)) as f:
         return json.load(f)["args"]["env"]
 
 
@@ -150,7 +150,7 @@ def missing(run_dir: str) -> str | None:
     run directory, or has no evaluation logged (nothing before a run's first evaluated chunk is logged)."""
     if not os.path.isdir(run_dir):
         return f"{run_dir} does not exist; pass the directory a run writes to (--out, default runs/<env>)"
-    if not os.path.exists(os.path.join(run_dir, "config.json")):
+    if not os.path.exists(os.path.join(run_dir, CONFIG)):
         return (f"{run_dir} is not a run directory (no config.json); pass the directory a run writes to "
                 "(--out, default runs/<env>)")
     for name in (METRICS_CSV, EPISODES_CSV):
@@ -169,10 +169,10 @@ def write_report(run_dir: str) -> None:
     if missing(run_dir):
         return
     ours, robosuite = collect([run_dir])
-    with open(os.path.join(run_dir, "table.md"), "w") as f:
+    with open(os.path.join(run_dir, TABLE_MD), "w") as f:
         f.write(table_markdown(ours, robosuite or None))
-    plot_curves([run_dir], os.path.join(run_dir, "curves.png"))
-    plot_stability(run_dir, os.path.join(run_dir, "stability.png"))
+    plot_curves([run_dir], os.path.join(run_dir, CURVES_PNG))
+    plot_stability(run_dir, os.path.join(run_dir, STABILITY_PNG))
 
 
 def main(argv=None):
@@ -185,7 +185,7 @@ def main(argv=None):
             parser.exit(2, f"error: {why}\n")
     for run_dir in args.run_dirs:
         write_report(run_dir)
-        print(open(os.path.join(run_dir, "table.md")).read())
+        print(open(os.path.join(run_dir, TABLE_MD)).read())
 
 
 if __name__ == "__main__":

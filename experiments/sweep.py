@@ -22,7 +22,7 @@ BASELINES = ("dspear", "sac", "td3", "ddpg")
 def main(argv=None) -> int:
     # Imported here: host env workers (spawned) import this module again when it is run, and need none of these.
     from dspear_jax import multihost
-    from experiments import cli, report
+    from experiments import cli, report, rundir
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
@@ -44,8 +44,8 @@ def main(argv=None) -> int:
         run_dir = os.path.join(args.out, env.lower())
         run_dirs.append(run_dir)
         # A task's run that was started (its config.json is written first) is resumed, checkpointed or not.
-        started = args.resume and os.path.exists(os.path.join(run_dir, "config.json"))
-        if started and cli.finished(run_dir):
+        started = args.resume and os.path.exists(rundir.path(run_dir, rundir.CONFIG))
+        if started and rundir.finished(run_dir):
             continue
         flags = ["--resume", run_dir] if started else ["--env", env, "--algo", args.algos, "--out", run_dir]
         if deadline is not None:

@@ -1,10 +1,14 @@
-"""experiments.evaluate on runs of either backend, in this process and over worker processes."""
+"""experiments.evaluate: a run's exported policies alone, played in the backend asked for (either backend's run in
+either backend), in this process and over worker processes."""
 import os
+import shutil
 
+import jax
 import numpy as np
 import pytest
 
-from experiments import cli, evaluate, render
+from dspear_jax import checkpoint, host_workers, policy
+from experiments import cli, evaluate, rundir
 from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -14,66 +18,83 @@ SMALL = ["--steps", "400", "--warmup", "200", "--eval-every", "200", "--eval-epi
 
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
-    monkeypatch.setattr(cli, "make_env", pendulum_env.make_env)  # picklable: host env workers build it too
+    # Picklable: host env workers build it too. The pendulum stands in for every task and backend.
+    monkeypatch.setattr(cli, "make_env", pendulum_env.make_env)
+    monkeypatch.setattr(evaluate, "make_env", pendulum_env.make_env)
 
 
 @pytest.fixture(scope="module")
-def mjx_run(tmp_path_factory) -> str:
-    """One fused run the tests below only read (evaluate --backend mjx writes nothing into it)."""
-    out = str(tmp_path_factory.mktemp("runs") / "mjx")
-    assert cli_main_on_pendulum([*SMALL, "--backend", "mjx", "--out", out]) == 0
+def runs(tmp_path_factory) -> dict[str, str]:
+    """A run of each training backend, which the tests below only read (or copy)."""
+    out = {}
+    for backend in ("mjx", "robosuite"):
+        out[backend] = str(tmp_path_factory.mktemp("runs") / backend)
+        workers = ["--workers", "1"] if backend == "robosuite" else []
+        assert cli_main_on_pendulum([*SMALL, "--backend", backend, *workers, "--out", out[backend]]) == 0
     return out
 
 
-@pytest.mark.parametrize("backend", ["robosuite", "mjx"])
-def test_evaluate_reads_a_run_of_either_backend(backend, tmp_path, capsys, request):
-    """Regression: evaluate rebuilt every run's program with the fused (mjx) layout, so a run trained on the CPU's
-    default host-stepped backend could never be read back."""
-    if backend == "mjx":
-        out = request.getfixturevalue("mjx_run")
-    else:
-        out = str(tmp_path / backend)
-        assert cli_main_on_pendulum([*SMALL, "--backend", backend, "--out", out]) == 0
-    assert evaluate.main([out, "--backend", "mjx"]) == 0
-    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("mjx ")]
-    assert sorted(line.split(":")[0] for line in lines) == [f"mjx {a} seed {s}" for a in ("dspear", "sac")
-                                                           for s in (0, 1)]
-    assert all(np.isfinite(float(line.rsplit(" ", 1)[1])) for line in lines)
+def greedy_returns(path: str, seed: int, episodes: int) -> list[float]:
+    """The oracle: one exported policy played episode by episode on the host with the evaluation's resets."""
+    pi = policy.load(path)
+    return [float(host_workers.play_episode(PendulumEnv(), pi.act, evaluate.episode_key(seed, e))[0])
+            for e in range(episodes)]
 
 
-def test_host_evaluation_is_the_same_over_workers_as_in_process(mjx_run):
+@pytest.mark.parametrize("trained", ["mjx", "robosuite"])
+@pytest.mark.parametrize("backend", ["mjx", "robosuite"])
+def test_a_run_of_either_backend_is_evaluated_in_either_from_its_policy_files_alone(trained, backend, runs, tmp_path,
+                                                                                    capsys):
+    """Regression: evaluate rebuilt the training program and restored the whole checkpoint (replay included) to
+    read actor parameters, and evaluated in the training env (--backend mjx on a CPU-trained run failed)."""
+    run = str(tmp_path / "run")
+    shutil.copytree(runs[trained], run)
+    shutil.rmtree(rundir.checkpoint_dir(run))  # the policies alone must do
+    assert not checkpoint.exists(rundir.checkpoint_dir(run))
+    capsys.readouterr()
+    assert evaluate.main([run, "--backend", backend, "--episodes", "2", "--workers", "1"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith(f"{backend} ")]
+    assert [line.split(":")[0] for line in lines] == [f"{backend} {a} seed {s}" for a in ("dspear", "sac")
+                                                      for s in (0, 1)]
+    for line, (a, s) in zip(lines, [(a, s) for a in ("dspear", "sac") for s in (0, 1)]):
+        played = [float(r) for r in line.split(": ", 2)[2].split(", ")]
+        expected = greedy_returns(os.path.join(run, "policies", f"{a}_seed{s}.policy"), s, 2)
+        assert played == pytest.approx(expected, abs=0.006), (a, s)  # printed to 2 decimals
+    assert os.path.exists(os.path.join(run, rundir.ROBOSUITE_CSV)) == (backend == "robosuite")
+
+
+def test_host_evaluation_is_the_same_over_workers_as_in_process(runs):
     """The host-env evaluation (the pendulum stands in for robosuite) spread over 2 fresh processes gives exactly
     the returns one process does, each seed its own policy's."""
-    _, program, runs, _ = evaluate.load_policies(mjx_run)
-    pairs = [(label, algo, first + i, i) for label, (algo, first) in program.groups.items() for i in (0, 1)]
-    alone = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=1)
-    spread = evaluate.host_returns(program, runs, pairs, PendulumEnv, 2, workers=2)
+    policies = rundir.read_policies(runs["mjx"])
+    assert [(p.meta["algorithm"], p.meta["seed"]) for p in policies] == [(a, s) for a in ("dspear", "sac")
+                                                                         for s in (0, 1)]
+    alone = evaluate.host_returns(policies, PendulumEnv, 2, workers=1)
+    spread = evaluate.host_returns(policies, PendulumEnv, 2, workers=2)
     assert len(alone) == 4 and all(len(r) == 2 for r in alone)
     assert spread == alone
     assert len({tuple(r) for r in alone}) == 4  # four policies, four different sets of returns
 
 
-def test_a_run_exports_its_policies_and_evaluate_plays_one(mjx_run, monkeypatch, capsys):
-    """Every run writes policies/<label>_seed<s>.policy; the loaded actor acts as the checkpoint's, and evaluate
-    plays the file alone with the seeds of that seed's evaluation."""
-    import jax
-
-    import envs
-    from dspear_jax import host_workers, policy
-
-    out = mjx_run
+def test_a_policy_file_is_evaluated_alone_and_acts_as_its_checkpoint(runs, capsys):
+    out = runs["mjx"]
     assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "sac")
                                                                  for s in (0, 1)]
-    _, program, runs, _ = evaluate.load_policies(out)
-    learner = jax.tree.map(lambda x: x[1], runs["sac"].learner)
+    # The file's actor is the checkpoint's learner's (restored through the program that wrote it).
+    args = cli.saved_args(out)
+    program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
+    restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
+    learner = jax.tree.map(lambda x: x[1], restored["sac"].learner)
     obs = np.random.default_rng(0).normal(size=(5, PendulumEnv.observation_size)).astype(np.float32)
-    loaded = policy.load(os.path.join(out, "policies", "sac_seed1.policy"))
-    np.testing.assert_allclose(loaded.act(obs), program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True),
-                               atol=1e-6)
-    monkeypatch.setattr(envs, "make", lambda name, backend="robosuite", **kw: PendulumEnv())
+    path = os.path.join(out, "policies", "sac_seed1.policy")
+    np.testing.assert_allclose(policy.load(path).act(obs),
+                               program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True), atol=1e-6)
     capsys.readouterr()
-    assert evaluate.main([os.path.join(out, "policies", "sac_seed1.policy"), "--episodes", "2"]) == 0
-    printed = capsys.readouterr().out
-    greedy = jax.jit(lambda obs: program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True))
-    expected = [float(host_workers.play_episode(PendulumEnv(), greedy, render.episode_key(1, e))[0]) for e in (0, 1)]
-    assert f"mean return {np.mean(expected):.2f}" in printed
+    assert evaluate.main([path, "--episodes", "2", "--workers", "1"]) == 0
+    assert f"mean return {np.mean(greedy_returns(path, 1, 2)):.2f}" in capsys.readouterr().out
+
+
+def test_a_folder_without_policies_is_refused_in_one_line(tmp_path, capsys):
+    assert evaluate.main([str(tmp_path), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "no policies" in err and "not a run directory" in err

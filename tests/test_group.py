@@ -43,13 +43,23 @@ def init(t: train.Trainer, seeds: list[int]):
     return jax.vmap(t.init)(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
 
 
+def one(tree):
+    return jax.tree.map(lambda x: x[None], tree)
+
+
+def only(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
 def alone_and_together(n_runs: dict[str, int], n_steps: int):
     runs = {a: init(t, list(range(10 * i, 10 * i + n_runs[a]))) for i, (a, t) in enumerate(TRAINERS.items())}
     together_group = group.Group(TRAINERS)
     together = jax.jit(together_group.train_steps, static_argnums=2)(runs, jnp.int32(0), n_steps)
-    alone = {a: jax.jit(jax.vmap(lambda r, s, t=t: t.train_steps(r, s, n_steps), in_axes=(0, None)))(runs[a],
-                                                                                                    jnp.int32(0))
+    # Each algorithm alone: a group of that algorithm only, each run vmapped alone.
+    alone = {a: jax.jit(jax.vmap(lambda r, s, a=a, t=t: only(group.Group({a: t}).train_steps({a: one(r)}, s, n_steps)),
+                                 in_axes=(0, None)))(runs[a], jnp.int32(0))
              for a, t in TRAINERS.items()}
+    alone = {a: (r[a], m[a], ret[a]) for a, (r, m, ret) in alone.items()}
     return alone, together
 
 
@@ -87,7 +97,8 @@ def test_evaluate_together_equals_each_alone_and_the_sequential_oracle():
     together = group.Group(TRAINERS).evaluate({a: r.learner for a, r in runs.items()}, keys)
     for a, t in TRAINERS.items():
         oracle = jax.vmap(lambda ts, k, t=t: sequential_evaluation(t, ts, k))
-        for returns, metrics in (jax.vmap(t.evaluate)(runs[a].learner, keys[a]), oracle(runs[a].learner, keys[a])):
+        alone = group.Group({a: t}).evaluate({a: runs[a].learner}, {a: keys[a]})[a]
+        for returns, metrics in (alone, oracle(runs[a].learner, keys[a])):
             np.testing.assert_allclose(returns, together[a][0], rtol=1e-5)
             np.testing.assert_allclose(metrics["upright"], together[a][1]["upright"], rtol=1e-5)
         assert together[a][0].shape == (2, TC.eval_episodes)
@@ -108,7 +119,10 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
     and 2, returns what the sequential evaluation of the policy after chunk 0 returns; drain finishes 1 and 2."""
     t = trainer("sac")
     assert t.lanes == 2
-    chunk, evaluate = jax.jit(t.chunk), jax.jit(lambda ts, k: sequential_evaluation(t, ts, k))
+    alone = group.Group({"sac": t})  # the run alone: a group of one
+    chunk = jax.jit(lambda r, s: only(tuple(d["sac"] for d in alone.chunk({"sac": one(r)}, s))))
+    drain = jax.jit(lambda r: only(tuple(d["sac"] for d in alone.drain({"sac": one(r)}))))
+    evaluate = jax.jit(lambda ts, k: sequential_evaluation(t, ts, k))
     run = t.init(jax.random.PRNGKey(5))
     reference, logged = {}, {}
     for c in range(3):
@@ -118,7 +132,7 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
         if int(done.step):
             logged[int(done.step)] = done
     assert list(logged) == [100]  # chunk 0's, completed at the end of chunk 2
-    run, drained = jax.jit(t.drain)(run)
+    run, drained = drain(run)
     assert sorted(int(s) for s in drained.step) == [200, 300]
     for i in range(t.lanes):
         logged[int(drained.step[i])] = jax.tree.map(lambda x, i=i: x[i], drained)
@@ -128,7 +142,7 @@ def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_r
         assert float(jnp.std(returns)) > 0  # distinct episodes, not one repeated
     # The learner side of each log is its own chunk's, kept while its evaluation ran.
     assert np.isfinite(float(logged[300].metrics["critic_loss"])) and float(logged[300].metrics["critic_loss"]) > 0
-    run, again = jax.jit(t.drain)(run)
+    run, again = drain(run)
     np.testing.assert_array_equal(again.step, [0, 0])  # drained lanes are empty
 
 

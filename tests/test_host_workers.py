@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, host_workers, runner, train
+from dspear_jax import algorithms, host_workers, loop, runner, train
 from tests.pendulum_env import PendulumEnv
 
 # Three runs of one env each over two workers: slices of 2 and 1 envs; 3 x 2 evaluation episodes handed out.
@@ -43,7 +43,7 @@ def test_workers_train_and_evaluate_exactly_as_in_process():
     logs = {}
     for workers in (0, 2):
         program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1, 2], workers=workers)
-        logs[workers] = runner.train(program).logs["sac"]
+        logs[workers] = loop.train(program).logs["sac"]
         no_children_left()
     assert len(logs[0]) == len(logs[2]) == 3
     for alone, spread in zip(logs[0], logs[2]):
@@ -68,7 +68,7 @@ def test_a_dying_worker_is_named_in_one_line_and_no_process_is_left():
 def test_a_failing_env_reports_the_error_and_train_closes_the_workers():
     program = runner.HostSteppedRunner(sac(), TC, FailingPendulum, seeds=[0, 1], workers=2)
     with pytest.raises(host_workers.WorkerError) as err:
-        runner.train(program)
+        loop.train(program)
     assert str(err.value).startswith("host env worker 0 (pid ")
     assert str(err.value).endswith("failed: ValueError: the pendulum broke")
     no_children_left()
@@ -80,7 +80,7 @@ def test_train_closes_the_workers_when_a_callback_raises():
 
     program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=2)
     with pytest.raises(KeyboardInterrupt):
-        runner.train(program, progress_fn=stop)
+        loop.train(program, progress_fn=stop)
     no_children_left()
 
 
@@ -96,7 +96,7 @@ def test_choosing_actions_returns_no_replay():
     copied every run's replay at every iteration (3.5x slower at 250,000 slots). Only keys and actions come out."""
     program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
     try:
-        runs, host = program.init()["sac"], program.runners["sac"]
+        runs, host = program.init()["sac"], program.host.runners["sac"]
         key, action = jax.eval_shape(host._choose, runs, runs.env_state, jnp.int32(0))
         assert key.shape == runs.key.shape and action.shape == (2, TC.envs_per_seed, PendulumEnv.action_size)
     finally:

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import learners, policy
-from experiments import cli, evaluate, render
+from dspear_jax import checkpoint, learners, policy
+from experiments import cli, rundir
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 # Both actor kinds: D-SPEAR's tanh-Gaussian and TD3's deterministic one; 2 seeds; 200 updates.
@@ -29,15 +29,15 @@ def one_line(err) -> bool:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     """(run_dir, the policy files the run wrote, {(label, seed): (learner config, one run's TrainState)}) of a tiny
-    pendulum run; export_run of its checkpoint into another folder must write the same files."""
+    pendulum run, the states restored from its checkpoint."""
     out = str(tmp_path_factory.mktemp("runs") / "pendulum")
     assert cli_main_on_pendulum(["--out", out, *FLAGS]) == 0
     paths = sorted(glob.glob(os.path.join(out, "policies", "*.policy")))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
-        exported = sorted(render.export_run(out, str(tmp_path_factory.mktemp("exported"))))
-        args, program, runs, step = evaluate.load_policies(out)
-    assert [open(a, "rb").read() for a in paths] == [open(b, "rb").read() for b in exported]
+        args = cli.saved_args(out)
+        program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
+        runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     states = {}
     for label, (algo, first) in program.groups.items():
         for i in range(args.seeds):
@@ -46,7 +46,7 @@ def run(tmp_path_factory):
     return out, paths, states
 
 
-def test_export_run_writes_one_file_per_algorithm_and_seed(run):
+def test_a_run_writes_one_file_per_algorithm_and_seed(run):
     out, paths, states = run
     assert sorted(os.path.basename(p) for p in paths) == sorted(
         f"{label}_seed{seed}.policy" for label, seed in states)
@@ -57,6 +57,7 @@ def test_export_run_writes_one_file_per_algorithm_and_seed(run):
         meta = pi.meta
         assert (meta["algorithm"], meta["seed"]) in states
         assert meta["task"] == "Lift" and meta["steps"] == 400 and meta["learner"] == meta["algorithm"]
+        assert rundir.policy_filename(meta["algorithm"], meta["seed"]) == os.path.basename(path)
         assert meta["dspear_jax_version"] == policy.library_version()
         assert pi.obs_size == OBS_SIZE and pi.action_size == 1 and pi.hidden == (64, 64)
         kinds.add(pi.actor)
@@ -116,14 +117,6 @@ def test_paper_sized_policy_is_small():
 
 def test_export_refuses_to_overwrite(run, tmp_path):
     out, paths, states = run
-    before = open(paths[0], "rb").read()
-    with pytest.raises(FileExistsError) as err:
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
-            render.export_run(out)
-    assert one_line(err) and "overwrite=True" in str(err.value) and paths[0] in str(err.value)
-    assert open(paths[0], "rb").read() == before
-
     (label, seed), (config, ts) = next(iter(states.items()))
     path = str(tmp_path / "p.policy")
     policy.export(path, config, ts, obs_size=OBS_SIZE, meta={"algorithm": label, "seed": seed})
@@ -134,20 +127,6 @@ def test_export_refuses_to_overwrite(run, tmp_path):
     policy.export(path, config, ts, obs_size=OBS_SIZE, meta={"algorithm": "other"}, overwrite=True)
     assert policy.load(path).meta["algorithm"] == "other"
     assert os.listdir(tmp_path) == ["p.policy"]  # no temporary file left behind
-
-
-def test_cli_export_into_a_directory(run, tmp_path, monkeypatch, capsys):
-    out, paths, _ = run
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
-    target = str(tmp_path / "exported")
-    assert render.main([out, "--export", "--export-dir", target]) == 0
-    assert sorted(os.listdir(target)) == sorted(os.path.basename(p) for p in paths)
-    for p in paths:
-        assert open(os.path.join(target, os.path.basename(p)), "rb").read() == open(p, "rb").read()
-    assert render.main([out, "--export", "--export-dir", target]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("error: ") and "\n" not in err and "--overwrite" in err
-    assert render.main([out, "--export", "--export-dir", target, "--overwrite"]) == 0
 
 
 def test_bad_observation_shapes_raise_one_line(run):
@@ -225,10 +204,11 @@ def test_loads_in_a_fresh_process_without_the_run_or_experiments(run, tmp_path):
                                policy.load(src).act(obs), atol=1e-6, rtol=0)
 
 
-def test_render_picks_a_run_directory_s_policy(run, monkeypatch):
+def test_render_picks_a_run_directory_s_policy(run):
     """experiments.render's SOURCE: a run directory gives its first label and seed unless --algo/--seed choose."""
+    from experiments import render
+
     out, paths, states = run
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
     first = render.pick_policy(out)
     assert (first.meta["algorithm"], first.meta["seed"]) == next(iter(states)) == ("dspear", 3)
     chosen = render.pick_policy(out, "td3", 4)

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import render
+from experiments import evaluate, render
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_XML = """<mujoco><worldbody><light pos="0 0 3"/><camera name="cam" pos="0 -1 0.3" xyaxes="1 0 0 0 0.3 1"/>
@@ -59,7 +59,7 @@ def test_episode_returns_are_the_robosuite_evaluation_s():
         pass
     greedy = jax.jit(lambda obs: act(ts, obs, jax.random.PRNGKey(0), True))
     expected = [float(host_workers.play_episode(envs.make("Lift", backend="robosuite", horizon=5), greedy,
-                                                render.episode_key(2, 0))[0])]
+                                                evaluate.episode_key(2, 0))[0])]
     assert returns == pytest.approx(expected, abs=1e-6)
 
 

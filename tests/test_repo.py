@@ -58,3 +58,45 @@ def test_readme_docs_links_resolve():
     assert DESIGN in links, f"README.md does not link {DESIGN}"
     missing = sorted(link for link in links if not (ROOT / link).is_file())
     assert not missing, f"README.md links missing files: {missing}"
+
+
+PACKAGES = ("dspear_jax", "experiments", "envs")
+
+
+def imports_between_modules() -> dict[str, set[str]]:
+    """module -> the modules of PACKAGES it imports, at its top or inside a function (``from pkg import mod`` counts
+    as importing ``pkg.mod`` where that is a module)."""
+    import ast
+
+    modules = {".".join(p.relative_to(ROOT).with_suffix("").parts): p for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")}
+    modules = {name.removesuffix(".__init__"): path for name, path in modules.items()}
+    graph = {}
+    for name, path in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module)
+                found |= {f"{node.module}.{a.name}" for a in node.names}
+        graph[name] = {m for m in found if m in modules and m != name and m not in PACKAGES}
+    return graph
+
+
+def test_no_import_circles():
+    """No module of dspear_jax/, experiments/ or envs/ imports one that imports it back, directly or through
+    others (regression: cli -> render -> cli/evaluate -> cli, and train -> group -> train)."""
+    graph = imports_between_modules()
+    assert "experiments.cli" in graph and "experiments.rundir" in graph["experiments.cli"]  # the reader works
+    circles = []
+
+    def visit(module, path):
+        for dep in sorted(graph[module]):
+            if dep == path[0]:
+                circles.append(" -> ".join(path + [dep]))
+            elif dep not in path and dep > path[0]:  # each circle once, from its smallest module
+                visit(dep, path + [dep])
+
+    for module in sorted(graph):
+        visit(module, [module])
+    assert not circles, circles

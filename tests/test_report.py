@@ -7,7 +7,7 @@ import os
 import jax
 import pytest
 
-from experiments import cli, logs, report
+from experiments import cli, logs, report, rundir
 
 METRIC_FIELDS = ["step", "algo", "seed", "eval_return", "train_return", "eval_grasp", "eval_lift", "eval_reach",
                  "eval_success", "actor_loss", "alpha", "critic_loss", "cv", "entropy", "lam", "q_mean", "td_critic"]
@@ -30,11 +30,11 @@ def make_run(path, metric_rows=(), episode_rows=(), metrics=True):
                    "algorithms": {"dspear": repr(args.learner_config("dspear"))}, "backend": "robosuite",
                    "device": "TFRT_CPU_0", "devices": 1, "processes": 1, "jax": jax.__version__}, f, indent=2)
     # A pipelined run logs chunk 1's evaluation during chunk 2: after one chunk, only its timing is logged.
-    write_csv(os.path.join(path, logs.TIMING_CSV), logs.TIMING_FIELDS,
+    write_csv(os.path.join(path, rundir.TIMING_CSV), logs.TIMING_FIELDS,
               [{"step": 400, "chunk_s": 12.5, "seed_env_steps_per_s": 32.0}])
     if metrics:
-        write_csv(os.path.join(path, logs.METRICS_CSV), METRIC_FIELDS, metric_rows)
-        write_csv(os.path.join(path, logs.EPISODES_CSV), logs.EPISODE_FIELDS, episode_rows)
+        write_csv(os.path.join(path, rundir.METRICS_CSV), METRIC_FIELDS, metric_rows)
+        write_csv(os.path.join(path, rundir.EPISODES_CSV), logs.EPISODE_FIELDS, episode_rows)
     return str(path)
 
 

@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, host_loop, runner, train
+from dspear_jax import algorithms, host_loop, loop, runner, train
 from tests.pendulum_env import PendulumEnv
 
 TC = train.TrainConfig(total_steps=600, warmup_steps=200, envs_per_seed=2, eval_every=200, eval_episodes=2)
@@ -23,7 +23,7 @@ def test_train_from_python_logs_every_chunk_of_every_label(kind):
     heard, reports = [], []
     runs = (runner.FusedRunner(configs("dspear", "td3"), TC, PendulumEnv(), seeds=[3, 4]) if kind == "fused"
             else runner.HostSteppedRunner(configs("dspear", "td3"), TC, PendulumEnv, seeds=[3, 4]))
-    result = runner.train(runs, log_fn=lambda label, log: heard.append((label, int(np.asarray(log.step)[0]))),
+    result = loop.train(runs, log_fn=lambda label, log: heard.append((label, int(np.asarray(log.step)[0]))),
                           progress_fn=reports.append)
     assert result.steps_done == 600 and result.chunks_done == 3
     for label in ("dspear", "td3"):
@@ -35,13 +35,13 @@ def test_train_from_python_logs_every_chunk_of_every_label(kind):
 
 @pytest.mark.slow  # the CLI's budget-and-resume test (test_train) runs this path fast
 def test_time_budget_then_resume_equals_one_call(tmp_path):
-    whole = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]))
+    whole = loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]))
     ckpt = str(tmp_path / "ckpt")
-    first = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]), checkpoint_dir=ckpt,
+    first = loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]), checkpoint_dir=ckpt,
                          time_budget_s=1e-9)  # the first chunk always runs, the budget stops before the second
-    assert first.chunks_done == 1 and runner.chunks_done(ckpt) == 1
-    rest = runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
-                                           n_runs=runner.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
+    assert first.chunks_done == 1 and loop.chunks_done(ckpt) == 1
+    rest = loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
+                                           n_runs=loop.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
     resumed = first.logs["sac"] + rest.logs["sac"]
     assert len(resumed) == len(whole.logs["sac"]) == 3
     for a, b in zip(resumed, whole.logs["sac"]):
@@ -51,7 +51,7 @@ def test_time_budget_then_resume_equals_one_call(tmp_path):
 
 def test_resume_without_a_checkpoint_says_so(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
-        runner.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0]),
+        loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0]),
                      checkpoint_dir=str(tmp_path / "none"), resume=True)
 
 
@@ -86,9 +86,31 @@ def test_step_reports_arrive_within_every_chunk(kind, monkeypatch):
     reports, heard_by_chunk = [], []
     runs = (runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]) if kind == "fused"
             else runner.HostSteppedRunner(configs("sac"), TC, PendulumEnv, seeds=[0, 1]))
-    runner.train(runs, step_fn=reports.append, progress_fn=lambda report: heard_by_chunk.append(len(reports)))
+    loop.train(runs, step_fn=reports.append, progress_fn=lambda report: heard_by_chunk.append(len(reports)))
     assert len(heard_by_chunk) == 3 and all(n > 1 for n in np.diff([0] + heard_by_chunk))
     steps = [r.step for r in reports]
     assert steps == sorted(steps) and 0 < steps[0] and steps[-1] <= 600 and all(r.total_steps == 600 for r in reports)
     evaluating = [(r.episodes_done, r.episodes) for r in reports if r.episodes]
     assert evaluating == ([] if kind == "fused" else [(e, 4) for _ in range(3) for e in (1, 2, 3, 4)])
+
+
+def test_a_sweeps_values_are_what_the_state_says_it_ran_with():
+    """Regression: the replay's numbers lived twice, in the state's static config and in its arrays, so after a
+    sweep over λ_min the state's ``config.lambda_min`` said 0.5 for runs that sampled with 0.25 and 0.75."""
+    import jax
+    import jax.numpy as jnp
+
+    from dspear_jax import replay
+
+    sweep = runner.Sweep("lambda_min", (0.25, 0.75))
+    fixed = {"dspear": dataclasses.replace(configs("dspear")["dspear"], replay=dataclasses.replace(
+        configs("dspear")["dspear"].replay, anchor="fixed"))}  # λ = λ_min: the sampler shows the value it used
+    program = runner.FusedRunner(fixed, TC, PendulumEnv(), seeds=[0, 1], sweep=sweep)
+    buffer = program.init()["dspear"].buffer
+    np.testing.assert_array_equal(buffer.params.lambda_min, [0.25, 0.25, 0.75, 0.75])
+    assert not hasattr(buffer.config, "lambda_min") and not hasattr(buffer.config, "alpha_critic")
+    example = jax.tree.map(lambda x: x[0, :32], buffer.data)
+    lam = jax.vmap(lambda b, k: replay.sample(replay.add(b, example), k).lam)(buffer, jax.random.split(
+        jax.random.PRNGKey(0), 4))
+    np.testing.assert_allclose(lam, [0.25, 0.25, 0.75, 0.75])
+    assert set(jnp.unique(lam).tolist()) == {0.25, 0.75}

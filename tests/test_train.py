@@ -6,13 +6,12 @@ import os
 import subprocess
 import sys
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, checkpoint, host_workers, policy, runner
-from experiments import cli, render, report
+from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
+from experiments import cli, evaluate, report, rundir
 from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -66,11 +65,11 @@ def kill_on_third_chunk_then_resume(out, flags, monkeypatch, chunk: int = 3):
     calls = []
     reals = {cls: cls.chunk for cls in (runner.FusedRunner, runner.HostSteppedRunner)}
     for cls, real in reals.items():
-        def dies_on_that_chunk(self, runs, start_step, real_chunk=real):
+        def dies_on_that_chunk(self, runs, start_step, on_step=None, real_chunk=real):
             calls.append(start_step)
             if len(calls) == chunk:
                 raise KeyboardInterrupt("killed")
-            return real_chunk(self, runs, start_step)
+            return real_chunk(self, runs, start_step, on_step)
 
         monkeypatch.setattr(cls, "chunk", dies_on_that_chunk)
     with pytest.raises(KeyboardInterrupt):
@@ -116,14 +115,14 @@ class SlowClock:
 def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(reference_run, tmp_path, monkeypatch,
                                                                           capsys):
     # A budget of one second: the first chunk always runs, the next would end past the budget.
-    monkeypatch.setattr(runner, "time", SlowClock())
+    monkeypatch.setattr(loop, "time", SlowClock())
     out = str(tmp_path / "budget")
     flags = ["--seeds", "2", "--algo", "dspear", *SMALL, "--checkpoint-every", "5", "--out", out]
     assert cli.main([*flags, "--time-budget", str(1 / 60)]) == cli.STOPPED
     assert "stopped by --time-budget at step 400 of 1,200" in capsys.readouterr().err
     assert json.load(open(os.path.join(out, "checkpoint", "host.json")))["chunks_done"] == 1  # saved on stopping
     # ... with each seed's policy of that checkpoint beside it
-    stopped = [policy.load(os.path.join(out, render.POLICY_DIR, render.policy_filename("dspear", s))) for s in (0, 1)]
+    stopped = [policy.load(os.path.join(out, rundir.POLICY_DIR, rundir.policy_filename("dspear", s))) for s in (0, 1)]
     assert [p.meta["steps"] for p in stopped] == [400, 400]
     # Chunk 1's evaluation runs during chunk 2 (lanes.EvalLanes): nothing is logged but its timing yet.
     assert not os.path.exists(os.path.join(out, "metrics.csv")) and len(rows(out, "timing.csv")) == 1
@@ -356,23 +355,17 @@ def test_table_markdown_on_fixture():
 def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
     import shutil
 
-    import envs
-    from experiments import evaluate
-
     run_dir = str(tmp_path / "copy")
     shutil.copytree(reference_run, run_dir)
     # The host-stepped check path, exercised with the pendulum standing in for robosuite.
-    monkeypatch.setattr(envs, "make", lambda name, backend, physics="": PendulumEnv())
+    monkeypatch.setattr(evaluate, "make_env", pendulum_env.make_env)
     assert evaluate.main([run_dir, "--backend", "robosuite", "--episodes", "2", "--workers", "1"]) == 0
     episodes = rows(run_dir, "robosuite_eval.csv")
     assert len(episodes) == 2 * 2 and {r["step"] for r in episodes} == {"1200"}
     # Each seed's episodes are its own policy's, played on the host env with the evaluation's seeds.
-    _, program, runs, _ = evaluate.load_policies(run_dir)
-    trainer = program.trainers["dspear"]
     for seed in (0, 1):
-        learner = jax.tree.map(lambda x, s=seed: x[s], runs["dspear"].learner)
-        greedy = jax.jit(lambda obs, ts=learner: trainer.act(ts, obs, jax.random.PRNGKey(0), True))
-        expected = [float(host_workers.play_episode(PendulumEnv(), greedy, render.episode_key(seed, e))[0])
+        pi = policy.load(os.path.join(run_dir, rundir.POLICY_DIR, rundir.policy_filename("dspear", seed)))
+        expected = [float(host_workers.play_episode(PendulumEnv(), pi.act, evaluate.episode_key(seed, e))[0])
                     for e in range(2)]
         assert [float(r["return"]) for r in episodes if r["seed"] == str(seed)] == pytest.approx(expected, rel=1e-5)
     assert "dspear (robosuite)" in open(os.path.join(run_dir, "table.md")).read()
@@ -420,7 +413,7 @@ def test_resume_with_more_steps_extends_the_run(reference_run, tmp_path):
     assert rows(out)[:6] == rows(reference_run)  # the first 1,200 steps as they were
     saved = json.load(open(os.path.join(out, "config.json")))
     assert saved["args"]["steps"] == 2000 and saved["args"]["capacity"] == 1200  # the buffer's slots, as saved
-    assert cli.finished(out)
+    assert rundir.finished(out)
 
 
 @pytest.mark.parametrize("content", ["{not json", '{"args": {"no_such_flag": 1}}', '{"train": {}}'])
@@ -454,3 +447,59 @@ def test_help_names_the_module_to_run(env, prog, capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"], env=env)
     assert capsys.readouterr().out.startswith(f"usage: {prog} ")
+
+
+KILL_POINTS = {  # name -> what the run folder shows at that moment (the run is killed the first time it does)
+    "before the first checkpoint": lambda out: os.path.exists(os.path.join(out, "config.json")),
+    "mid checkpoint save": lambda out: os.path.isdir(os.path.join(out, "checkpoint.saving")),
+    "between the checkpoint's renames": lambda out: os.path.isdir(os.path.join(out, "checkpoint.old")),
+    "while logging": lambda out: os.path.exists(os.path.join(out, "metrics.csv")),
+}
+
+
+def test_the_cli_killed_with_sigkill_at_any_moment_resumes_to_the_uninterrupted_result(reference_run, tmp_path):
+    """The whole CLI in a process of its own, killed with SIGKILL the first time its folder shows each moment of
+    KILL_POINTS (no cleanup runs), then resumed each time: the finished run's logs and policies are the
+    uninterrupted run's."""
+    import signal
+    import time
+
+    out = str(tmp_path / "killed")
+    flags = ["--seeds", "2", "--algo", "dspear", *SMALL]
+    launch = [sys.executable, "-c", "import sys; from tests.pendulum_env import cli_main_on_pendulum; "
+              "sys.exit(cli_main_on_pendulum(sys.argv[1:]))"]
+    cache = jax_cache_dir()
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": cache,
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    killed = []
+    for name, reached in [*KILL_POINTS.items(), ("never", None)]:
+        argv = ["--resume", out, "--no-progress"] if os.path.exists(os.path.join(out, "config.json")) else \
+            ["--out", out, *flags]
+        proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        while proc.poll() is None:
+            if reached and reached(out):
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                killed.append(name)
+                break
+            time.sleep(0.002)
+        if proc.returncode != -signal.SIGKILL:
+            assert proc.returncode == 0, proc.stderr.read().decode()[-2000:]
+            if name == "never" or not os.path.exists(os.path.join(out, "table.md")):
+                continue
+            break  # it finished before this moment came (a fast machine): what was killed so far is checked
+    assert killed[:2] == ["before the first checkpoint", "mid checkpoint save"], killed  # at least these were hit
+    assert rows(out) == rows(reference_run)
+    assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
+    for seed in (0, 1):
+        name = rundir.policy_filename("dspear", seed)
+        ours, theirs = (policy.load(os.path.join(d, rundir.POLICY_DIR, name)) for d in (out, reference_run))
+        assert ours.meta["steps"] == theirs.meta["steps"] == 1200
+        assert ours.to_bytes() == theirs.to_bytes()
+
+
+def jax_cache_dir() -> str:
+    import jax
+
+    return jax.config.jax_compilation_cache_dir

@@ -1,0 +1,143 @@
+"""The training loop: a runner's runs trained to their last step, chunk by chunk, with checkpoints and callbacks.
+
+    from dspear_jax import loop
+    result = loop.train(runner, checkpoint_dir="runs/mine/checkpoint", progress_fn=print)
+
+``train(runner, ...)`` drives either runner of ``dspear_jax.runner``: resume from a checkpoint, finiteness checks
+before each checkpoint, a time budget, and the callbacks it is given (each completed log, each chunk, progress within
+a chunk, each checkpoint). Nothing here writes files but checkpoints.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from dspear_jax import checkpoint, multihost
+from dspear_jax.runner import Runner, StepReport
+from dspear_jax.train import ChunkLog
+
+
+@dataclasses.dataclass
+class ChunkReport:
+    """What ``progress_fn`` hears after each chunk."""
+
+    step: int  # environment steps per run done
+    total_steps: int
+    seconds: float  # this chunk's wall-clock (the first includes compilation)
+    seed_env_steps: int  # environment steps of the logged runs in this chunk
+    eval_returns: dict[str, float]  # label -> mean return of the evaluations completed in this chunk
+
+
+@dataclasses.dataclass
+class Result:
+    """What ``train`` returns."""
+
+    runs: dict  # every algorithm's final RunStates (batched over runs, padding included)
+    logs: dict[str, list[ChunkLog]]  # label -> the logs completed in this call, in step order (padding dropped)
+    steps_done: int  # environment steps per run done (fewer than total_steps if the time budget stopped it)
+    chunks_done: int
+
+
+def check_finite(label: str, log, first_seed: int) -> None:
+    """Stop with a clear message if any run's parameters or losses went non-finite."""
+    quantities = {"parameters": ~np.asarray(log.finite)}
+    for name in ("critic_loss", "actor_loss", "q_mean"):
+        quantities[name] = ~np.isfinite(np.asarray(log.metrics[name]))
+    for name, bad in quantities.items():
+        if bad.any():
+            seed = first_seed + int(np.argmax(bad))
+            raise FloatingPointError(f"{label} seed {seed}: non-finite {name} by step "
+                                     f"{int(np.asarray(log.step)[0])}; the last good checkpoint is kept")
+
+
+def chunks_done(checkpoint_dir: str) -> int:
+    return checkpoint.read_host(checkpoint_dir)["chunks_done"]
+
+
+def checkpoint_runs(checkpoint_dir: str) -> int | None:
+    """Runs per algorithm of the checkpoint in ``checkpoint_dir`` (to build the runner that restores it)."""
+    return checkpoint.read_host(checkpoint_dir).get("runs")
+
+
+def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
+          time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
+          progress_fn: Callable[[ChunkReport], None] | None = None,
+          step_fn: Callable[[StepReport], None] | None = None,
+          checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
+    """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
+
+    ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
+    ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
+    checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
+    hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
+    ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
+    JAX's runtime, while the main thread waits for the chunk); ``checkpoint_fn(runs, steps done)`` after every
+    checkpoint is saved (say, to export the policies beside it). Every process of a multi-process run calls this;
+    logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
+    """
+    try:
+        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
+                      step_fn, checkpoint_fn)
+    finally:
+        runner.close()
+
+
+def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn, step_fn,
+           checkpoint_fn) -> Result:
+    tc = runner.train_config
+    if resume:
+        if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
+            raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")
+        runs, host = checkpoint.restore(checkpoint_dir, runner.template())
+        start = host["chunks_done"]
+        runs = runner.restart(runner.place(runs), start)
+    else:
+        runs, start = runner.init(), 0
+    deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
+    all_logs: dict[str, list] = {label: [] for label in runner.groups}
+    chunk_s, done, saved = 0.0, start, start
+    first_seed = runner.seeds[0]
+
+    def save():
+        checkpoint.save(checkpoint_dir, runs, {"chunks_done": done, "runs": runner.n_runs})
+        if checkpoint_fn:
+            checkpoint_fn(runs, done * tc.eval_every)
+
+    for c in range(start, tc.n_chunks):
+        # Every process stops at the same chunk: process 0's clock decides.
+        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
+            break
+        t0 = time.perf_counter()
+        runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
+        for label, log in runner.split_logs(multihost.gather(current)).items():
+            check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
+        completed = [multihost.gather(completed)]
+        if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
+            runs, drained = runner.drain(runs)
+            completed += drained
+        evaluated = {}
+        for chunk_logs in completed:
+            if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
+                continue  # the pipeline is still filling
+            for label, log in runner.split_logs(chunk_logs).items():
+                log = jax.device_get(log)
+                all_logs[label].append(log)
+                if log_fn:
+                    log_fn(label, log)
+                evaluated[label] = float(np.mean(log.eval_returns))
+        chunk_s = time.perf_counter() - t0
+        done = c + 1
+        if progress_fn:
+            progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
+                                    seed_env_steps=tc.eval_every * runner.n_logged_runs, eval_returns=evaluated))
+        if checkpoint_dir and (done % checkpoint_every == 0 or done == tc.n_chunks):
+            save()
+            saved = done
+    if checkpoint_dir and saved < done:  # stopped by the time budget between checkpoints
+        save()
+    return Result(runs=runs, logs=all_logs, steps_done=done * tc.eval_every, chunks_done=done)

@@ -1,0 +1,134 @@
+"""A run directory: its layout, its config.json, its policy files, and reading a run that finished or stopped.
+
+    RUN_DIR/config.json                      the flags and what the run used (written when it starts)
+    RUN_DIR/metrics.csv, eval_episodes.csv   the logs (``experiments.logs``), timing.csv, tb/ (TensorBoard)
+    RUN_DIR/checkpoint/                      the newest complete checkpoint (``dspear_jax.checkpoint``)
+    RUN_DIR/policies/<label>_seed<s>.policy  each run's actor as of that checkpoint (``dspear_jax.policy``)
+    RUN_DIR/robosuite_eval.csv               the policies' returns in robosuite itself (``experiments.evaluate``)
+    RUN_DIR/table.md, curves.png, stability.png   the report (``experiments.report``)
+
+Every other module names these files through this one. Policies are written at every checkpoint, so a run stopped
+by its time budget or killed has its latest; evaluation and rendering read those files alone (never the replay or
+the training program).
+"""
+from __future__ import annotations
+
+import glob
+import json
+import os
+import re
+import shutil
+from typing import Any, Mapping
+
+import jax
+
+from dspear_jax import checkpoint, policy as policy_lib
+
+CONFIG = "config.json"
+METRICS_CSV = "metrics.csv"
+EPISODES_CSV = "eval_episodes.csv"
+TIMING_CSV = "timing.csv"
+ROBOSUITE_CSV = "robosuite_eval.csv"
+TB_DIR = "tb"
+CHECKPOINT_DIR = "checkpoint"
+POLICY_DIR = "policies"
+TABLE_MD, CURVES_PNG, STABILITY_PNG = "table.md", "curves.png", "stability.png"
+# What a run writes into its folder (a fresh run into a folder holding any of them is refused unless overwriting).
+RUN_FILES = (CONFIG, METRICS_CSV, EPISODES_CSV, TIMING_CSV, ROBOSUITE_CSV, TABLE_MD, CURVES_PNG, STABILITY_PNG,
+             TB_DIR, CHECKPOINT_DIR, POLICY_DIR)
+
+
+def path(run_dir: str, name: str) -> str:
+    return os.path.join(run_dir, name)
+
+
+def checkpoint_dir(run_dir: str) -> str:
+    return path(run_dir, CHECKPOINT_DIR)
+
+
+def read_config(run_dir: str) -> dict:
+    """config.json of ``run_dir`` (FileNotFoundError if absent, ValueError if it is not JSON)."""
+    with open(path(run_dir, CONFIG)) as f:
+        return json.load(f)
+
+
+def write_config(run_dir: str, config: Mapping[str, Any]) -> None:
+    """Write config.json whole or not at all (a kill mid-write leaves the previous one)."""
+    target = path(run_dir, CONFIG)
+    with open(target + ".tmp", "w") as f:
+        json.dump(config, f, indent=2)
+    os.replace(target + ".tmp", target)
+
+
+def checkpointed(run_dir: str) -> bool:
+    """Whether ``run_dir`` has a complete checkpoint (a run killed before its first has only config.json)."""
+    return checkpoint.exists(checkpoint_dir(run_dir))
+
+
+def chunks_done(run_dir: str) -> int:
+    """Chunks the newest checkpoint of ``run_dir`` holds."""
+    return checkpoint.read_host(checkpoint_dir(run_dir))["chunks_done"]
+
+
+def finished(run_dir: str) -> bool:
+    """Whether the run in ``run_dir`` has checkpointed all its steps."""
+    if not checkpointed(run_dir):
+        return False
+    args = read_config(run_dir)["args"]
+    return chunks_done(run_dir) * args["eval_every"] >= args["steps"]
+
+
+def present(run_dir: str) -> list[str]:
+    """The run files ``run_dir`` holds (``RUN_FILES`` order)."""
+    return [name for name in RUN_FILES if os.path.exists(path(run_dir, name))]
+
+
+def remove_run(run_dir: str) -> None:
+    """Delete the run's files from ``run_dir``; other files there are kept."""
+    for name in present(run_dir):
+        target = path(run_dir, name)
+        shutil.rmtree(target) if os.path.isdir(target) else os.remove(target)
+
+
+# ----- policies ---------------------------------------------------------------------------------------------------
+
+def policy_filename(label: str, seed: int) -> str:
+    """``<label>_seed<seed>.policy`` with the label's characters outside [A-Za-z0-9._-] as "_" (sweep labels)."""
+    return f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label).strip('_')}_seed{seed}{policy_lib.SUFFIX}"
+
+
+def policies_of(program, learners: Mapping[str, Any], steps: int, task: str) -> list[policy_lib.Policy]:
+    """Every (label, seed) policy of a runner's ``learners`` ({algo: TrainState batched over runs, whole on this
+    process}) after ``steps`` steps, in the run's order (labels, then seeds); ``meta["index"]`` is that order."""
+    out = []
+    for label, (algo, first) in program.groups.items():
+        trainer = program.trainers[algo]
+        learner = jax.device_get(learners[algo])
+        for i, seed in enumerate(program.seeds):
+            ts = jax.tree.map(lambda x, r=first + i: x[r], learner)
+            meta = {"algorithm": label, "learner": algo, "seed": int(seed), "task": task, "steps": int(steps),
+                    "index": len(out)}
+            out.append(policy_lib.from_train_state(trainer.learner_config, ts,
+                                                   obs_size=int(trainer.env.observation_size), meta=meta))
+    return out
+
+
+def write_policies(run_dir: str, policies: list[policy_lib.Policy]) -> list[str]:
+    """Each policy to ``RUN_DIR/policies/<label>_seed<s>.policy``, replacing the previous checkpoint's (each file
+    is written whole or not at all); returns the paths."""
+    paths = [path(path(run_dir, POLICY_DIR), policy_filename(p.meta["algorithm"], p.meta["seed"])) for p in policies]
+    for pi, target in zip(policies, paths):
+        pi.save(target, overwrite=True)
+    return paths
+
+
+def read_policies(run_dir: str) -> list[policy_lib.Policy]:
+    """Every policy a run wrote, in the run's order (labels, then seeds); a one-line FileNotFoundError if none."""
+    files = sorted(glob.glob(path(path(run_dir, POLICY_DIR), "*" + policy_lib.SUFFIX)))
+    if not files:
+        what = "a run that has not reached its first checkpoint" if os.path.isfile(path(run_dir, CONFIG)) else \
+            "not a run directory"
+        raise FileNotFoundError(f"{run_dir} has no policies ({path(run_dir, POLICY_DIR)}/*{policy_lib.SUFFIX}): "
+                                f"{what}; a run writes them at every checkpoint")
+    policies = [policy_lib.load(f) for f in files]
+    return sorted(policies, key=lambda p: p.meta.get("index", len(files)))  # stable: unindexed ones by file name
