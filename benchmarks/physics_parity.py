@@ -33,7 +33,7 @@ MAX_RISE_SPEED = 1.2  # m/s
 def stress(backends: parity.Backends, episodes: int) -> dict:
     """Largest object speed and rise speed (m/s), and whether every observation stayed finite, over
     random-action episodes."""
-    env, step = backends.mjx, backends.mjx_step
+    env, step = backends.compared, backends.step
     reset = jax.jit(env.reset)
     top_speed, top_rise, finite = 0.0, 0.0, True
     for e in range(episodes):

@@ -4,7 +4,9 @@ This module owns where host envs run and how their deterministic evaluation epis
 opens its envs with ``open_envs(make_env, sizes, workers)``: group g (one algorithm's runs × K training envs,
 flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step`` and ``evaluate`` (``LocalEnvs``' methods).
 
-- ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another.
+- ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another; or, where ``make_env`` also
+  has ``make_batch(n)`` (``envs.native.Factory``), each group as one batched env stepped in one call
+  (``BatchedEnvs``), evaluated on single envs that ``make_env()`` makes.
 - ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every group's
   envs (``np.array_split``) and one evaluation env. Per step the host sends each worker its slice of the
   actions and joins the slices back in order, over one Pipe per worker (a step's payload is a few hundred
@@ -141,6 +143,30 @@ class LocalEnvs:
         self.envs, self.states, self.eval_env = [], None, None
 
 
+class BatchedEnvs(LocalEnvs):
+    """``n`` envs as one batched env, ``make_env.make_batch(n)`` (its ``reset(keys[n]) -> obs[n]`` and
+    ``step(actions[n]) -> Stepped``), with ``LocalEnvs``' evaluation on a single env from ``make_env()``."""
+
+    def __init__(self, make_env: Callable[[], Any], n: int):
+        super().__init__(make_env, 0)
+        self.batch = make_env.make_batch(n)
+
+    def reset(self, keys: np.ndarray) -> np.ndarray:
+        return self.batch.reset(keys)
+
+    def step(self, actions: np.ndarray) -> Stepped:
+        return self.batch.step(actions)
+
+    def close(self) -> None:
+        super().close()
+        self.batch = None
+
+
+def local_envs(make_env: Callable[[], Any], n: int) -> LocalEnvs:
+    """``n`` envs in this process: one batch where ``make_env`` makes batches (``make_batch``), else one by one."""
+    return BatchedEnvs(make_env, n) if n and hasattr(make_env, "make_batch") else LocalEnvs(make_env, n)
+
+
 class _Closing:
     groups: list
 
@@ -158,7 +184,7 @@ class InProcess(_Closing):
     """Every group's envs in this process (``open_envs`` with ``workers`` ≤ 1)."""
 
     def __init__(self, make_env: Callable[[], Any], sizes: Sequence[int]):
-        self.groups = [LocalEnvs(make_env, n) for n in sizes]
+        self.groups = [local_envs(make_env, n) for n in sizes]
 
     def close(self) -> None:
         for group in self.groups:
@@ -184,7 +210,7 @@ def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
 
         jax.config.update("jax_platforms", "cpu")  # in case it was imported before (by the main module)
         make_env = pickle.loads(recipe)
-        groups = [LocalEnvs(make_env, n) for n in sizes]
+        groups = [local_envs(make_env, n) for n in sizes]
         player, policies = LocalEnvs(make_env, 0), []
         while True:
             try:

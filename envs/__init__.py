@@ -1,7 +1,8 @@
-"""Environments: ``make(name, backend, **config)`` builds Lift or Door on MJX or on robosuite itself.
+"""Environments: ``make(name, backend, **config)`` builds Lift or Door on MJX, on C MuJoCo or on robosuite itself.
 
 Imports are lazy: ``backend="robosuite"`` never imports MJX, and ``backend="mjx"`` never imports the
 check path (``envs.robosuite_env``); the MJX scene still reads its MJCF from the robosuite package.
+``backend="mujoco"`` (``envs.native``) steps the MJX task's model and functions in C MuJoCo, a batch of ``n``.
 
 Importing ``envs`` also registers ``dspear/Lift-v0`` and ``dspear/Door-v0`` with gymnasium (``envs.gym``,
 docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first ``gymnasium.make``.
@@ -9,17 +10,18 @@ docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first
 from __future__ import annotations
 
 NAMES = ("Lift", "Door")
-BACKENDS = ("mjx", "robosuite")
+BACKENDS = ("mjx", "mujoco", "robosuite")
 GYM_IDS = {name: f"dspear/{name}-v0" for name in NAMES}
 # gymnasium's max_episode_steps: the paper's 500-step horizon (EnvConfig.horizon, RobosuiteConfig.horizon)
 GYM_MAX_EPISODE_STEPS = 500
 
 
 def make(name: str, backend: str = "mjx", **config):
-    """The environment ``name`` ("Lift" | "Door") on ``backend`` ("mjx" | "robosuite").
+    """The environment ``name`` ("Lift" | "Door") on ``backend`` ("mjx" | "mujoco" | "robosuite").
 
     ``config`` holds the backend's config fields: ``envs.robosuite_env.RobosuiteConfig`` for
-    robosuite, the task's MJX config for mjx.
+    robosuite, the task's MJX config (``envs.mjx_env.EnvConfig``) for mjx and mujoco. mujoco also takes
+    ``n``, the envs of its batch (default 1): an ``envs.native.NativeEnv`` (``.single()``: one env's State API).
     """
     if name not in NAMES:
         raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
@@ -33,6 +35,12 @@ def make(name: str, backend: str = "mjx", **config):
         else:
             from envs.door import Door as task
         return task(**config)
+    if backend == "mujoco":
+        from envs.mjx_env import EnvConfig
+        from envs.native import NativeEnv, shared_task
+
+        n = config.pop("n", 1)
+        return NativeEnv(shared_task(name, EnvConfig(**config)), n)
     raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
 
 

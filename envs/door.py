@@ -62,11 +62,10 @@ class Door(MjxEnv):
                      "door_quat": jnp.array([jnp.cos(angle / 2), 0.0, 0.0, jnp.sin(angle / 2)])}
         return qpos, placement
 
-    def _episode_model(self, placement):
+    def model_overrides(self, placement):
         # robosuite moves the door by editing the model, so each episode steps its own copy of two fields.
-        return self._model.replace(
-            body_pos=self._model.body_pos.at[self._root_body].set(placement["door_pos"]),
-            body_quat=self._model.body_quat.at[self._root_body].set(placement["door_quat"]))
+        return {"body_pos": (self._root_body, placement["door_pos"]),
+                "body_quat": (self._root_body, placement["door_quat"])}
 
     def _object_obs(self, data: mjx.Data) -> jax.Array:
         door_pos, handle_pos = data.xpos[self._door_body], data.site_xpos[self._handle_site]

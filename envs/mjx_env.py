@@ -104,9 +104,18 @@ class MjxEnv(abc.ABC):
     def _place(self, key: jax.Array, qpos: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
         """Sample the object placement: returns qpos with it applied and the per-episode model overrides."""
 
+    def model_overrides(self, placement: dict[str, jax.Array]) -> dict[str, tuple[int, jax.Array]]:
+        """The model rows an episode's placement sets, ``{field: (row, value)}`` (none by default; Door: its
+        root body's pose). Both engines apply them: MJX to its model, ``envs.native`` to C MuJoCo's."""
+        return {}
+
     def _episode_model(self, placement: dict[str, jax.Array]) -> mjx.Model:
-        """The MJX model of an episode (tasks whose placement lives in the model override fields)."""
-        return self._model
+        """The MJX model of an episode: ``model_overrides`` applied to the task's model."""
+        overrides = self.model_overrides(placement)
+        if not overrides:
+            return self._model
+        return self._model.replace(**{field: getattr(self._model, field).at[row].set(value)
+                                      for field, (row, value) in overrides.items()})
 
     @abc.abstractmethod
     def _object_obs(self, data: mjx.Data) -> jax.Array:
@@ -144,12 +153,17 @@ class MjxEnv(abc.ABC):
         ``door_quat``, robosuite's ``model.body_pos/body_quat`` of the door's root body); if ``None`` it
         is sampled from ``key``. ``key`` also seeds the episodes that follow.
         """
+        placement, k_next = self.placement_for(qpos, key, placement)
+        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+            return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
+
+    def placement_for(self, qpos: jax.Array, key: jax.Array, placement: dict[str, jax.Array] | None = None
+                      ) -> tuple[dict[str, jax.Array], jax.Array]:
+        """``reset_to``'s placement (as given, or sampled from ``key``) and the key of the episodes that follow."""
         k_place, k_next = jax.random.split(key)
         if placement is None:
             _, placement = self._place(k_place, jnp.asarray(qpos, jnp.float32))
-        placement = {k: jnp.asarray(v, jnp.float32) for k, v in placement.items()}
-        with jax.default_matmul_precision(self.config.physics.matmul_precision):
-            return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
+        return {k: jnp.asarray(v, jnp.float32) for k, v in placement.items()}, k_next
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 20 Hz control step (``substeps`` physics steps), auto-resetting when the episode ends.
@@ -169,16 +183,13 @@ class MjxEnv(abc.ABC):
     def _step(self, state: State, action: jax.Array) -> State:
         info = state.info
         model = self._episode_model(info["placement"])
-        grip = osc.grip_command(info["grip"], action[3], self.config.osc)
-        grip_ctrl = jnp.clip(osc.grip_ctrl(grip, self._grip_range), self._grip_range[:, 0], self._grip_range[:, 1])
+        grip, grip_ctrl = self.grip(info["grip"], action)
 
         def substep(carry, i):
             data, goal_pos, goal_mat = carry
             data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
             # robosuite sets the goal once per control step, after the first substep's position stage.
-            new_pos, new_mat = osc.set_goal(action[:3], data.site_xpos[self._eef_site],
-                                            data.site_xmat[self._eef_site], data.site_xmat[self._base_site],
-                                            self.config.osc)
+            new_pos, new_mat = self.goal(data, action)
             first = i == 0
             goal_pos, goal_mat = jnp.where(first, new_pos, goal_pos), jnp.where(first, new_mat, goal_mat)
             torques = self.arm_torques(model, data, goal_pos, goal_mat, info["initial_joint"])
@@ -194,16 +205,9 @@ class MjxEnv(abc.ABC):
         carry = (data, jnp.zeros(3), jnp.eye(3))
         (data, _, _), _ = jax.lax.scan(substep, carry, jnp.arange(self.config.physics.substeps))
 
-        obs = self._observe(data)
-        reward, metrics = self._reward(data)
         steps = info["steps"] + 1
         diverged = self.diverged(data)
-        # A diverged step ends the episode as a truncation: it reports the last sound observation (the step's
-        # own is meaningless), zero reward and zero terms, and diverged = 1; then the env restarts.
-        obs = jnp.where(diverged, state.obs, obs)
-        reward = jnp.where(diverged, 0.0, reward)
-        metrics = {**{k: jnp.where(diverged, 0.0, v) for k, v in metrics.items()},
-                   "diverged": diverged.astype(jnp.float32)}
+        obs, reward, metrics = self.outcome(data, state.obs, diverged)
         truncated = ((steps >= self.config.horizon) | diverged).astype(jnp.float32)
         finished = State(pipeline_state=data, obs=obs, reward=reward, done=truncated, truncated=truncated,
                          info={**info, "steps": steps, "grip": grip, "final_obs": obs}, metrics=metrics)
@@ -215,22 +219,54 @@ class MjxEnv(abc.ABC):
 
         return jax.lax.cond(truncated > 0, restart, lambda _: finished, None)
 
+    def outcome(self, data, previous_obs: jax.Array, diverged: jax.Array
+                ) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
+        """A finished step's (observation, reward, metrics) from its ``data``.
+
+        A diverged step ends the episode as a truncation: it reports the last sound observation (the step's
+        own is meaningless), ``previous_obs``, zero reward and zero terms, and diverged = 1; then the env restarts.
+        """
+        obs = self._observe(data)
+        reward, metrics = self._reward(data)
+        obs = jnp.where(diverged, previous_obs, obs)
+        reward = jnp.where(diverged, 0.0, reward)
+        metrics = {**{k: jnp.where(diverged, 0.0, v) for k, v in metrics.items()},
+                   "diverged": diverged.astype(jnp.float32)}
+        return obs, reward, metrics
+
     def diverged(self, data: mjx.Data) -> jax.Array:
         """Whether a simulation state has diverged: a non-finite qpos or qvel, or a speed above ``max_speed``."""
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         return ~(finite & (jnp.max(jnp.abs(data.qvel)) <= self.config.physics.max_speed))
 
+    def grip(self, previous: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The control step's Panda grip command (from the last one) and the finger ctrl it implies."""
+        grip = osc.grip_command(previous, action[3], self.config.osc)
+        low, high = self._grip_range[:, 0], self._grip_range[:, 1]
+        return grip, jnp.clip(osc.grip_ctrl(grip, self._grip_range), low, high)
+
+    def goal(self, data, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The control step's OSC goal (position, orientation) from a position stage's site poses."""
+        return osc.set_goal(action[:3], data.site_xpos[self._eef_site], data.site_xmat[self._eef_site],
+                            data.site_xmat[self._base_site], self.config.osc)
+
     def arm_torques(self, model: mjx.Model, data: mjx.Data, goal_pos: jax.Array, goal_mat: jax.Array,
                     initial_joint: jax.Array) -> jax.Array:
         """OSC torques (clipped to the actuator range) from ``data``'s position and velocity stages."""
-        eef_pos = data.site_xpos[self._eef_site]
-        jac_pos, jac_ori = mjx.jac(model, data, eef_pos, self._eef_site_body)
+        jac_pos, jac_ori = mjx.jac(model, data, data.site_xpos[self._eef_site], self._eef_site_body)
+        return self.osc_torques(mjx.full_m(model, data), jac_pos.T, jac_ori.T, data, goal_pos, goal_mat,
+                                initial_joint)
+
+    def osc_torques(self, mass: jax.Array, jac_pos: jax.Array, jac_ori: jax.Array, data, goal_pos: jax.Array,
+                    goal_mat: jax.Array, initial_joint: jax.Array) -> jax.Array:
+        """``arm_torques`` from any physics engine's dense mass matrix [nv, nv], the end-effector site's
+        Jacobians [3, nv] and ``data``'s qpos, qvel, qfrc_bias, site_xpos and site_xmat (``envs.native`` passes
+        C MuJoCo's)."""
+        arm = self._arm_dof
         torques = osc.arm_torques(
-            mass=mjx.full_m(model, data)[self._arm_dof][:, self._arm_dof],
-            jac_pos=jac_pos.T[:, self._arm_dof], jac_ori=jac_ori.T[:, self._arm_dof],
-            bias=data.qfrc_bias[self._arm_dof],
-            joint_pos=data.qpos[self._arm_qpos], joint_vel=data.qvel[self._arm_dof],
-            eef_pos=eef_pos, eef_mat=data.site_xmat[self._eef_site],
+            mass=mass[arm][:, arm], jac_pos=jac_pos[:, arm], jac_ori=jac_ori[:, arm],
+            bias=data.qfrc_bias[arm], joint_pos=data.qpos[self._arm_qpos], joint_vel=data.qvel[arm],
+            eef_pos=data.site_xpos[self._eef_site], eef_mat=data.site_xmat[self._eef_site],
             goal_pos=goal_pos, goal_mat=goal_mat, initial_joint=initial_joint, cfg=self.config.osc)
         return jnp.clip(torques, self._arm_range[:, 0], self._arm_range[:, 1])
 

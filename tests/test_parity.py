@@ -41,7 +41,7 @@ def test_scripted_policy_succeeds_on_mjx(backends):
 
 
 def test_harness_cli_writes_plot_and_arrays(backends, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(parity, "Backends", lambda task: backends)  # reuse the compiled pair
+    monkeypatch.setattr(parity, "Backends", lambda task, **options: backends)  # reuse the compiled pair
     parity.main(["--env", backends.task, "--steps", "3", "--out", str(tmp_path)])
     assert "eef" in capsys.readouterr().out
     stem = tmp_path / f"parity_{backends.task}_random_seed0"

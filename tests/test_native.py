@@ -1,0 +1,222 @@
+"""The native C MuJoCo backend (envs.native): the batch contract, auto-reset, diverged restarts, memory, parity
+with robosuite within the MJX gates, training on it through the host loop; and (slow) its agreement with MJX.
+
+No test here compiles MJX but the slow one. The Lift batch uses horizon 4 so that episodes end within a test.
+"""
+import dataclasses
+import resource
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from dspear_jax import algorithms, host_loop, host_workers, train
+from envs import native, parity
+from envs.mjx_env import EnvConfig
+from envs.robosuite_env import RobosuiteConfig
+
+N, HORIZON = 3, 4
+LIFT_METRICS = {"reach", "grasp", "lift", "success", "diverged"}
+
+
+@pytest.fixture(scope="module")
+def lift():
+    return envs.make("Lift", backend="mujoco", n=N, horizon=HORIZON)
+
+
+def keys(seed: int = 0, n: int = N) -> np.ndarray:
+    return np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
+
+
+def actions(seed: int, steps: int, n: int = N) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, n, 4)).astype(np.float32)
+
+
+def test_batch_contract(lift):
+    obs = lift.reset(keys())
+    assert obs.shape == (N, 53) and obs.dtype == np.float32 and np.isfinite(obs).all()
+    assert set(lift.metrics) == LIFT_METRICS and all(v.shape == (N,) for v in lift.metrics.values())
+    out = lift.step(actions(0, 1)[0])
+    assert isinstance(out, host_workers.Stepped)
+    for name, value in out._asdict().items():
+        assert value.dtype == np.float32 and value.shape[0] == N, name
+    assert out.obs.shape == out.final_obs.shape == (N, 53)
+    np.testing.assert_array_equal(out.obs, out.final_obs)  # no episode ended
+    assert not out.done.any() and not out.diverged.any() and (out.reward > 0).all()
+    np.testing.assert_array_equal(lift.steps, 1)
+
+
+def test_errors_say_what_to_do(lift):
+    for n in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match=r"^NativeEnv: n is the number of envs in the batch, an int >= 1"):
+            native.NativeEnv(lift.task, n)
+    lift.reset(keys())
+    with pytest.raises(ValueError, match=r"^NativeEnv.step: actions has shape \(4,\), expected \(3, 4\) \(one action"):
+        lift.step(np.zeros(4))
+    with pytest.raises(ValueError, match=r"^NativeEnv.reset: keys has shape \(2, 2\), expected \(3, 2\)"):
+        lift.reset(keys(n=2))
+    single = native.Factory("Lift", EnvConfig(horizon=HORIZON))()
+    with pytest.raises(ValueError, match="cannot rewind"):
+        single.step(single.reset(jax.random.PRNGKey(0)).replace(), np.zeros(4))
+    with pytest.raises(ValueError, match=r"action has shape \(1, 4\), expected \(4,\)"):
+        single.step(single.reset(jax.random.PRNGKey(0)), np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="views a batch of one env"):
+        lift.single()
+
+
+def test_the_horizon_truncates_and_restarts_every_env(lift):
+    first = lift.reset(keys(1))
+    for t, action in enumerate(actions(1, HORIZON)):
+        out = lift.step(action)
+        assert out.done.all() == (t == HORIZON - 1) and (out.truncated == out.done).all()
+    assert not out.diverged.any()
+    assert np.abs(out.final_obs - out.obs).max() > 1e-3  # final_obs is the finished episode's, obs the next's
+    np.testing.assert_array_equal(lift.steps, 0)
+    # the next episodes start from sample_initial of each env's episode key, as MJX's auto-reset does
+    assert not np.allclose(out.obs, first)
+    assert lift.step(actions(2, 1)[0]).done.sum() == 0
+
+
+def test_same_keys_same_episodes(lift):
+    runs = []
+    for _ in range(2):
+        rows = [lift.reset(keys(7))]
+        rows += [lift.step(a).obs for a in actions(3, 2 * HORIZON)]  # through an auto-reset
+        runs.append(np.stack(rows))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    twins = lift.reset(np.repeat(keys(7)[:1], N, axis=0))  # the same key in every env
+    assert (twins == twins[0]).all()
+
+
+def test_a_diverged_step_restarts_the_env_and_says_so(lift):
+    """The cube flung at 500 m/s: that env's step is a truncation with diverged = 1, zero reward and terms, the
+    last sound observation as final_obs, and a fresh episode; the other envs step on."""
+    lift.reset(keys(5))
+    m, data = lift.model, lift.datas[1]
+    qvel = np.zeros(m.nv)
+    qvel[m.jnt_dofadr[m.joint(lift.task.robosuite_env.cube.joints[0]).id]] = 500.0
+    flung = lift.reset_to(1, np.array(data.qpos), qvel, jax.random.PRNGKey(5))
+    out = lift.step(np.zeros((N, 4)))
+    np.testing.assert_array_equal(out.diverged, [0, 1, 0])
+    np.testing.assert_array_equal(out.done, [0, 1, 0])
+    np.testing.assert_array_equal(out.truncated, out.done)
+    assert out.reward[1] == 0 and all(v[1] == 0 for k, v in lift.metrics.items() if k != "diverged")
+    assert lift.metrics["diverged"][1] == 1
+    np.testing.assert_array_equal(out.final_obs[1], flung)
+    assert lift.steps[1] == 0 and np.isfinite(out.obs).all()
+    assert np.abs(lift.datas[1].qvel).max() == 0  # restarted at rest
+    assert not lift.step(np.zeros((N, 4))).diverged.any()
+
+
+def test_an_env_costs_its_mjdata_not_a_model(lift):
+    """Resident memory per env, stepped (its arena pages touched), well under 5 MB (~0.5 MB measured)."""
+    def rss_bytes():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize()
+
+    before, n = rss_bytes(), 200
+    batch = native.NativeEnv(lift.task, n)
+    for data in batch.datas:
+        mujoco.mj_forward(batch.model, data)
+        mujoco.mj_step(batch.model, data)
+    per_env = (rss_bytes() - before) / n
+    assert per_env < 5e6, f"{per_env / 1e6:.2f} MB per env"
+    assert batch.model is lift.model  # one model for every env: no copy
+
+
+@pytest.fixture(scope="module", params=["Lift", "Door"])
+def backends(request):
+    return parity.Backends(request.param, RobosuiteConfig(hard_reset=False), backend="mujoco")
+
+
+def test_native_starts_where_robosuite_is(backends):
+    """The MJX gates (tests/test_parity.py): observations to 1e-5, reward terms to 1e-6."""
+    rs_state, state = backends.start(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(state.obs, rs_state.obs, atol=1e-5)
+    assert set(state.metrics) == set(rs_state.metrics)
+    for name, value in rs_state.metrics.items():
+        np.testing.assert_allclose(float(state.metrics[name]), value, atol=1e-6, err_msg=name)
+
+
+def test_native_tracks_robosuite_within_1cm(backends):
+    """A short episode within the MJX gates: the scripted policy closed-loop on robosuite, replayed on native
+    (Lift), and random actions (both)."""
+    policies = ("scripted", "random") if backends.task == "Lift" else ("random",)
+    for policy in policies:
+        trace = parity.run(backends, steps=40, policy=policy, seed=1)
+        errors = trace.errors()
+        assert errors["eef"].max() < 0.01, parity.report(trace)
+        assert errors["object"].max() < 0.01, parity.report(trace)
+
+
+def test_scripted_lift_succeeds_on_native(backends):
+    if backends.task != "Lift":
+        pytest.skip("the scripted Door policy does not open the door on native (benchmarks/NOTES.md §17)")
+    succeeded = parity.scripted_closed_loop(backends, steps=60)
+    assert succeeded[-1] == 1.0, f"success over time: {np.nonzero(succeeded)[0]}"
+
+
+def test_door_envs_keep_their_own_placement(backends):
+    """Door's placement lives in the shared model: a batch of two steps exactly as each env alone."""
+    if backends.task != "Door":
+        pytest.skip("Lift's placement is in qpos")
+    task, two_keys = backends.compared.task, keys(3, 2)
+    both = native.NativeEnv(task, 2)
+    both.reset(two_keys)
+    assert np.abs(np.diff(both.placement["door_pos"], axis=0)).max() > 1e-3
+    alone = []
+    for i in range(2):
+        env = native.NativeEnv(task, 1)
+        env.reset(two_keys[i:i + 1])
+        alone.append(env)
+    for action in actions(4, 5, 2):
+        together = both.step(action).obs
+        apart = np.concatenate([env.step(action[i:i + 1]).obs for i, env in enumerate(alone)])
+        # XLA rounds a batch of 2 and of 1 alike but not bit for bit; a wrong placement is centimetres off
+        np.testing.assert_allclose(together, apart, atol=1e-5)
+
+
+def test_host_loop_trains_on_a_native_batch():
+    """host_loop.HostRunner over native.Factory's envs: the batch steps in one call (BatchedEnvs), evaluation plays
+    single native envs; a tiny SAC run trains (updates after warm-up) and evaluates."""
+    config = algorithms.get("sac")
+    config = dataclasses.replace(config, hidden=(16,), replay=dataclasses.replace(config.replay, batch_size=8))
+    tc = train.TrainConfig(total_steps=24, warmup_steps=12, envs_per_seed=N, eval_every=12, eval_episodes=1)
+    factory = native.Factory("Lift", EnvConfig(horizon=HORIZON))
+    trainer = train.make_train(config, tc, factory(), host_stepped=True)
+    host = host_loop.HostRunner(trainer, n_runs=1)
+    with host_workers.open_envs(factory, [N], workers=0) as opened:
+        host.envs = opened.groups[0]
+        assert isinstance(host.envs, host_workers.BatchedEnvs)
+        runs = host.start(jax.jit(jax.vmap(trainer.init))(jax.random.PRNGKey(0)[None]), jax.random.PRNGKey(1))
+        runs, metrics, (return_sum, episodes, diverged) = host.train_steps(runs, 0, tc.total_steps)
+        returns, eval_metrics = host.evaluate(runs, tc.total_steps)
+    assert int(runs.step[0]) == tc.total_steps and all(np.isfinite(v).all() for v in metrics.values())
+    assert int(episodes[0]) == tc.total_steps // HORIZON and float(return_sum[0]) > 0 and int(diverged[0]) == 0
+    assert returns.shape == (1, 1) and np.isfinite(returns).all() and set(eval_metrics) == LIFT_METRICS
+
+
+def test_batched_envs_step_a_batch_and_evaluate_single_envs():
+    group = host_workers.open_envs(native.Factory("Lift", EnvConfig(horizon=HORIZON)), [N], workers=0).groups[0]
+    assert isinstance(group, host_workers.BatchedEnvs)
+    assert group.reset(keys()).shape == (N, 53)
+    assert group.step(np.zeros((N, 4), np.float32)).obs.shape == (N, 53)
+    zero = type("Zero", (), {"act": staticmethod(lambda obs: np.zeros(4, np.float32))})()
+    played = group.evaluate([zero], [(0, np.asarray(jax.random.PRNGKey(1)))])
+    assert played.lengths.tolist() == [HORIZON] and set(played.metric_sums) == LIFT_METRICS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Lift", "Door"])
+def test_native_agrees_with_mjx_over_an_episode(task):
+    """Same model, start and actions: float32-level agreement (obs within 1e-4) for the first 10 steps, and the
+    steps where the engines part reported (benchmarks/results/native_twin_cpu.json has the full run)."""
+    from benchmarks import native_twin
+
+    twins = parity.Twins(task, horizon=501)
+    for policy in ("scripted", "random"):
+        row = native_twin.compare(task, policy, 500, 0, twins)
+        print(row)
+        assert row["max_obs_diff_first_10"] < 1e-4, row
