@@ -7,13 +7,14 @@ Native (``envs.native.NativeEnv``): one batch of N envs, fresh uniform random ac
 compile-and-warm-up step; about ``--env-steps`` env-steps per batch size (at least 5 control steps). robosuite:
 one ``envs.robosuite_env.RobosuiteEnv`` in a host loop. Both report env-steps per second of wall time and per
 second of process CPU time (all threads: the per-core rate, steadier on a shared machine), and the resident
-memory the process grew by building, resetting and stepping them, per env (for native this includes compiling
-the batch's programs: an upper bound). Prints a table and writes JSON (default benchmarks/out/native.json).
-Batch sizes run smallest first; each adds to the process's memory, so later rows report their own growth.
+memory the process grew by per env: each row runs in a fresh process; native's growth is the batch's (built,
+reset, stepped, its programs compiled: an upper bound) after the shared task is built, robosuite's that of a
+second env. Prints a table and writes JSON (default benchmarks/out/native.json).
 """
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import resource
 import time
 
@@ -39,8 +40,9 @@ def _row(task: str, backend: str, n_envs: int, steps: int, timer: Timer, grown: 
 
 
 def bench_native(task: str, n_envs: int, env_steps: int) -> dict:
-    from envs import make
+    from envs import make, native
 
+    native.shared_task(task)  # the scene and model, shared by every env: not an env's cost
     before = rss_bytes()
     env = make(task, backend="mujoco", n=n_envs)
     env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), n_envs)))
@@ -57,6 +59,7 @@ def bench_native(task: str, n_envs: int, env_steps: int) -> dict:
 def bench_robosuite(task: str, steps: int) -> dict:
     from envs.robosuite_env import RobosuiteEnv
 
+    RobosuiteEnv(task)  # robosuite's imports and caches: the second env's growth is what one env costs
     before = rss_bytes()
     env = RobosuiteEnv(task)
     actions = np.random.default_rng(0).uniform(-1.0, 1.0, (steps + 10, env.action_size))
@@ -67,6 +70,12 @@ def bench_robosuite(task: str, steps: int) -> dict:
         for action in actions[10:]:
             state = env.step(state, action)
     return _row(task, "robosuite (RobosuiteEnv)", 1, steps, timer, rss_bytes() - before)
+
+
+def in_fresh_process(measure, *args) -> dict:
+    """``measure(*args)`` in a spawned process, so that no row reuses memory another freed (RSS growth per row)."""
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(measure, args)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -86,9 +95,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
           f"{'MB/env':>9}{'x robosuite':>13}")
     rows = []
     for task in tasks:
-        reference = None if args.no_robosuite else bench_robosuite(task, args.robosuite_steps)
+        reference = None if args.no_robosuite else in_fresh_process(bench_robosuite, task, args.robosuite_steps)
         measures = ([lambda: reference] if reference else []) + [
-            lambda n=n: bench_native(task, n, args.env_steps) for n in sizes]
+            lambda n=n: in_fresh_process(bench_native, task, n, args.env_steps) for n in sizes]
         for measure in measures:
             row = measure()
             if reference:
