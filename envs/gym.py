@@ -27,6 +27,7 @@ from gymnasium.vector.utils import batch_space
 
 import envs
 
+BACKENDS = ("mjx", "robosuite")  # envs.make's one-env backends ("mujoco" makes a batch: envs.native)
 NO_LIMIT = 2**31 - 1  # the backend's horizon when gymnasium owns the episode length: never reached
 METADATA = {"render_modes": [], "render_fps": 20}  # 20 Hz control
 
@@ -83,7 +84,7 @@ class GymEnv(gymnasium.Env):
 
     def __init__(self, task: str = "Lift", backend: str = "mjx", render_mode: str | None = None, **config: Any):
         _check_config(config, render_mode)
-        if backend not in envs.BACKENDS:
+        if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}: pass backend='mjx' or backend='robosuite'")
         self.task, self.backend = task, backend
         self.task_env = envs.make(task, backend, horizon=NO_LIMIT, **config)
