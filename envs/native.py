@@ -63,7 +63,7 @@ class Contact:
 
 @struct.dataclass
 class Snapshot:
-    """The ``mjx.Data`` fields the task's functions read, filled from MjData (C layout: site_xmat is [nsite, 3, 3]
+    """The ``mjx.Data`` fields the task's functions read, filled from MjData (site_xmat reshaped to [nsite, 3, 3]
     as in MJX). Fields a call does not read are None."""
 
     qpos: jax.Array
@@ -351,7 +351,8 @@ class NativeSingle:
 
     def _state(self, reward, done, final_obs) -> State:
         b = self.batch
-        info = dict(steps=np.int32(b.steps[0]), rng=b.rng[0].copy(), placement={k: v[0] for k, v in b.placement.items()},
+        info = dict(steps=np.int32(b.steps[0]), rng=b.rng[0].copy(),
+                    placement={k: v[0].copy() for k, v in b.placement.items()},
                     initial_joint=b.initial_joint[0].copy(), grip=b.grip[0].copy(), final_obs=np.array(final_obs))
         self._last = State(pipeline_state=b.datas[0], obs=b.obs[0].copy(), reward=np.float32(reward),
                            done=np.float32(done), truncated=np.float32(done), info=info,

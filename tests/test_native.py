@@ -153,7 +153,8 @@ def test_native_tracks_robosuite_within_1cm(backends):
 
 def test_scripted_lift_succeeds_on_native(backends):
     if backends.task != "Lift":
-        pytest.skip("the scripted Door policy does not open the door on native (benchmarks/NOTES.md §17)")
+        pytest.skip("the scripted Door policy does not open the door on native "
+                    "(docs/design.md, Native MuJoCo backend)")
     succeeded = parity.scripted_closed_loop(backends, steps=60)
     assert succeeded[-1] == 1.0, f"success over time: {np.nonzero(succeeded)[0]}"
 
