@@ -8,11 +8,11 @@ flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step`` and ``evalua
   has ``make_batch(n)`` (``envs.native.Factory``), each group as one batched env stepped in one call
   (``BatchedEnvs``), evaluated on single envs that ``make_env()`` makes.
 - ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every group's
-  envs (``np.array_split``) and one evaluation env. Per step the host sends each worker its slice of the
-  actions and joins the slices back in order, over one Pipe per worker (a step's payload is a few hundred
-  bytes: a round trip costs ~0.1 ms, benchmarks/NOTES.md §12, against ~10–30 ms of robosuite). Evaluation
-  episodes go one at a time to whichever worker is free (each holds every run's policy of that evaluation),
-  so the workers stay busy whatever the split and the host hears every finished episode.
+  envs (``np.array_split``; a batch factory's slice as one batch) and one evaluation env. Per step the host
+  sends each worker its slice of the actions and joins the slices back in order, over one Pipe per worker (a
+  step's payload is a few hundred bytes: a round trip costs ~0.1 ms, benchmarks/NOTES.md §12, against ~10–30 ms
+  of robosuite). Evaluation episodes go one at a time to whichever worker is free (each holds every run's policy
+  of that evaluation), so the workers stay busy whatever the split and the host hears every finished episode.
 
 Workers are started with multiprocessing's "spawn" context, never fork: the host runs JAX, whose threads a
 forked child would inherit in an unknown state. So ``make_env`` travels pickled (a module-level function or
