@@ -114,3 +114,13 @@ def test_a_sweeps_values_are_what_the_state_says_it_ran_with():
         jax.random.PRNGKey(0), 4))
     np.testing.assert_allclose(lam, [0.25, 0.25, 0.75, 0.75])
     assert set(jnp.unique(lam).tolist()) == {0.25, 0.75}
+
+
+def test_act_ahead_host_path_trains():
+    """The --act-ahead host path, small (the CLI's kill-and-resume of it is slow): acting with the learner one update
+    old, every chunk is logged with finite losses and the priorities move the anchor ratio."""
+    program = runner.HostSteppedRunner(configs("dspear"), TC, PendulumEnv, seeds=[0], act_ahead=True, workers=0)
+    logs = loop.train(program).logs["dspear"]
+    assert [int(np.asarray(log.step)[0]) for log in logs] == [200, 400, 600]
+    assert all(np.isfinite(np.asarray(log.metrics["critic_loss"])).all() for log in logs)
+    assert float(np.asarray(logs[-1].metrics["lam"])[0]) < 1.0
