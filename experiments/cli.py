@@ -22,7 +22,7 @@ import tyro
 from dspear_jax import algorithms, checkpoint, host_workers, loop, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
 from experiments import logs, report, rundir
-from experiments.tasks import make_env  # the envs of every path (tests stand the pendulum in for it here)
+from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
 
 STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 
@@ -93,12 +93,15 @@ class RunArgs:
     """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
     alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
     same seeds for every value, logged as e.g. dspear[lambda_min=0.25]."""
-    backend: Literal["auto", "mjx", "robosuite"] = "auto"
-    """Simulator for training: mjx (fused into the compiled program), robosuite (stepped on the host around
-    compiled learner steps), auto = mjx on a GPU, robosuite on a CPU (MJX compiles for many minutes and steps
-    ~6x slower than robosuite there)."""
+    backend: Literal["auto", "mjx", "robosuite", "mujoco"] = "auto"
+    """Simulator for training: mjx (fused into the compiled program), robosuite (robosuite itself, stepped on the
+    host around compiled learner steps), mujoco (the MJX scene in MuJoCo's C engine, a batch of envs stepped on the
+    host: 9-14x robosuite per core at 100-1,000 envs, 1.2-1.4x at one). auto = mjx on a GPU; on a CPU robosuite
+    for one env per seed (the reference simulator, and nearly as fast there) and mujoco for more (MJX compiles for
+    many minutes and steps ~6x slower than robosuite on a CPU; a robosuite env holds ~400 MB). docs/design.md,
+    "Native MuJoCo backend"."""
     physics: str = ""
-    """MJX simulation overrides, "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
+    """Simulation overrides of the MJX scene (mjx and mujoco), "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
     substeps with 5 solver / 8 line-search iterations). "timestep=0.0025,substeps=20" passes every parity gate
     and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster (one env, CPU) but fails the contact
     stress gate (benchmarks/NOTES.md §6)."""
@@ -210,18 +213,19 @@ class RunArgs:
         except ValueError as err:
             raise UsageError(str(err)) from None
         if self.physics:
-            if self.resolved_backend() != "mjx":
-                raise UsageError("--physics sets the MJX simulation; the robosuite backend uses robosuite's own")
+            if self.resolved_backend() == "robosuite":
+                raise UsageError("--physics sets the MJX scene's simulation (mjx, mujoco); the robosuite backend uses "
+                                 "robosuite's own")
             try:
                 PhysicsConfig.parse(self.physics)
             except ValueError as err:
                 raise UsageError(f"--physics {self.physics!r}: {err}") from None
         if self.act_ahead and self.resolved_backend() == "mjx":
-            raise UsageError("--act-ahead applies to the robosuite backend (host-stepped envs) only")
+            raise UsageError("--act-ahead applies to the host-stepped backends (robosuite, mujoco) only")
         if self.workers is not None and self.workers < 0:
             raise UsageError(f"--workers must be >= 0 (0 or 1: every env in this process), got {self.workers}")
         if self.workers is not None and self.resolved_backend() == "mjx":
-            raise UsageError("--workers applies to the robosuite backend (host-stepped envs) only; MJX steps "
+            raise UsageError("--workers applies to the host-stepped backends (robosuite, mujoco) only; MJX steps "
                              "inside the compiled program")
         if self.distributed and self.resolved_backend() != "mjx":
             raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
@@ -236,7 +240,9 @@ class RunArgs:
     def resolved_backend(self) -> str:
         if self.backend != "auto":
             return self.backend
-        return "mjx" if jax.default_backend() == "gpu" else "robosuite"
+        if jax.default_backend() == "gpu":
+            return "mjx"
+        return "robosuite" if self.envs_per_seed == 1 else "mujoco"
 
     def resolved_workers(self) -> int:
         """--workers, or its default: one per core, at most one per training env (a worker with none only
@@ -251,7 +257,7 @@ class RunArgs:
 
 
 def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
-    """The library runner of ``args``: fused (MJX) or host-stepped (robosuite). ``n_runs``: runs per algorithm
+    """The library runner of ``args``: fused (MJX) or host-stepped (robosuite, mujoco). ``n_runs``: runs per algorithm
     (a checkpoint's, whatever this machine's device count; default from seeds and devices)."""
     backend = args.resolved_backend()
     configs = {a: args.learner_config(a) for a in args.algos()}
@@ -262,9 +268,11 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
     if backend == "mjx":
         return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, args.physics), seeds,
                                   **options)
-    # A partial of a module-level function: the worker processes unpickle it to build their envs.
-    return runner.HostSteppedRunner(configs, args.train_config(), functools.partial(make_env, args.env, backend),
-                                    seeds, act_ahead=args.act_ahead, workers=args.resolved_workers(), **options)
+    # Picklable makers (a partial of a module-level function, a dataclass): the worker processes build their envs.
+    make = (native_factory(args.env, args.physics) if backend == "mujoco"
+            else functools.partial(make_env, args.env, backend))
+    return runner.HostSteppedRunner(configs, args.train_config(), make, seeds, act_ahead=args.act_ahead,
+                                    workers=args.resolved_workers(), **options)
 
 
 def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:

@@ -1,6 +1,6 @@
 """Evaluate a run's exported policies in the backend asked for; robosuite's returns become table.md's column.
 
-    python -m experiments.evaluate RUN_DIR [--backend robosuite|mjx] [--episodes 10] [--workers N]
+    python -m experiments.evaluate RUN_DIR [--backend robosuite|mjx|mujoco] [--episodes 10] [--workers N]
     python -m experiments.evaluate RUN_DIR/policies/dspear_seed0.policy [--backend mjx] [--episodes 10]
 
 Only the policy files are read (RUN_DIR/policies, written at every checkpoint, so a stopped or killed run has its
@@ -11,8 +11,9 @@ on either. Each policy plays ``--episodes`` deterministic episodes from the rese
   core; ``dspear_jax.host_workers``, the training loop's mechanism), so a GPU machine's CPU cores evaluate a table
   while its GPU stays free. A run directory's returns go to RUN_DIR/robosuite_eval.csv (eval_episodes.csv's
   layout) and its report is rewritten with a "(robosuite)" column beside ours.
-- ``mjx``: a policy's episodes as one jitted batch (minutes of compilation on a CPU, once per actor shape), with
-  the run's own ``--physics`` where it trained on MJX; printed, nothing written.
+- ``mjx``: a policy's episodes as one jitted batch (minutes of compilation on a CPU, once per actor shape);
+  ``mujoco``: the same scene in MuJoCo's C engine on the host (``envs.native``). Both use the run's own
+  ``--physics`` where it trained on that scene; printed, nothing written.
 """
 from __future__ import annotations
 
@@ -29,9 +30,9 @@ import numpy as np
 from dspear_jax import host_workers, policy as policy_lib
 from experiments import report, rundir
 from experiments.logs import EPISODE_FIELDS
-from experiments.tasks import make_env  # the envs of every path (tests stand the pendulum in for it here)
+from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
 
-BACKENDS = ("robosuite", "mjx")
+BACKENDS = ("robosuite", "mjx", "mujoco")
 
 
 def episode_key(seed: int, episode: int) -> jax.Array:
@@ -80,13 +81,14 @@ def jax_returns(policies: list[policy_lib.Policy], env, episodes: int) -> list[l
 
 def returns(policies: list[policy_lib.Policy], task: str, backend: str, episodes: int, workers: int = 1,
             physics: str = "") -> list[list[float]]:
-    """Each policy's deterministic returns on ``task`` in ``backend`` ("robosuite": host envs over ``workers``
-    processes; "mjx": batched in JAX with the MJX overrides ``physics``)."""
+    """Each policy's deterministic returns on ``task`` in ``backend`` ("robosuite", "mujoco": host envs over
+    ``workers`` processes; "mjx": batched in JAX), the MJX scene's with the overrides ``physics``."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "mjx":
         return jax_returns(policies, make_env(task, backend, physics), episodes)
-    return host_returns(policies, functools.partial(make_env, task, backend), episodes, workers)
+    make = native_factory(task, physics) if backend == "mujoco" else functools.partial(make_env, task, backend)
+    return host_returns(policies, make, episodes, workers)
 
 
 def _check_task(policies: list[policy_lib.Policy], source: str) -> str:
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
         physics = ""
         if is_run and os.path.isfile(rundir.path(a.source, rundir.CONFIG)):
             config = rundir.read_config(a.source)
-            physics = config["args"].get("physics", "") if config.get("backend") == "mjx" else ""
+            physics = config["args"].get("physics", "") if config.get("backend") in ("mjx", "mujoco") else ""
         results = returns(policies, task, a.backend, a.episodes, a.workers or os.cpu_count() or 1, physics)
     except (ValueError, OSError, host_workers.WorkerError) as err:
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)

@@ -15,3 +15,13 @@ def make_env(name: str, backend: str, physics: str = ""):
 
         return envs.make(name, backend=backend, physics=PhysicsConfig.parse(physics))
     return envs.make(name, backend=backend)
+
+
+def native_factory(name: str, physics: str = ""):
+    """The picklable maker of task ``name``'s native MuJoCo envs (``envs.native.Factory``: a single env when called,
+    ``make_batch(n)`` a batch) with the MJX overrides ``physics``, for the host-stepped path and its workers."""
+    from envs.mjx_env import EnvConfig
+    from envs.native import Factory
+    from envs.scene import PhysicsConfig
+
+    return Factory(name, EnvConfig(physics=PhysicsConfig.parse(physics)))

@@ -228,3 +228,28 @@ def test_native_agrees_with_mjx_over_an_episode(task):
         diff[:, LATCH_DRIVEN[task]] = 0.0
         print(task, policy, "parts (obs > 1e-4, 1e-3) at steps", trace.parting(1e-4), trace.parting(1e-3))
         assert diff[:11].max() < 5e-4, (policy, diff[:11].max(1))
+
+
+def test_the_cli_trains_on_the_native_backend_and_evaluates_its_policies_there(tmp_path, capsys):
+    """`--backend mujoco` end to end: the CLI trains native Lift (K = 2, 2 chunks), writes its run folder, and
+    `experiments.evaluate --backend mujoco` plays the policies it wrote; auto picks it on a CPU for K > 1."""
+    from experiments import cli, evaluate
+
+    assert cli.RunArgs(envs_per_seed=1).resolved_backend() == "robosuite"
+    assert cli.RunArgs(envs_per_seed=10).resolved_backend() == "mujoco"
+    out = str(tmp_path / "lift")
+    flags = ["--env", "Lift", "--algo", "sac", "--seeds", "1", "--envs-per-seed", "2", "--steps", "400", "--warmup",
+             "200", "--eval-every", "200", "--eval-episodes", "1", "--hidden", "16,16", "--batch-size", "16",
+             "--workers", "0", "--no-progress", "--out", out]
+    assert cli.main([*flags]) == 0  # auto: mujoco here
+    config = cli.saved_args(out)
+    assert config.backend == "auto" and json_backend(out) == "mujoco"
+    capsys.readouterr()
+    assert evaluate.main([out, "--backend", "mujoco", "--episodes", "1", "--workers", "1"]) == 0
+    assert "mujoco sac seed 0: mean return" in capsys.readouterr().out
+
+
+def json_backend(run_dir: str) -> str:
+    from experiments import rundir
+
+    return rundir.read_config(run_dir)["backend"]
