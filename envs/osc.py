@@ -88,22 +88,43 @@ def arm_torques(mass: jax.Array, jac_pos: jax.Array, jac_ori: jax.Array, bias: j
     return jac.T @ wrench + bias + nullspace.T @ pose_torques
 
 
+# Where a pivot's square falls below this fraction of the largest diagonal entry, ``spd_inverse`` inverts the
+# matrix damped by that much instead: an arm stretched to a singular pose gives its operational-space inertia
+# inverse condition numbers of 1e7 and more, whose float32 factor overflowed into inf and NaN torques (C MuJoCo
+# then reported "Nan, Inf or huge value in CTRL"; MJX steps them into a non-finite state). robosuite's float64
+# pinv gives huge torques there, which the actuator range clips: so do the damped ones. Well-conditioned inputs
+# (every pose the parity gates visit: ratios of 1e-2 and more) are inverted exactly.
+CONDITIONING = 1e-5
+
+
+def _cholesky(a: jax.Array, floor: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(L with a = L L^T, the smallest pivot squared), pivots floored at ``floor``; unrolled, the size is static."""
+    n = a.shape[-1]
+    rows = jnp.arange(n)
+    low, smallest = jnp.zeros_like(a), jnp.inf
+    for j in range(n):  # column j of the factor
+        square = a[j, j] - low[j, :j] @ low[j, :j]
+        smallest = jnp.minimum(smallest, square)
+        pivot = jnp.sqrt(jnp.maximum(square, floor))
+        column = (a[:, j] - low[:, :j] @ low[j, :j]) / pivot
+        low = low.at[:, j].set(jnp.where(rows > j, column, jnp.where(rows == j, pivot, 0.0)))
+    return low, smallest
+
+
 def spd_inverse(a: jax.Array) -> jax.Array:
     """Inverse of a small symmetric positive-definite matrix by an unrolled Cholesky factorisation.
 
     Plain element-wise JAX (the size is static), so XLA fuses it: no LAPACK/cuSOLVER call, which for 3x3 to
-    7x7 matrices costs more in launches and host synchronisation than the arithmetic. Pivots are floored
-    at a tiny fraction of the largest diagonal entry, so a singular input gives large finite values, not NaN.
+    7x7 matrices costs more in launches and host synchronisation than the arithmetic. A near-singular input (a pivot
+    squared below ``CONDITIONING`` times the largest diagonal entry) is inverted as ``a + CONDITIONING * max diag
+    * I``: large, finite values, never inf or NaN; any other input exactly.
     """
     n = a.shape[-1]
     assert a.shape == (n, n), f"spd_inverse takes one square matrix, got {a.shape}"
-    floor = 1e-12 * jnp.max(jnp.abs(jnp.diagonal(a)))
-    rows = jnp.arange(n)
-    low = jnp.zeros_like(a)
-    for j in range(n):  # column j of the factor L (a = L L^T)
-        pivot = jnp.sqrt(jnp.maximum(a[j, j] - low[j, :j] @ low[j, :j], floor))
-        column = (a[:, j] - low[:, :j] @ low[j, :j]) / pivot
-        low = low.at[:, j].set(jnp.where(rows > j, column, jnp.where(rows == j, pivot, 0.0)))
+    scale = jnp.max(jnp.abs(jnp.diagonal(a)))
+    low, smallest = _cholesky(a, 1e-12 * scale)
+    damped, _ = _cholesky(a + CONDITIONING * scale * jnp.eye(n, dtype=a.dtype), 1e-12 * scale)
+    low = jnp.where(smallest < CONDITIONING * scale, damped, low)
     inv_low = jnp.zeros_like(a)
     for i in range(n):  # forward substitution: row i of L^-1
         row = (jnp.eye(n, dtype=a.dtype)[i] - low[i, :i] @ inv_low[:i]) / low[i, i]

@@ -36,12 +36,20 @@ COMMON = ("--backend", "mjx", "--seeds", "5", "--steps", str(STEPS), "--capacity
 CHECK = ("--backend", "robosuite", "--seeds", "1", "--steps", "1800", "--capacity", "1800", "--warmup", "300",
          "--eval-every", "600", "--eval-episodes", "1", "--hidden", "32,32", "--batch-size", "32", "--no-progress")
 
+# The K question on a CPU (does K = 100 learn like K = 1?): D-SPEAR and SAC, 3 seeds, 50,000 steps, on the native
+# C-MuJoCo backend (envs.native), which holds 100 envs per seed where robosuite cannot.
+def native_k(k: int) -> tuple[str, ...]:
+    return ("--backend", "mujoco", "--seeds", "3", "--steps", "50000", "--capacity", "50000", "--eval-every", "5000",
+            "--eval-episodes", "10", "--envs-per-seed", str(k), "--no-progress")
+
+
 PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algorithms, training flags)
     "table/lift": ("Lift", BASELINES, COMMON),
     "table/door": ("Door", BASELINES, COMMON),
     "ablation/lift": ("Lift", ABLATIONS, COMMON),
     "ablation/door": ("Door", ABLATIONS, COMMON),
     "check/lift": ("Lift", "dspear,sac", CHECK),
+    **{f"envs_per_seed/native_k{k}": ("Lift", "dspear,sac", native_k(k)) for k in (1, 10, 100)},
 }
 
 

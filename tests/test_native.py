@@ -253,3 +253,17 @@ def json_backend(run_dir: str) -> str:
     from experiments import rundir
 
     return rundir.read_config(run_dir)["backend"]
+
+
+def test_an_arm_stretched_to_a_singular_pose_gets_finite_torques():
+    """Regression: constant saturated actions drive the arm to stretched, near-singular poses (env 7 here by step
+    75), where the float32 operational-space inertia (condition number ~1e7) overflowed into NaN torques and C
+    MuJoCo reported "Nan, Inf or huge value in CTRL" (MJX steps such torques into a non-finite state).
+    envs.osc.spd_inverse now damps near-singular inputs."""
+    actions = np.array([[1, 1, 1, 1], [1, 0, 0, 0], [-1, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 1, 0],
+                        [0, 0, -1, 1], [1, 1, -1, -1]], np.float32)
+    env = envs.make("Lift", backend="mujoco", n=len(actions))
+    env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), len(actions))))
+    diverged = sum(int(np.sum(env.step(actions).diverged)) for _ in range(200))
+    bad = [int(d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number) for d in env.datas]
+    assert bad == [0] * len(actions) and diverged == 0, (bad, diverged)

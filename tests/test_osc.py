@@ -95,3 +95,18 @@ def test_spd_inverse_equals_numpy_inverse_and_is_finite_when_singular(n):
                                    atol=2e-3)
     singular = np.outer(np.arange(1.0, n + 1), np.arange(1.0, n + 1))  # rank 1
     assert np.isfinite(np.asarray(osc.spd_inverse(jnp.asarray(singular, jnp.float32)))).all()
+
+
+def test_spd_inverse_of_a_near_singular_matrix_is_bounded_in_float32():
+    """A condition number of 1e9 (an arm at a singular pose): float32 factors it into garbage; the damped inverse
+    stays finite and below 1 / (CONDITIONING * the largest diagonal entry), and inverts the well-conditioned
+    directions."""
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    a = (q * np.array([1e-9, 0.02, 0.07, 0.2, 1.0, 1.6])) @ q.T
+    inverse = np.asarray(osc.spd_inverse(jnp.asarray(a, jnp.float32)), np.float64)
+    assert np.isfinite(inverse).all()
+    bound = 1.0 / (osc.CONDITIONING * np.abs(np.diagonal(a)).max())
+    assert np.abs(inverse).max() <= 1.01 * bound
+    well = q[:, 1:]  # the directions with eigenvalues >= 0.02
+    np.testing.assert_allclose(well.T @ inverse @ a @ well, np.eye(5), atol=1e-2)
