@@ -24,8 +24,8 @@ def door():
 def test_make_rejects_unknown_names_and_backends():
     with pytest.raises(ValueError, match="Lift, Door"):
         envs.make("Stack", backend="robosuite")
-    with pytest.raises(ValueError, match="mjx, robosuite"):
-        envs.make("Lift", backend="mujoco")
+    with pytest.raises(ValueError, match="mjx, mujoco, robosuite"):
+        envs.make("Lift", backend="bullet")
 
 
 @pytest.mark.parametrize("backend, cls, absent", [

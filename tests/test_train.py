@@ -303,7 +303,7 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
     (["--physics", "substepz=10", "--backend", "mjx"], "field one of timestep"),
     (["--physics", "timestep=0.002,substeps=25", "--backend", "robosuite"], "robosuite's own"),
     (["--workers", "-1", "--backend", "robosuite"], "--workers must be >= 0"),
-    (["--workers", "2", "--backend", "mjx"], "--workers applies to the robosuite backend"),
+    (["--workers", "2", "--backend", "mjx"], "--workers applies to the host-stepped backends (robosuite, mujoco)"),
 ])
 def test_bad_flags_fail_with_one_line(flags, expected, capsys):
     assert cli.main(flags) == 2
