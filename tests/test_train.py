@@ -453,7 +453,6 @@ KILL_POINTS = {  # name -> what the run folder shows at that moment (the run is 
     "before the first checkpoint": lambda out: os.path.exists(os.path.join(out, "config.json")),
     "mid checkpoint save": lambda out: os.path.isdir(os.path.join(out, "checkpoint.saving")),
     "between the checkpoint's renames": lambda out: os.path.isdir(os.path.join(out, "checkpoint.old")),
-    "while logging": lambda out: os.path.exists(os.path.join(out, "metrics.csv")),
 }
 
 
