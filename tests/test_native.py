@@ -256,8 +256,8 @@ def json_backend(run_dir: str) -> str:
 
 
 def test_an_arm_stretched_to_a_singular_pose_gets_finite_torques():
-    """Regression: constant saturated actions drive the arm to stretched, near-singular poses (env 7 here by step
-    75), where the float32 operational-space inertia (condition number ~1e7) overflowed into NaN torques and C
+    """Regression: constant saturated actions drive the arm to stretched, near-singular poses (at XLA's default level,
+    env 7 by step 75; under the tests' -O1 others), where the float32 operational-space inertia (condition number ~1e7) overflowed into NaN torques and C
     MuJoCo reported "Nan, Inf or huge value in CTRL" (MJX steps such torques into a non-finite state).
     envs.osc.spd_inverse now damps near-singular inputs."""
     actions = np.array([[1, 1, 1, 1], [1, 0, 0, 0], [-1, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 1, 0],
