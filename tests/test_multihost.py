@@ -1,5 +1,6 @@
-"""Two processes with two CPU devices each (jax.distributed on localhost) run one program over a 4-device mesh:
-the same results as one process on one device, process 0 alone writing, and a resume across processes."""
+"""Two processes (jax.distributed on localhost) run one program over their devices' mesh: the same results as one
+process on one device, process 0 alone writing, and a resume across processes. The fast test splits two tiny runs
+over one device per process; the slow ones split four over two devices per process and resume."""
 import csv
 import os
 import socket
@@ -8,12 +9,15 @@ import sys
 import tempfile
 import textwrap
 
+import jax
 import pytest
 
 from experiments import cli
 from tests.pendulum_env import cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
+TINY = ["--seeds", "2", "--algo", "sac", "--steps", "200", "--warmup", "100", "--eval-every", "100",
+        "--eval-episodes", "1", "--hidden", "8,8", "--batch-size", "8", "--no-progress", "--backend", "mjx"]
 FLAGS = ["--seeds", "4", "--algo", "sac", "--steps", "800", "--warmup", "400", "--eval-every", "400",
          "--eval-episodes", "2", "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend", "mjx"]
 
@@ -45,9 +49,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def two_processes(args, stop_after_first_save=False):
-    """Launch the CLI in two processes of 2 CPU devices each; return their (returncode, stdout, stderr)."""
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2",
+def two_processes(args, stop_after_first_save=False, devices_per_process=2):
+    """Launch the CLI in two processes of ``devices_per_process`` CPU devices each; return their (returncode, stdout,
+    stderr). They share the suite's compilation cache."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices_per_process > 1:
+        flags += f" --xla_force_host_platform_device_count={devices_per_process}"
+    env = {**os.environ, "XLA_FLAGS": flags.strip(), "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
            "PYTHONPATH": ROOT, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{free_port()}", "JAX_NUM_PROCESSES": "2"}
     env.pop("STOP_AFTER_FIRST_SAVE", None)
     if stop_after_first_save:
@@ -69,6 +77,25 @@ def rows(run_dir):
         return list(csv.DictReader(f))
 
 
+def check_processes(results, devices):
+    for code, _, err in results:
+        assert code == 0, err[-3000:]
+    assert sorted(out.split("process ")[-1].split()[0] for _, out, _ in results) == ["0", "1"]
+    assert all(f"of 2 devices {devices}" in out for _, out, _ in results)
+
+
+def test_two_processes_of_one_device_split_two_runs_and_match_one_process(tmp_path):
+    one, spread = str(tmp_path / "one"), str(tmp_path / "spread")
+    assert cli_main_on_pendulum(["--out", one, *TINY]) == 0
+    check_processes(two_processes(["--out", spread, *TINY], devices_per_process=1), devices=2)
+    a, b = rows(one), rows(spread)
+    assert [(r["step"], r["seed"]) for r in a] == [(r["step"], r["seed"]) for r in b] and len(a) == 4
+    for ra, rb in zip(a[:2], b[:2]):  # the warm-up chunk, as tests/test_sharding.py explains
+        assert ra["train_return"] == rb["train_return"]
+        assert float(ra["eval_return"]) == pytest.approx(float(rb["eval_return"]), rel=1e-3)
+    assert sorted(os.listdir(spread)) == sorted(os.listdir(one))  # process 1 wrote nothing of its own
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("multihost")
@@ -77,12 +104,9 @@ def runs(tmp_path_factory):
     return dict(one=one, spread=spread, full=two_processes(["--out", spread, *FLAGS]))
 
 
-@pytest.mark.slow  # two-process launches (~80 s on 2 cores); test_sharding keeps a 4-device mesh fast
+@pytest.mark.slow  # two-process launches (~80 s on 2 cores); the tiny test above keeps the split fast
 def test_two_processes_split_the_runs_over_four_devices_and_match_one_device(runs):
-    for code, out, err in runs["full"]:
-        assert code == 0, err[-3000:]
-    assert sorted(out.split("process ")[-1].split()[0] for _, out, _ in runs["full"]) == ["0", "1"]
-    assert all("of 2 devices 4" in out for _, out, _ in runs["full"])
+    check_processes(runs["full"], devices=4)
     a, b = rows(runs["one"]), rows(runs["spread"])
     assert [(r["step"], r["seed"]) for r in a] == [(r["step"], r["seed"]) for r in b]
     for ra, rb in zip(a[:4], b[:4]):  # the warm-up chunk, as tests/test_sharding.py explains
