@@ -9,10 +9,11 @@ A results folder holds run directories (the CLI's outputs; checkpoints need not 
 - ``envs_per_seed/<name>/``: the same algorithm and budget at different ``--envs-per-seed`` K.
 
 Written: ``table.md`` (ours beside the paper's Table III, the robosuite-evaluation column where
-``experiments.evaluate`` ran, robosuite's published SAC benchmark, and a bootstrap 95% interval of each
+``experiments.evaluate`` ran, robosuite-benchmark's published SAC, and a bootstrap 95% interval of each
 D-SPEAR − baseline difference over seeds), ``curves.png``, ``ablation.png``, ``envs_per_seed.png``, each run's own
-report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept);
-it names on stderr every file it wrote over.
+report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept),
+which ends with robosuite-benchmark's SAC returns seed by seed (``experiments.published``'s JSON); it names on
+stderr every file it wrote over.
 """
 from __future__ import annotations
 
@@ -22,11 +23,8 @@ import sys
 
 import numpy as np
 
-from experiments import report, rundir
+from experiments import published, report, rundir
 
-# robosuite's published SAC benchmark (robosuite.ai benchmarking page: Panda, OSC_POSE, 250k steps; approximate,
-# read off its curves). A different controller from ours (OSC_POSITION), so a reference point, not a target.
-PUBLISHED_SAC = {"Lift": 218.0, "Door": 443.0}
 BEGIN, END = "<!-- BEGIN GENERATED (python -m experiments.paper) -->", "<!-- END GENERATED -->"
 README_SKELETON = f"""# Results
 
@@ -91,11 +89,28 @@ def differences_markdown(scores: dict[str, dict[str, dict[int, float]]], referen
     return lines
 
 
-def published_line(scores) -> str:
-    cells = [f"{env} ≈ {PUBLISHED_SAC[env]:.0f} (ours, SAC: {report.mean_std_cell(scores[env]['sac'].values())})"
-             for env in scores if env in PUBLISHED_SAC and "sac" in scores[env]]
-    return ("robosuite's published SAC benchmark at 250k steps (OSC_POSE, not our OSC_POSITION): "
-            + "; ".join(cells) + ".") if cells else ""
+def published_section(data: dict) -> list[str]:
+    """robosuite-benchmark's SAC seed by seed, with the file each number comes from, and mean ± std per task."""
+    episodes = report.span(sorted({n for task in data["tasks"] for n in published.summary(data, task)["episodes"]}),
+                           "{}")
+    lines = ["", f"## {report.PUBLISHED_LABEL}", "",
+             f"Read from the committed progress.csv files of {data['repository']} at {data['commit']} by "
+             "`python -m experiments.published CHECKOUT experiments/results/robosuite_benchmark_sac.json` (nothing "
+             f"read off a plot). Return: \"{data['columns']['return']}\", the mean over the epoch's {episodes} "
+             f"deterministic evaluation episodes (\"{data['columns']['episodes']}\"); step: "
+             f"\"{data['columns']['step']}\" (rlkit evaluates at the start of an epoch, so a row's policy was "
+             "trained on the previous row's steps). Controller OSC_POSE (ours: OSC_POSITION), Panda.", "",
+             f"| task | seed | return, last row at most {data['at_most_steps']:,} steps (step) | "
+             "return, last row (step) | progress.csv |", "|---|---|---|---|---|"]
+    for task, seeds in data["tasks"].items():
+        for seed, r in seeds.items():
+            early, end = r["at_most_steps"], r["end"]
+            lines.append(f"| {task} | {seed} | {early['return']:.2f} ({early['step']:,}) | {end['return']:.2f} "
+                         f"({end['step']:,}) | `{r['path']}` |")
+        s = published.summary(data, task)
+        lines.append(f"| {task} | mean ± std over {s['seeds']} | {s['at_most_steps']['mean']:.2f} ± "
+                     f"{s['at_most_steps']['std']:.2f} | {s['end']['mean']:.2f} ± {s['end']['std']:.2f} | |")
+    return lines
 
 
 def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
@@ -105,12 +120,16 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
     labelled = []
     for d in dirs:
         episodes = report.read_csv(os.path.join(d, rundir.EPISODES_CSV))
+        last = report.last_evaluations(episodes)
         for algo, by_seed in report.final_scores(episodes).items():
-            labelled.append((f"{algo}, K={config(d)['args']['envs_per_seed']}", by_seed, d, algo))
-    lines = ["", "### What K (environments per seed) changes", "", "| run | final return | seeds |", "|---|---|---|"]
-    lines += [f"| {label} | {report.mean_std_cell(s.values())} | {len(s)} |" for label, s, _, _ in labelled]
-    base_label, base, _, _ = labelled[0]
-    for label, scores, _, _ in labelled[1:]:
+            labelled.append((f"{algo}, K={config(d)['args']['envs_per_seed']}", by_seed, d, algo,
+                             report.evaluation_text({algo: last[algo]})))
+    lines = ["", "### What K (environments per seed) changes", "",
+             "| run | final return (each seed's last evaluation) | seeds | last evaluation |", "|---|---|---|---|"]
+    lines += [f"| {label} | {report.mean_std_cell(s.values())} | {len(s)} | {evaluation} |"
+              for label, s, _, _, evaluation in labelled]
+    base_label, base, *_ = labelled[0]
+    for label, scores, *_ in labelled[1:]:
         if min(len(scores), len(base)) >= 2:
             diff, low, high = bootstrap_difference(list(scores.values()), list(base.values()))
             lines.append(f"\n{label} − {base_label}: {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, {high:+.2f}]")
@@ -126,7 +145,7 @@ def _plot_labelled(labelled, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, _, run_dir, algo in labelled:
+    for label, _, run_dir, algo, _ in labelled:
         steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, rundir.METRICS_CSV)),
                                           "eval_return")[algo]
         ax.plot(steps, mean, label=label)
@@ -151,16 +170,16 @@ def generate(results: str) -> tuple[str, list[str]]:
     lines = []
     if table:
         ours, robosuite = report.collect(table)
-        lines += ["## Final performance", "", report.table_markdown(ours, robosuite or None).rstrip()]
-        published = published_line(ours)
-        lines += ["", published] if published else []
+        lines += ["## Final performance", "", report.table_markdown(ours, robosuite or None, report.protocols(table),
+                                                                   published.load()).rstrip()]
         lines += ["", "D-SPEAR against each baseline, over seeds:", ""] + differences_markdown(ours)
         report.plot_curves(table, os.path.join(results, "curves.png"))
         written.append("curves.png")
         lines += ["", "![curves](curves.png)", "", "Made by:"] + protocol_lines(table)
     if ablation:
         ours, robosuite = report.collect(ablation)
-        lines += ["", "## Ablations", "", report.table_markdown(ours, robosuite or None).rstrip(), ""]
+        lines += ["", "## Ablations", "", report.table_markdown(ours, robosuite or None,
+                                                                report.protocols(ablation)).rstrip(), ""]
         lines += differences_markdown(ours)
         report.plot_curves(ablation, os.path.join(results, "ablation.png"), title="Ablations")
         written.append("ablation.png")
@@ -169,6 +188,7 @@ def generate(results: str) -> tuple[str, list[str]]:
         lines += envs_per_seed_section(k_dirs, os.path.join(results, "envs_per_seed.png"))
         written.append("envs_per_seed.png")
         lines += ["", "Made by:"] + protocol_lines(k_dirs)
+    lines += published_section(published.load())
     block = "\n".join(lines) + "\n"
     if table or ablation:
         with open(os.path.join(results, "table.md"), "w") as f:

@@ -1,8 +1,10 @@
 """Tables and figures from a run directory's CSVs (regenerable: ``python -m experiments.report RUN_DIR...``).
 
-- table.md: per env, per algorithm, the final performance as the paper defines it (mean return of the last 10
-  evaluation episodes of each seed), mean ± std over seeds, with the paper's number beside it; and, where
-  ``experiments.evaluate`` wrote robosuite_eval.csv, the same policies' returns in robosuite itself.
+- table.md: per env, per algorithm, the final performance (the mean return of each seed's last evaluation: all its
+  episodes at the seed's largest evaluated step, never two evaluations merged), mean ± std over seeds, with the
+  paper's number beside it; where ``experiments.evaluate`` wrote robosuite_eval.csv, the same policies' returns in
+  robosuite itself; beside SAC, robosuite-benchmark's published SAC (``experiments.published``). Its text says
+  how many seeds, steps, K and episodes stand behind our numbers.
 - curves.png: evaluation return vs steps, mean ± std over seeds (the paper's Fig. 3 / 4 layout).
 - stability.png: λ, CV, critic loss and mean Q over training, mean over seeds.
 
@@ -16,18 +18,25 @@ import csv
 import json
 import os
 from collections import defaultdict
+from typing import NamedTuple
 
 import numpy as np
 
+from experiments import published as published_lib
 from experiments.rundir import (CONFIG, CURVES_PNG, EPISODES_CSV, METRICS_CSV, ROBOSUITE_CSV, STABILITY_PNG,
-                                TABLE_MD)
+                                TABLE_MD, read_config)
 
 PAPER = {  # Table III of the paper: final returns
     "Lift": {"dspear": 305.44, "sac": 156.91, "td3": 164.87, "ddpg": 24.64},
     "Door": {"dspear": 210.37, "sac": 149.27, "td3": 164.40, "ddpg": 11.35},
 }
-LAST_EPISODES = 10
 STABILITY = ("lam", "cv", "critic_loss", "q_mean")
+PUBLISHED_LABEL = "robosuite-benchmark SAC (Panda, OSC_POSE)"
+
+
+class LastEvaluation(NamedTuple):
+    step: int
+    returns: tuple[float, ...]
 
 
 def read_csv(path: str) -> list[dict]:
@@ -35,15 +44,48 @@ def read_csv(path: str) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def final_scores(episode_rows: list[dict], last: int = LAST_EPISODES) -> dict[str, dict[int, float]]:
-    """algo -> seed -> mean return of that seed's last ``last`` evaluation episodes."""
-    by_run = defaultdict(list)
+def last_evaluations(episode_rows: list[dict]) -> dict[str, dict[int, LastEvaluation]]:
+    """algo -> seed -> that seed's last evaluation: every episode logged at its largest evaluated step."""
+    by_run = defaultdict(lambda: defaultdict(list))
     for r in episode_rows:
-        by_run[(r["algo"], int(r["seed"]))].append((int(r["step"]), int(r["episode"]), float(r["return"])))
-    scores: dict[str, dict[int, float]] = defaultdict(dict)
-    for (algo, seed), episodes in by_run.items():
-        scores[algo][seed] = float(np.mean([ret for _, _, ret in sorted(episodes)[-last:]]))
-    return dict(scores)
+        by_run[(r["algo"], int(r["seed"]))][int(r["step"])].append((int(r["episode"]), float(r["return"])))
+    last: dict[str, dict[int, LastEvaluation]] = defaultdict(dict)
+    for (algo, seed), by_step in by_run.items():
+        step = max(by_step)
+        last[algo][seed] = LastEvaluation(step, tuple(ret for _, ret in sorted(by_step[step])))
+    return dict(last)
+
+
+def final_scores(episode_rows: list[dict]) -> dict[str, dict[int, float]]:
+    """algo -> seed -> final performance: the mean return of that seed's last evaluation."""
+    return {algo: {seed: float(np.mean(ev.returns)) for seed, ev in by_seed.items()}
+            for algo, by_seed in last_evaluations(episode_rows).items()}
+
+
+def span(values, fmt: str = "{:,}") -> str:
+    """The values as "a" where all are a, else as "a–b" (lowest–highest)."""
+    low, high = min(values), max(values)
+    return fmt.format(low) if low == high else f"{fmt.format(low)}–{fmt.format(high)}"
+
+
+def evaluation_text(evaluations: dict[str, dict[int, LastEvaluation]]) -> str:
+    """What the final returns of ``evaluations`` (algo -> seed -> last evaluation) are, e.g. "5 episodes at step
+    20,000"; ranges where seeds differ."""
+    last = [ev for by_seed in evaluations.values() for ev in by_seed.values()]
+    steps = [ev.step for ev in last]
+    return f"{span([len(ev.returns) for ev in last])} episodes at step{'s' * (len(set(steps)) > 1)} {span(steps)}"
+
+
+def protocol_text(args: dict, evaluations: dict[str, dict[int, LastEvaluation]]) -> str:
+    """Seeds, steps, K and episodes behind a run's final returns, from its config.json ``args`` and its last
+    evaluations, e.g. "2 seeds × 20,000 steps, K=1 (envs per seed), last evaluation 5 episodes at step 20,000"."""
+    steps = [ev.step for by_seed in evaluations.values() for ev in by_seed.values()]
+    if not steps:
+        return "no evaluation logged yet"
+    seeds = span([len(by_seed) for by_seed in evaluations.values()], "{}")
+    short = f" (of --steps {args['steps']:,})" if max(steps) < args["steps"] else ""
+    return (f"{seeds} seeds × {span(steps)} steps{short}, K={args['envs_per_seed']} (envs per seed), last "
+            f"evaluation {evaluation_text(evaluations)}")
 
 
 def mean_std_cell(values) -> str:
@@ -51,15 +93,45 @@ def mean_std_cell(values) -> str:
     return f"{values.mean():.2f} ± {values.std():.2f}" if values.size else "–"
 
 
+def published_cells(data: dict, env: str) -> list[str]:
+    """robosuite-benchmark's SAC on ``env`` at most 250k steps and at its end, mean ± std over its seeds."""
+    if env not in data["tasks"]:
+        return ["–", "–"]
+    s = published_lib.summary(data, env)
+    return [f"{s[k]['mean']:.2f} ± {s[k]['std']:.2f}" for k in ("at_most_steps", "end")]
+
+
+def published_text(data: dict, envs) -> str:
+    """What the published columns are and where they come from: per env its seeds, steps and episodes."""
+    parts = []
+    for env in (e for e in envs if e in data["tasks"]):
+        s = published_lib.summary(data, env)
+        parts.append(f"{env}: {s['seeds']} seeds, each seed's evaluation ({span(s['episodes'], '{}')} episodes) "
+                     f"at step {span(s['at_most_steps']['steps'])} and at its end, step {span(s['end']['steps'])}, "
+                     f"from runs/{env}-Panda-OSC-POSE-SEED*/*/progress.csv")
+    columns = data["columns"]
+    return (f"{PUBLISHED_LABEL}: its controller is OSC_POSE, ours OSC_POSITION. The column \"{columns['return']}\" "
+            f"in the last row at most {data['at_most_steps']:,} environment steps (\"{columns['step']}\") and in "
+            f"the last row, mean ± std over seeds, of {data['repository']} at {data['commit'][:7]}: "
+            + "; ".join(parts) + ".")
+
+
 def table_markdown(results: dict[str, dict[str, dict[int, float]]],
-                   robosuite: dict[str, dict[str, dict[int, float]]] | None = None) -> str:
-    """Markdown table: one row per env, for each algorithm ours (mean ± std over seeds), the paper's, and robosuite's."""
+                   robosuite: dict[str, dict[str, dict[int, float]]] | None = None,
+                   protocols: dict[str, str] | None = None, published: dict | None = None) -> str:
+    """Markdown table: one row per env, for each algorithm ours (mean ± std over seeds), the paper's, and
+    robosuite's; where SAC is in it and ``published`` (``experiments.published.load()``) is given,
+    robosuite-benchmark's SAC at 250k steps and at its end. ``protocols`` (env -> ``protocol_text``) says what
+    stands behind ours."""
     algos = []
     for per_env in results.values():
         algos += [a for a in per_env if a not in algos]
     header = ["env"]
     for a in algos:
         header += [f"{a} (ours)", f"{a} (paper)"] + ([f"{a} (robosuite)"] if robosuite else [])
+    published = published if "sac" in algos else None
+    if published:
+        header += [f"{PUBLISHED_LABEL}, {published['at_most_steps'] // 1000}k", f"{PUBLISHED_LABEL}, end"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env, per_env in results.items():
         row = [env]
@@ -69,11 +141,16 @@ def table_markdown(results: dict[str, dict[str, dict[int, float]]],
             row.append(f"{paper:.2f}" if paper is not None else "–")
             if robosuite:
                 row.append(mean_std_cell(robosuite.get(env, {}).get(a, {}).values()))
+        if published:
+            row += published_cells(published, env)
         lines.append("| " + " | ".join(row) + " |")
-    seeds = sorted({len(s) for per_env in results.values() for s in per_env.values()})
-    lines.append("")
-    lines.append(f"Final performance: mean return of the last {LAST_EPISODES} evaluation episodes of each seed, "
-                 f"mean ± std over seeds ({'/'.join(map(str, seeds))} seeds).")
+    ours = ("; ".join(f"{env}: {protocols[env]}" for env in results) if protocols
+            else f"{span([len(s) for e in results.values() for s in e.values()], '{}')} seeds")
+    lines += ["", "Final performance: the mean return of each seed's last evaluation (all its episodes at its largest "
+              "evaluated step, never two evaluations merged), mean ± std over seeds. The paper's (Table III): 5 seeds "
+              f"× 250,000 steps. Ours: {ours}."]
+    if published:
+        lines += ["", published_text(published, results)]
     return "\n".join(lines) + "\n"
 
 
@@ -133,6 +210,15 @@ def plot_stability(run_dir: str, path: str) -> None:
     plt.close(fig)
 
 
+def protocols(run_dirs: list[str]) -> dict[str, str]:
+    """env -> ``protocol_text`` of its run directories (joined where an env has several)."""
+    out = defaultdict(list)
+    for run_dir in run_dirs:
+        args = read_config(run_dir)["args"]
+        out[args["env"]].append(protocol_text(args, last_evaluations(read_csv(os.path.join(run_dir, EPISODES_CSV)))))
+    return {env: "; ".join(texts) for env, texts in out.items()}
+
+
 def collect(run_dirs: list[str]):
     """(ours, robosuite): env -> algo -> seed -> final score, from each run directory's CSVs."""
     ours, robosuite = {}, {}
@@ -170,7 +256,7 @@ def write_report(run_dir: str) -> None:
         return
     ours, robosuite = collect([run_dir])
     with open(os.path.join(run_dir, TABLE_MD), "w") as f:
-        f.write(table_markdown(ours, robosuite or None))
+        f.write(table_markdown(ours, robosuite or None, protocols([run_dir]), published_lib.load()))
     plot_curves([run_dir], os.path.join(run_dir, CURVES_PNG))
     plot_stability(run_dir, os.path.join(run_dir, STABILITY_PNG))
 

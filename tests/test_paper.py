@@ -1,12 +1,14 @@
-"""The results generator (experiments.paper) on fixture run directories: tables, intervals, figures, README."""
+"""The results generator (experiments.paper) on fixture run directories: tables, intervals, figures, README; and
+the published robosuite-benchmark SAC numbers (experiments.published) from a synthetic checkout."""
 import csv
 import json
 import os
+import subprocess
 
 import numpy as np
 import pytest
 
-from experiments import paper
+from experiments import paper, published
 from experiments.logs import EPISODE_FIELDS
 
 
@@ -38,8 +40,9 @@ def test_bootstrap_needs_two_seeds():
         paper.bootstrap_difference([1.0], [2.0, 3.0])
 
 
-def write_run(run_dir, env, returns_by_algo, envs_per_seed=1):
-    """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations."""
+def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10):
+    """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations of
+    ``episodes`` episodes (returns 0 at step 1000, the given final return at step 2000)."""
     os.makedirs(run_dir)
     algos = ",".join(returns_by_algo)
     seeds = len(next(iter(returns_by_algo.values())))
@@ -56,7 +59,7 @@ def write_run(run_dir, env, returns_by_algo, envs_per_seed=1):
                 for step, value in ((1000, 0.0), (2000, final)):
                     wm.writerow({"step": step, "algo": algo, "seed": seed, "eval_return": value, "train_return": 0,
                                  "lam": 0.5, "cv": 0.1, "critic_loss": 1.0, "q_mean": 2.0})
-                    for e in range(10):
+                    for e in range(episodes):
                         we.writerow({"step": step, "algo": algo, "seed": seed, "episode": e, "return": value})
 
 
@@ -67,8 +70,11 @@ def results(tmp_path):
               {"dspear": [300, 310, 320], "sac": [150, 160, 170], "td3": [305, 315, 310]})
     write_run(os.path.join(base, "ablation", "lift"), "Lift",
               {"dspear": [300, 310, 320], "no-dual-stream": [200, 210, 190]})
-    write_run(os.path.join(base, "envs_per_seed", "k1"), "Lift", {"dspear": [300, 310, 320]}, envs_per_seed=1)
-    write_run(os.path.join(base, "envs_per_seed", "k8"), "Lift", {"dspear": [305, 300, 325]}, envs_per_seed=8)
+    # Five episodes an evaluation: the last 10 episodes would merge the two evaluations (half the final returns).
+    write_run(os.path.join(base, "envs_per_seed", "k1"), "Lift", {"dspear": [300, 310, 320]}, envs_per_seed=1,
+              episodes=5)
+    write_run(os.path.join(base, "envs_per_seed", "k8"), "Lift", {"dspear": [305, 300, 325]}, envs_per_seed=8,
+              episodes=5)
     return base
 
 
@@ -81,12 +87,18 @@ def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_rea
     assert said.startswith(f"rewrote in {results}: ") and "table/lift/ (its report)" in said and "README.md" in said
     text = open(readme).read()
     assert "intro kept" in text and "hand-written" in text and "stale" not in text
-    assert "| Lift | 310.00 ± 8.16 | 305.44 | 160.00 ± 8.16 | 156.91 | 310.00 ± 4.08 | 164.87 |" in text
+    # ours beside the paper's and robosuite-benchmark's SAC at 250k steps and at its end (the committed JSON)
+    assert ("| Lift | 310.00 ± 8.16 | 305.44 | 160.00 ± 8.16 | 156.91 | 310.00 ± 4.08 | 164.87 | 198.11 ± 33.91 | "
+            "418.39 ± 48.37 |") in text
+    assert ("Ours: Lift: 3 seeds × 2,000 steps, K=1 (envs per seed), last evaluation 10 episodes at step 2,000."
+            in text)
     assert "Lift: dspear − sac = +150.00" in text and "(dspear above sac" in text
     assert "dspear − td3 = +0.00" in text and "not separated from td3" in text
-    assert "Lift ≈ 218 (ours, SAC: 160.00 ± 8.16)" in text
     assert "dspear − no-dual-stream = +110.00" in text
-    assert "| dspear, K=8 | 310.00 ± 10.80 | 3 |" in text and "dspear, K=8 − dspear, K=1: +0.00" in text
+    assert "| dspear, K=8 | 310.00 ± 10.80 | 3 | 5 episodes at step 2,000 |" in text
+    assert "dspear, K=8 − dspear, K=1: +0.00" in text
+    assert "| Lift | mean ± std over 5 | 198.11 ± 33.91 | 418.39 ± 48.37 | |" in text
+    assert "| Door | 83 | 472.55 (248,300) | 0.79 (5,003,300) | `runs/Door-Panda-OSC-POSE-SEED83/" in text
     assert "- `table/lift`: Lift, dspear,sac,td3, 3 seeds × 2,000 steps, K=1, backend mjx, cuda:0" in text
     for name in ("curves.png", "ablation.png", "envs_per_seed.png", "table.md", "table/lift/curves.png",
                  "table/lift/stability.png", "ablation/lift/table.md"):
@@ -101,3 +113,85 @@ def test_generate_fails_cleanly_without_runs_or_markers(tmp_path, results, capsy
         f.write("# Results without markers\n")
     assert paper.main([results]) == 2
     assert "markers" in capsys.readouterr().err
+
+
+PROGRESS_FIELDS = ["Epoch", "exploration/num steps total", "evaluation/Returns Mean", "evaluation/Num Paths",
+                   "evaluation/Average Returns"]
+
+
+def progress_csv(steps_and_returns):
+    rows = [",".join(PROGRESS_FIELDS)]
+    rows += [f"{epoch},{step},{ret},5,{ret}" for epoch, (step, ret) in enumerate(steps_and_returns)]
+    return "\n".join(rows) + "\n"
+
+
+def variant(task, controller="OSC_POSE"):
+    env = {"env_name": task, "robots": ["Panda"], "controller": controller}
+    return json.dumps({"algorithm": "SAC", "eval_environment_kwargs": env, "expl_environment_kwargs": env})
+
+
+def checkout(path, runs):
+    """A git repository laid out as robosuite-benchmark: runs/<dir>/<name>/{progress.csv,variant.json}."""
+    for run_dir, (progress, variant_json) in runs.items():
+        os.makedirs(os.path.join(path, run_dir))
+        with open(os.path.join(path, run_dir, "progress.csv"), "w") as f:
+            f.write(progress)
+        with open(os.path.join(path, run_dir, "variant.json"), "w") as f:
+            f.write(variant_json)
+    git = ["git", "-C", str(path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q", str(path)], check=True)
+    subprocess.run(git + ["add", "."], check=True)
+    subprocess.run(git + ["commit", "-q", "-m", "runs"], check=True)
+    return subprocess.run(git + ["rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def test_published_reads_the_last_row_at_most_250k_steps_and_the_last_row(tmp_path, capsys):
+    repo = tmp_path / "robosuite-benchmark"
+    commit = checkout(repo, {
+        "runs/Lift-Panda-OSC-POSE-SEED17/a": (progress_csv([(247_500, 1.0), (250_000, 2.0), (252_500, 3.0),
+                                                            (255_000, 4.0)]), variant("Lift")),
+        "runs/Lift-Panda-OSC-POSE-SEED59/b": (progress_csv([(248_300, 5.0), (250_800, 6.0)]), variant("Lift")),
+        "runs/Lift-Panda-JOINT-VELOCITY-SEED17/c": (progress_csv([(1, 9.0)]), variant("Lift", "JOINT_VELOCITY")),
+        "runs/Door-Panda-OSC-POSE-SEED17/d": (progress_csv([(5_800, 7.0), (8_300, 8.0)]), variant("Door")),
+    })
+    out = str(tmp_path / "sac.json")
+    assert published.main([str(repo), out]) == 0
+    data = json.load(open(out))
+    assert data["commit"] == commit and data["controller"] == "OSC_POSE" and data["robot"] == "Panda"
+    assert data["columns"]["return"] == "evaluation/Returns Mean"
+    assert data["columns"]["step"] == "exploration/num steps total"
+    lift = data["tasks"]["Lift"]
+    assert list(lift) == ["17", "59"]  # the JOINT_VELOCITY run is not read
+    assert lift["17"] == {"path": "runs/Lift-Panda-OSC-POSE-SEED17/a/progress.csv",
+                          "at_most_steps": {"step": 250_000, "epoch": 1, "return": 2.0, "episodes": 5},
+                          "end": {"step": 255_000, "epoch": 3, "return": 4.0, "episodes": 5}}
+    assert lift["59"]["at_most_steps"]["step"] == 248_300 and lift["59"]["end"]["return"] == 6.0
+    assert data["tasks"]["Door"]["17"]["at_most_steps"] == data["tasks"]["Door"]["17"]["end"]  # ends before 250k
+    s = published.summary(data, "Lift")
+    assert s["at_most_steps"] == {"mean": 3.5, "std": 1.5, "steps": (248_300, 250_000)}
+    assert s["end"]["steps"] == (250_800, 255_000) and s["seeds"] == 2
+    assert "Lift: 2 seeds, at <= 250,000 steps 3.50 ± 1.50" in capsys.readouterr().out
+
+
+def test_published_refuses_a_run_that_is_not_what_its_path_says_in_one_line(tmp_path, capsys):
+    repo = tmp_path / "robosuite-benchmark"
+    wrong = variant("Lift", "OSC_POSITION")
+    checkout(repo, {"runs/Lift-Panda-OSC-POSE-SEED17/a": (progress_csv([(5_800, 1.0)]), wrong),
+                    "runs/Door-Panda-OSC-POSE-SEED17/d": (progress_csv([(5_800, 1.0)]), variant("Door"))})
+    assert published.main([str(repo), str(tmp_path / "sac.json")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["error: runs/Lift-Panda-OSC-POSE-SEED17/a/progress.csv: expected ('SAC', 'Lift', ['Panda'], "
+                   "'OSC_POSE'), its variant.json has ('SAC', 'Lift', ['Panda'], 'OSC_POSITION')"]
+    assert published.main([str(tmp_path), str(tmp_path / "sac.json")]) == 2  # not a git checkout
+    assert len(capsys.readouterr().err.splitlines()) == 1
+    with pytest.raises(ValueError, match="no row at most 250,000 steps"):
+        published.seed_record(progress_csv([(252_500, 1.0)]), "p.csv")
+
+
+def test_the_committed_published_json_is_five_seeds_of_each_task_at_the_benchmarks_commit():
+    data = published.load()
+    assert data["commit"] == "b229f7442f3590dd0e0cad21dc6ae52f410a34bc"
+    for task in ("Lift", "Door"):
+        assert sorted(map(int, data["tasks"][task])) == [17, 59, 83, 129, 251]
+        assert all(s["at_most_steps"]["step"] == 248_300 and s["end"]["episodes"] == 5
+                   for s in data["tasks"][task].values())

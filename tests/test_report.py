@@ -89,3 +89,59 @@ def test_the_training_programs_report_skips_a_run_without_evaluation(tmp_path):
     run = make_run(tmp_path / "lift")
     report.write_report(run)  # what experiments.cli.run calls at its end, e.g. after a --time-budget stop
     assert sorted(os.listdir(run)) == ["config.json", "eval_episodes.csv", "metrics.csv", "timing.csv"]
+
+
+def episode_rows(evaluations, algo="dspear", seed=0):
+    """eval_episodes.csv rows (strings, as read back) of ``evaluations``: step -> the returns of its episodes."""
+    return [{"step": str(step), "algo": algo, "seed": str(seed), "episode": str(e), "return": str(ret)}
+            for step, returns in evaluations.items() for e, ret in enumerate(returns)]
+
+
+def test_the_final_return_is_the_last_evaluation_never_two_merged():
+    # Two evaluations of 5 episodes: the last 10 episodes would merge them (150); the last evaluation is 200.
+    rows = episode_rows({1000: [100.0] * 5, 2000: [190.0, 200.0, 200.0, 200.0, 210.0]})
+    rows += episode_rows({2000: [50.0] * 3, 1000: [10.0] * 3, 1500: [20.0] * 3}, seed=1)  # any order in the file
+    assert report.final_scores(rows) == {"dspear": {0: 200.0, 1: 50.0}}
+    last = report.last_evaluations(rows)["dspear"]
+    assert last[0] == report.LastEvaluation(2000, (190.0, 200.0, 200.0, 200.0, 210.0)) and last[1].step == 2000
+
+
+def test_the_table_says_what_stands_behind_our_numbers(tmp_path):
+    rows = episode_rows({5000: [0.0] * 5, 10000: [10.0] * 5}) + episode_rows({5000: [0.0] * 5}, seed=1)
+    text = report.protocol_text({"steps": 10000, "envs_per_seed": 8}, report.last_evaluations(rows))
+    assert text == ("2 seeds × 5,000–10,000 steps, K=8 (envs per seed), last evaluation 5 episodes at steps "
+                    "5,000–10,000")
+    assert report.protocol_text({"steps": 10000, "envs_per_seed": 1}, {}) == "no evaluation logged yet"
+    metric = {k: 0.5 for k in METRIC_FIELDS} | {"step": 400, "algo": "dspear", "seed": 0}
+    run = make_run(tmp_path / "lift", [metric], [{"step": 400, "algo": "dspear", "seed": 0, "episode": e,
+                                                  "return": 1.0} for e in range(3)])
+    report.write_report(run)
+    table = open(os.path.join(run, "table.md")).read()
+    assert ("the mean return of each seed's last evaluation (all its episodes at its largest evaluated step, never "
+            "two evaluations merged)") in table
+    assert ("The paper's (Table III): 5 seeds × 250,000 steps. Ours: Lift: 1 seeds × 400 steps (of --steps 800), "
+            "K=1 (envs per seed), last evaluation 3 episodes at step 400.") in table
+    assert "robosuite-benchmark" not in table  # no SAC in this run: no published SAC beside it
+
+
+def test_the_published_sac_stands_beside_ours():
+    seed = {"path": "runs/x/progress.csv", "at_most_steps": {"step": 248300, "epoch": 97, "return": 200.0,
+                                                              "episodes": 5}}
+    published = {"repository": "github.com/ARISE-Initiative/robosuite-benchmark", "commit": "b229f74" + "0" * 33,
+                 "columns": {"step": "exploration/num steps total", "return": "evaluation/Returns Mean"},
+                 "at_most_steps": 250000, "tasks": {"Lift": {
+                     "17": seed | {"end": {"step": 5003300, "epoch": 1999, "return": 400.0, "episodes": 5}},
+                     "59": seed | {"at_most_steps": seed["at_most_steps"] | {"return": 100.0},
+                                   "end": {"step": 3005800, "epoch": 1200, "return": 300.0, "episodes": 5}}}}}
+    table = report.table_markdown({"Lift": {"sac": {0: 150.0, 1: 160.0}}, "Door": {"sac": {0: 1.0}}},
+                                  published=published).splitlines()
+    assert table[0] == ("| env | sac (ours) | sac (paper) | robosuite-benchmark SAC (Panda, OSC_POSE), 250k | "
+                        "robosuite-benchmark SAC (Panda, OSC_POSE), end |")
+    assert table[2:4] == ["| Lift | 155.00 ± 5.00 | 156.91 | 150.00 ± 50.00 | 350.00 ± 50.00 |",
+                          "| Door | 1.00 ± 0.00 | 149.27 | – | – |"]
+    assert table[-1] == (
+        'robosuite-benchmark SAC (Panda, OSC_POSE): its controller is OSC_POSE, ours OSC_POSITION. The column '
+        '"evaluation/Returns Mean" in the last row at most 250,000 environment steps ("exploration/num steps total") '
+        'and in the last row, mean ± std over seeds, of github.com/ARISE-Initiative/robosuite-benchmark at b229f74: '
+        "Lift: 2 seeds, each seed's evaluation (5 episodes) at step 248,300 and at its end, step "
+        "3,005,800–5,003,300, from runs/Lift-Panda-OSC-POSE-SEED*/*/progress.csv.")
