@@ -84,7 +84,7 @@ def protocol_text(args: dict, evaluations: dict[str, dict[int, LastEvaluation]])
         return "no evaluation logged yet"
     seeds = span([len(by_seed) for by_seed in evaluations.values()], "{}")
     short = f" (of --steps {args['steps']:,})" if max(steps) < args["steps"] else ""
-    return (f"{seeds} seeds × {span(steps)} steps{short}, K={args['envs_per_seed']} (envs per seed), last "
+    return (f"{seeds} seed{'' if seeds == '1' else 's'} × {span(steps)} steps{short}, K={args['envs_per_seed']} (envs per seed), last "
             f"evaluation {evaluation_text(evaluations)}")
 
 

@@ -22,7 +22,7 @@ BASELINES = ("dspear", "sac", "td3", "ddpg")
 def main(argv=None) -> int:
     # Imported here: host env workers (spawned) import this module again when it is run, and need none of these.
     from dspear_jax import multihost
-    from experiments import cli, report, rundir
+    from experiments import cli, published, report, rundir
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         return 0
     ours, robosuite = report.collect(run_dirs)
     with open(os.path.join(args.out, "table.md"), "w") as f:
-        f.write(report.table_markdown(ours, robosuite or None))
+        f.write(report.table_markdown(ours, robosuite or None, report.protocols(run_dirs), published.load()))
     figure = "curves.png" if set(args.algos.split(",")) <= set(BASELINES) else "ablation.png"
     report.plot_curves(run_dirs, os.path.join(args.out, figure))
     print(open(os.path.join(args.out, "table.md")).read())

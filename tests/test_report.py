@@ -119,7 +119,7 @@ def test_the_table_says_what_stands_behind_our_numbers(tmp_path):
     table = open(os.path.join(run, "table.md")).read()
     assert ("the mean return of each seed's last evaluation (all its episodes at its largest evaluated step, never "
             "two evaluations merged)") in table
-    assert ("The paper's (Table III): 5 seeds × 250,000 steps. Ours: Lift: 1 seeds × 400 steps (of --steps 800), "
+    assert ("The paper's (Table III): 5 seeds × 250,000 steps. Ours: Lift: 1 seed × 400 steps (of --steps 800), "
             "K=1 (envs per seed), last evaluation 3 episodes at step 400.") in table
     assert "robosuite-benchmark" not in table  # no SAC in this run: no published SAC beside it
 

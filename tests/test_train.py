@@ -174,7 +174,8 @@ def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
     assert launched[0][:2] == ["--resume", os.path.join(out, "lift")] and launched[1][:2] == ["--env", "Door"]
     assert sweep.main([*flags, "--resume"]) == 0 and len(launched) == 2  # both finished: nothing launched
     assert [r["step"] for r in rows(os.path.join(out, "lift"))] == ["400", "800", "1200"]
-    assert os.path.exists(os.path.join(out, "table.md"))
+    table = open(os.path.join(out, "table.md")).read()  # the run's own protocol and the published SAC beside it
+    assert "Lift: 1 seed × 1,200 steps" in table and "robosuite-benchmark SAC" in table, table
 
 
 @pytest.mark.slow  # the sweep's every value taking effect stays fast (the test above)
