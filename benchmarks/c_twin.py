@@ -10,7 +10,7 @@ same keys as ``dspear_jax.train``), stepped by C MuJoCo in robosuite's ``lite_ph
 ``mj_step2``) at every substep, all envs as one batch. It reports the largest |qvel| each env reached and how far
 the object moved (the twin restarts only non-finite states, so that speeds above ``max_speed`` show). If C MuJoCo
 stays sound where MJX diverges on the same states and actions, the model is sound and MJX's numerics are at fault.
-Prints a table and writes JSON (default benchmarks/out/c_twin.json). CPU only; seconds per hundred envs.
+Prints a table and writes JSON (default benchmarks/out/c_twin.json). CPU only.
 """
 from __future__ import annotations
 

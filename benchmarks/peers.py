@@ -136,8 +136,9 @@ def measure_peer(library: str, task: str, steps: int, warmup: int, n_envs: int =
     timed.
 
     ``torch_threads`` (stable-baselines3 only; 0 keeps torch's default of one thread per core): with other work
-    on the cores, torch's OpenMP threads wait on each other and a 2x256 update runs about 10x slower with two
-    threads than with one (measured on the 2-core dev box), so one thread is stable-baselines3's fast setting.
+    on the cores, torch's OpenMP threads wait on each other and a 2x256 update runs much slower with two
+    threads than with one (seen on the 2-core dev box; not kept as an artefact), so one thread is
+    stable-baselines3's fast setting.
     """
     if library == SB3:
         import torch

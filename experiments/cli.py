@@ -98,7 +98,7 @@ class RunArgs:
     host around compiled learner steps), mujoco (the MJX scene in MuJoCo's C engine, a batch of envs stepped on the
     host: 9-14x robosuite per core at 100-1,000 envs, 1.2-1.4x at one). auto = mjx on a GPU; on a CPU robosuite
     for one env per seed (the reference simulator, and nearly as fast there) and mujoco for more (MJX compiles for
-    many minutes and steps ~6x slower than robosuite on a CPU; a robosuite env holds ~400 MB). docs/design.md,
+    many minutes and steps several times slower than robosuite on a CPU; a robosuite env holds ~400 MB). docs/design.md,
     "Native MuJoCo backend"."""
     physics: str = ""
     """Simulation overrides of the MJX scene (mjx and mujoco), "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
@@ -112,7 +112,7 @@ class RunArgs:
     workers: int | None = None
     """robosuite backend: processes the envs are stepped in, in parallel (each owns a fixed slice of the training
     envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Default: one per core, at
-    most one per training env (benchmarks/NOTES.md §12). Any count gives the same numbers."""
+    most one per training env (benchmarks/NOTES.md §15). Any count gives the same numbers."""
     out: str | None = None
     """Output directory (default runs/<env>). A folder that already holds a run is refused unless --resume or
     --overwrite."""
