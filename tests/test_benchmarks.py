@@ -1,5 +1,9 @@
-"""Benchmarks that replay the training program outside it must replay it exactly."""
+"""Benchmarks that replay the training program outside it must replay it exactly; the wall-clock harness
+reports what it ran."""
 import dataclasses
+import json
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -27,3 +31,19 @@ def test_c_twin_replays_the_programs_warmup_keys_and_actions():
     np.testing.assert_array_equal(actions, stored)
     first_obs = np.asarray(runs["sac"].buffer.data.obs[0, :k_envs])
     np.testing.assert_array_equal(np.stack([env.reset(k).obs for k in reset_keys]), first_obs)
+
+
+def test_wall_times_a_command_and_sizes_the_folder_it_wrote_and_refuses_an_existing_one(tmp_path, capsys):
+    from benchmarks import wall
+
+    folder, out = tmp_path / "written", tmp_path / "wall.json"
+    writes = f"import os; os.makedirs({str(folder)!r}); open(os.path.join({str(folder)!r}, 'f'), 'wb').write(b'x' * 2**21)"
+    assert wall.main(["--out", str(out), "--size-of", str(folder), "--empty-cache", "--", sys.executable, "-c",
+                      writes]) == 0
+    results = json.load(open(out))["results"]
+    assert results["returncode"] == 0 and results["folder_mib"] == 2.0 and results["empty_cache"]
+    assert results["wall_s"] >= results["cpu_s"] / os.cpu_count() - 0.1 and results["cpu_s"] >= 0
+    assert wall.main(["--out", str(out), "--size-of", str(folder), "--", sys.executable, "-c", "pass"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert wall.main(["--out", str(out), "--", sys.executable, "-c", "raise SystemExit(4)"]) == 4
+    assert wall.main(["--out", str(out)]) == 2
