@@ -113,26 +113,73 @@ def published_section(data: dict) -> list[str]:
     return lines
 
 
+K_STEPS = (25_000,)  # the K comparison's steps besides each run's last evaluation
+
+
+def scores_at(episode_rows: list[dict], step: int) -> dict[str, dict[int, float]]:
+    """algo -> seed -> mean return of that seed's evaluation at ``step`` (seeds without one are left out)."""
+    by_run = {}
+    for r in episode_rows:
+        if int(r["step"]) == step:
+            by_run.setdefault(r["algo"], {}).setdefault(int(r["seed"]), []).append(float(r["return"]))
+    return {algo: {seed: float(np.mean(v)) for seed, v in seeds.items()} for algo, seeds in by_run.items()}
+
+
+def wall_clock_text(run_dir: str) -> str:
+    """The run's training wall-clock (timing.csv's chunks, compilation included), or why there is none."""
+    path = os.path.join(run_dir, rundir.TIMING_CSV)
+    if not os.path.exists(path):
+        return "not recorded"
+    return f"{sum(float(r['chunk_s']) for r in report.read_csv(path)) / 60:.1f} min"
+
+
+def _difference_line(name: str, a: dict[int, float], b: dict[int, float]) -> str | None:
+    if min(len(a), len(b)) < 2:
+        return None
+    diff, low, high = bootstrap_difference(list(a.values()), list(b.values()))
+    return f"- {name}: {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, {high:+.2f}] ({len(a)} and {len(b)} seeds)"
+
+
 def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
-    """Final scores per K and the difference of each K to the first, plus a figure of the curves."""
+    """Each run's returns at K_STEPS and at its last evaluation; each algorithm's larger K minus its smallest K on
+    the same backend, and D-SPEAR minus each other algorithm at the same K and backend, at each of those steps
+    (bootstrap intervals over seeds); the curves."""
     if not dirs:
         return []
-    labelled = []
+    labelled, rows, at = [], [], {}  # at: (algo, K, backend) -> {"final" | step: algo's scores}
     for d in dirs:
+        c = config(d)
+        k, backend = int(c["args"]["envs_per_seed"]), c.get("backend", "?")
         episodes = report.read_csv(os.path.join(d, rundir.EPISODES_CSV))
-        last = report.last_evaluations(episodes)
-        for algo, by_seed in report.final_scores(episodes).items():
-            labelled.append((f"{algo}, K={config(d)['args']['envs_per_seed']}", by_seed, d, algo,
-                             report.evaluation_text({algo: last[algo]})))
+        last, finals = report.last_evaluations(episodes), report.final_scores(episodes)
+        for algo in finals:
+            label = f"{algo}, K={k} ({backend})"
+            labelled.append((label, finals[algo], d, algo))
+            scores = {"final": finals[algo], **{s: scores_at(episodes, s).get(algo, {}) for s in K_STEPS}}
+            at[(algo, k, backend)] = scores
+            rows.append(f"| {label} | " + " | ".join(report.mean_std_cell(scores[s].values()) if scores[s] else "–"
+                                                      for s in K_STEPS) +
+                        f" | {report.mean_std_cell(finals[algo].values())} | "
+                        f"{report.evaluation_text({algo: last[algo]})} | {len(finals[algo])} | {wall_clock_text(d)} |")
+    heads = " | ".join(f"return at {s:,}" for s in K_STEPS)
     lines = ["", "### What K (environments per seed) changes", "",
-             "| run | final return (each seed's last evaluation) | seeds | last evaluation |", "|---|---|---|---|"]
-    lines += [f"| {label} | {report.mean_std_cell(s.values())} | {len(s)} | {evaluation} |"
-              for label, s, _, _, evaluation in labelled]
-    base_label, base, *_ = labelled[0]
-    for label, scores, *_ in labelled[1:]:
-        if min(len(scores), len(base)) >= 2:
-            diff, low, high = bootstrap_difference(list(scores.values()), list(base.values()))
-            lines.append(f"\n{label} − {base_label}: {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, {high:+.2f}]")
+             f"| run | {heads} | final return (each seed's last evaluation) | last evaluation | seeds | "
+             "training wall-clock |", "|---" * (5 + len(K_STEPS)) + "|", *rows]
+    differences = []
+    for when in (*K_STEPS, "final"):
+        name_of = "last evaluation" if when == "final" else f"{when:,} steps"
+        for (algo, k, backend), scores in at.items():
+            smallest = min(kk for a, kk, b in at if a == algo and b == backend)
+            if k != smallest:
+                differences.append(_difference_line(f"{algo} K={k} − K={smallest} ({backend}), at {name_of}",
+                                                    scores[when], at[(algo, smallest, backend)][when]))
+            if algo != "dspear" and ("dspear", k, backend) in at:
+                differences.append(_difference_line(f"dspear − {algo} at K={k} ({backend}), at {name_of}",
+                                                    at[("dspear", k, backend)][when], scores[when]))
+    differences = [line for line in differences if line]
+    if differences:
+        lines += ["", "Differences over seeds (a step's row only where both sides have that evaluation):", "",
+                  *differences]
     _plot_labelled(labelled, out_png)
     lines += ["", f"![K comparison]({os.path.basename(out_png)})"]
     return lines
@@ -145,7 +192,7 @@ def _plot_labelled(labelled, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, _, run_dir, algo, _ in labelled:
+    for label, _, run_dir, algo in labelled:
         steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, rundir.METRICS_CSV)),
                                           "eval_return")[algo]
         ax.plot(steps, mean, label=label)

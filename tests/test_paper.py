@@ -40,15 +40,15 @@ def test_bootstrap_needs_two_seeds():
         paper.bootstrap_difference([1.0], [2.0, 3.0])
 
 
-def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10):
+def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps=(1000, 2000), backend="mjx"):
     """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations of
-    ``episodes`` episodes (returns 0 at step 1000, the given final return at step 2000)."""
+    ``episodes`` episodes (returns 0 at the first of ``steps``, the given final return at the second)."""
     os.makedirs(run_dir)
     algos = ",".join(returns_by_algo)
     seeds = len(next(iter(returns_by_algo.values())))
     with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump({"args": {"env": env, "algo": algos, "seeds": seeds, "steps": 2000, "envs_per_seed": envs_per_seed},
-                   "backend": "mjx", "device": "cuda:0", "jax": "0.11.2"}, f)
+        json.dump({"args": {"env": env, "algo": algos, "seeds": seeds, "steps": steps[1],
+                            "envs_per_seed": envs_per_seed}, "backend": backend, "device": "cuda:0", "jax": "0.11.2"}, f)
     metric_fields = ["step", "algo", "seed", "eval_return", "train_return", "lam", "cv", "critic_loss", "q_mean"]
     with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as fm, \
             open(os.path.join(run_dir, "eval_episodes.csv"), "w", newline="") as fe:
@@ -56,7 +56,7 @@ def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10):
         wm.writeheader(), we.writeheader()
         for algo, finals in returns_by_algo.items():
             for seed, final in enumerate(finals):
-                for step, value in ((1000, 0.0), (2000, final)):
+                for step, value in ((steps[0], 0.0 * final + seed), (steps[1], final)):
                     wm.writerow({"step": step, "algo": algo, "seed": seed, "eval_return": value, "train_return": 0,
                                  "lam": 0.5, "cv": 0.1, "critic_loss": 1.0, "q_mean": 2.0})
                     for e in range(episodes):
@@ -95,8 +95,8 @@ def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_rea
     assert "Lift: dspear − sac = +150.00" in text and "(dspear above sac" in text
     assert "dspear − td3 = +0.00" in text and "not separated from td3" in text
     assert "dspear − no-dual-stream = +110.00" in text
-    assert "| dspear, K=8 | 310.00 ± 10.80 | 3 | 5 episodes at step 2,000 |" in text
-    assert "dspear, K=8 − dspear, K=1: +0.00" in text
+    assert "| dspear, K=8 (mjx) | – | 310.00 ± 10.80 | 5 episodes at step 2,000 | 3 | not recorded |" in text
+    assert "- dspear K=8 − K=1 (mjx), at last evaluation: +0.00, 95% bootstrap interval" in text
     assert "| Lift | mean ± std over 5 | 198.11 ± 33.91 | 418.39 ± 48.37 | |" in text
     assert "| Door | 83 | 472.55 (248,300) | 0.79 (5,003,300) | `runs/Door-Panda-OSC-POSE-SEED83/" in text
     assert "- `table/lift`: Lift, dspear,sac,td3, 3 seeds × 2,000 steps, K=1, backend mjx, cuda:0" in text
@@ -195,3 +195,24 @@ def test_the_committed_published_json_is_five_seeds_of_each_task_at_the_benchmar
         assert sorted(map(int, data["tasks"][task])) == [17, 59, 83, 129, 251]
         assert all(s["at_most_steps"]["step"] == 248_300 and s["end"]["episodes"] == 5
                    for s in data["tasks"][task].values())
+
+
+def test_the_k_section_compares_each_algorithm_to_its_smallest_k_and_dspear_to_sac_at_25k_and_at_the_end(tmp_path):
+    base = tmp_path / "envs_per_seed"
+    for name, k, dspear, sac in (("k1", 1, [300, 310, 320], [150, 160, 170]), ("k100", 100, [200, 210, 220],
+                                                                               [140, 150, 160])):
+        run = str(base / name)
+        write_run(run, "Lift", {"dspear": dspear, "sac": sac}, envs_per_seed=k, steps=(25_000, 50_000),
+                  backend="mujoco")
+        with open(os.path.join(run, "timing.csv"), "w") as f:
+            f.write("step,chunk_s,seed_env_steps_per_s\n25000,600.0,1\n50000,300.0,1\n")
+    text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
+    # at 25k each seed's evaluation returned its seed number (0, 1, 2): mean 1
+    assert "| dspear, K=100 (mujoco) | 1.00 ± 0.82 | 210.00 ± 8.16 | 10 episodes at step 50,000 | 3 | 15.0 min |" in text
+    assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -100.00, 95% bootstrap interval" in text
+    assert "- sac K=100 − K=1 (mujoco), at last evaluation: -10.00" in text
+    assert "- dspear − sac at K=1 (mujoco), at last evaluation: +150.00" in text
+    assert "- dspear − sac at K=100 (mujoco), at last evaluation: +60.00" in text
+    assert "- dspear K=100 − K=1 (mujoco), at 25,000 steps: +0.00" in text
+    assert "sac − dspear" not in text and "K=1 − K=1" not in text
+    assert os.path.getsize(tmp_path / "k.png") > 0
