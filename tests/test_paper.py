@@ -42,7 +42,8 @@ def test_bootstrap_needs_two_seeds():
 
 def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps=(1000, 2000), backend="mjx"):
     """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations of
-    ``episodes`` episodes (returns 0 at the first of ``steps``, the given final return at the second)."""
+    ``episodes`` episodes (each seed returns its seed number at the first of ``steps``, the given final return
+    at the second)."""
     os.makedirs(run_dir)
     algos = ",".join(returns_by_algo)
     seeds = len(next(iter(returns_by_algo.values())))
@@ -56,7 +57,7 @@ def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps
         wm.writeheader(), we.writeheader()
         for algo, finals in returns_by_algo.items():
             for seed, final in enumerate(finals):
-                for step, value in ((steps[0], 0.0 * final + seed), (steps[1], final)):
+                for step, value in ((steps[0], float(seed)), (steps[1], final)):
                     wm.writerow({"step": step, "algo": algo, "seed": seed, "eval_return": value, "train_return": 0,
                                  "lam": 0.5, "cv": 0.1, "critic_loss": 1.0, "q_mean": 2.0})
                     for e in range(episodes):
