@@ -90,10 +90,11 @@ def arm_torques(mass: jax.Array, jac_pos: jax.Array, jac_ori: jax.Array, bias: j
 
 # Where a pivot's square falls below this fraction of the largest diagonal entry, ``spd_inverse`` inverts the
 # matrix damped by that much instead: an arm stretched to a singular pose gives its operational-space inertia
-# inverse condition numbers of 1e7 and more, whose float32 factor overflowed into inf and NaN torques (C MuJoCo
-# then reported "Nan, Inf or huge value in CTRL"; MJX steps them into a non-finite state). robosuite's float64
-# pinv gives huge torques there, which the actuator range clips: so do the damped ones. Well-conditioned inputs
-# (every pose the parity gates visit: ratios of 1e-2 and more) are inverted exactly.
+# inverse condition numbers of 1e8 to 1e10 (benchmarks/singular_poses.py), far past what float32 resolves, and
+# its float32 factor overflowed into inf and NaN torques (C MuJoCo then reported "Nan, Inf or huge value in CTRL";
+# MJX steps them into a non-finite state). robosuite's float64 pinv gives huge torques there, which the actuator
+# range clips: so do the damped ones. Well-conditioned inputs (every pose the parity gates visit: ratios of 1e-2
+# and more) are inverted exactly.
 CONDITIONING = 1e-5
 
 

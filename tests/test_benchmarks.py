@@ -47,3 +47,29 @@ def test_wall_times_a_command_and_sizes_the_folder_it_wrote_and_refuses_an_exist
     assert "exists" in capsys.readouterr().err
     assert wall.main(["--out", str(out), "--", sys.executable, "-c", "raise SystemExit(4)"]) == 4
     assert wall.main(["--out", str(out)]) == 2
+
+
+def test_singular_poses_reports_the_undamped_inverse_and_restores_the_damped_one(tmp_path):
+    """benchmarks.singular_poses at a tiny size (2 envs, 5 steps, the undamped setting: its one compile) gives its
+    JSON's structure and restores envs.osc's constant and the native programs after the A/B. The damped inverse's
+    500 steps free of bad controls are tests/test_native.py's regression test."""
+    from benchmarks import singular_poses
+    from envs import native, osc
+
+    out = tmp_path / "singular.json"
+    singular_poses.main(["--envs", "2", "--steps", "5", "--settings", "undamped", "--out", str(out)])
+    report = json.load(open(out))
+    assert {"machine", "command", "commit", "date", "args", "results"} <= set(report)
+    results = report["results"]
+    assert results["envs"] == 2 and results["steps"] == 5 and "xla_backend_optimization_level" in results["xla_flags"]
+    assert set(results["settings"]) == {"undamped"} and results["settings"]["undamped"]["conditioning"] == 0.0
+    assert osc.CONDITIONING == 1e-5 and not native._PROGRAMS
+    rows = results["settings"]["undamped"]["envs"]
+    assert [row["env"] for row in rows] == [0, 1]
+    for row in rows:
+        assert row["action"] == singular_poses.ACTIONS[row["env"]].tolist()
+        assert row["bad_ctrl"] == row["diverged_steps"] == 0 and row["first_bad_ctrl_step"] is None  # 5 steps: sound
+        for part in ("condition_pos", "condition_full"):
+            worst = row[part]
+            assert 1 <= worst["step"] <= 5 and 0 < worst["eig_min"] <= worst["eig_max"]
+            assert np.isclose(worst["condition"], worst["eig_max"] / worst["eig_min"])

@@ -256,10 +256,12 @@ def json_backend(run_dir: str) -> str:
 
 
 def test_an_arm_stretched_to_a_singular_pose_gets_finite_torques():
-    """Regression: constant saturated actions drive the arm to stretched, near-singular poses (at XLA's default level,
-    env 7 by step 75; under the tests' -O1 others), where the float32 operational-space inertia (condition number ~1e7) overflowed into NaN torques and C
-    MuJoCo reported "Nan, Inf or huge value in CTRL" (MJX steps such torques into a non-finite state).
-    envs.osc.spd_inverse now damps near-singular inputs."""
+    """Regression: constant saturated actions drive the arm to stretched, near-singular poses, where the undamped
+    float32 operational-space inverse gave NaN torques and C MuJoCo reported "Nan, Inf or huge value in CTRL" (MJX
+    steps such torques into a non-finite state). envs.osc.spd_inverse now damps near-singular inputs. With the
+    damping off (osc.CONDITIONING = 0), under the tests' XLA -O1, envs 3, 4, 1 and 7 got the warning first at steps
+    127, 131, 175 and 198 (`python -m benchmarks.singular_poses`, benchmarks/results/singular_poses_cpu_O1.json);
+    with it, none in 500 steps."""
     actions = np.array([[1, 1, 1, 1], [1, 0, 0, 0], [-1, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 1, 0],
                         [0, 0, -1, 1], [1, 1, -1, -1]], np.float32)
     env = envs.make("Lift", backend="mujoco", n=len(actions))
