@@ -302,20 +302,21 @@ def test_physics_config_parses_overrides_and_keeps_the_20hz_control_step():
 @pytest.mark.timeout(1800)  # compiling the unrolled solver at the default iterations takes minutes on a CPU
 @pytest.mark.parametrize("physics", [pytest.param("iterations=2,ls_iterations=2", id="small"),
                                      pytest.param("", id="default", marks=pytest.mark.slow)])
-def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop(physics):
-    """envs.solver.solve: MJX's result bit for bit on a Lift state in contact, with no while loop or cond left in
-    the solver (what lets a GPU run a physics step without waiting for the host). The small case unrolls two
-    solver iterations of two line-search trips each: the same code at a size that compiles faster."""
+def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop(lift, physics):
+    """envs.solver.solve: MJX's result bit for bit on a Lift state in contact (the cube on the table), with no
+    while loop or cond left in the solver (what lets a GPU run a physics step without waiting for the host). The
+    small case unrolls two solver iterations of two line-search trips each: the same code at a size that compiles
+    faster. The state is the module's compiled step's (its constraint rows are those of the step's last substep):
+    both solvers get the same input, and no third MJX pipeline is compiled for it."""
     from mujoco import mjx
 
     from envs import solver
 
-    env = Lift(physics=scene.PhysicsConfig.parse(physics))
-    m = env._model
-    start = jax.jit(lambda key: mjx.fwd_acceleration(m, mjx.fwd_actuation(m, mjx.fwd_velocity(
-        m, mjx.fwd_position(m, env.reset(key).pipeline_state)))))  # one compile, not thousands of eager ops
-    d = start(jax.random.PRNGKey(0))
+    m = Lift(physics=scene.PhysicsConfig.parse(physics))._model
+    start = lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(0))
+    d = lift["step"](start, jnp.zeros(4)).pipeline_state
     ref, out = jax.jit(mjx.solve)(m, d), jax.jit(solver.solve)(m, d)
+    assert float(jnp.abs(ref.qfrc_constraint).max()) > 0  # the solver had constraints to solve
     for field in ("qacc", "qfrc_constraint"):
         np.testing.assert_array_equal(np.asarray(getattr(out, field)), np.asarray(getattr(ref, field)))
     text = str(jax.make_jaxpr(solver.solve)(m, d))
