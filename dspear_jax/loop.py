@@ -90,6 +90,9 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
 def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn, step_fn,
            checkpoint_fn) -> Result:
     tc = runner.train_config
+    if step_fn and not runner.step_reports:
+        raise ValueError("train: step_fn is given but the runner was built with step_reports=False; build it with "
+                         "step_reports=True or leave step_fn out")
     if resume:
         if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
             raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")

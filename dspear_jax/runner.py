@@ -70,6 +70,7 @@ class Runner:
     runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
 
     lag = 0  # chunks between a chunk and the completion of its log
+    step_reports = True  # whether ``chunk`` calls its ``on_step`` within the chunk
 
     def __init__(self, learner_configs: Mapping[str, learners.LearnerConfig], train_config: TrainConfig, env,
                  seeds: Sequence[int], *, sweep: Sweep | None = None, devices: Sequence[jax.Device] | None = None,
@@ -195,12 +196,17 @@ class Runner:
 class FusedRunner(Runner):
     """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any jittable task)."""
 
-    def __init__(self, learner_configs, train_config, env, seeds, **options):
+    def __init__(self, learner_configs, train_config, env, seeds, *, step_reports: bool = True, **options):
+        """``step_reports``: compile the reports of a chunk's progress (``chunk``'s ``on_step``) into the program.
+        Off, the program holds no host callback, so JAX's persistent compilation cache can keep it for the next
+        process (it keys a program by its callbacks, which are new objects in every process: a program with one
+        compiles afresh each time)."""
         super().__init__(learner_configs, train_config, env, seeds, **options)
+        self.step_reports = step_reports
         # All algorithms' environments step as one batch; the program tells the host its step every few
         # iterations (report_interval), unless a chunk is too short to report within.
-        every = report_interval(train_config.eval_every // train_config.envs_per_seed,
-                                self.mesh.devices.flat[0].platform)
+        every = step_reports and report_interval(train_config.eval_every // train_config.envs_per_seed,
+                                                 self.mesh.devices.flat[0].platform)
         # The compiled program calls back into the latest chunk's ``on_step`` (a chunk's callbacks can run after
         # ``chunk`` returned: the program runs asynchronously).
         self._on_step = None

@@ -266,8 +266,9 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
                    devices=jax.devices()[:args.devices or None])
     seeds = range(args.seed, args.seed + args.seeds)
     if backend == "mjx":
+        # No progress bar, no step reports: the program is then kept by the compilation cache for a resume.
         return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, args.physics), seeds,
-                                  **options)
+                                  step_reports=args.progress, **options)
     # Picklable makers (a partial of a module-level function, a dataclass): the worker processes build their envs.
     make = (native_factory(args.env, args.physics) if backend == "mujoco"
             else functools.partial(make_env, args.env, backend))
@@ -335,7 +336,8 @@ def run(args: RunArgs) -> tuple[str, int]:
         result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=restored, time_budget_s=60 * args.time_budget or None,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
-                              progress_fn=progress, step_fn=moved, checkpoint_fn=export_policies)
+                              progress_fn=progress, step_fn=moved if program.step_reports else None,
+                              checkpoint_fn=export_policies)
     finally:
         if writer:
             writer.close()

@@ -49,6 +49,54 @@ def test_time_budget_then_resume_equals_one_call(tmp_path):
         np.testing.assert_array_equal(np.asarray(a.metrics["critic_loss"]), np.asarray(b.metrics["critic_loss"]))
 
 
+@pytest.fixture
+def cache_hits():
+    """Persistent-cache hits of the compiles inside ``count()`` (every compile is cached: no minimum time)."""
+    import jax
+
+    hits, counting = [], []
+    listener = lambda event, **kwargs: counting and event == "/jax/compilation_cache/cache_hits" and hits.append(1)  # noqa: E731
+    saved = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.monitoring.register_event_listener(listener)
+
+    def count(fn):
+        hits.clear()
+        counting.append(1)
+        try:
+            jax.block_until_ready(fn())
+        finally:
+            counting.clear()
+        return len(hits)
+
+    yield count
+    jax.monitoring.unregister_event_listener(listener)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved)
+
+
+@pytest.mark.parametrize("step_reports", [False, pytest.param(True, marks=pytest.mark.slow)])  # True: 2 compiles
+def test_a_chunk_without_step_reports_is_kept_by_the_compilation_cache(cache_hits, step_reports, monkeypatch):
+    """Regression: every fused chunk program long enough to report held the step reports' host callback, and JAX's
+    persistent cache never keeps a program with one, so each process (a resumed run, the program after its
+    smoke) compiled its chunk afresh: on a GPU, minutes of MJX compile per call. Without step reports a second
+    runner of the same flags, as a resumed process builds, finds its chunk in the cache; with them it cannot."""
+    monkeypatch.setitem(runner.MIN_ITERATIONS_PER_REPORT, "cpu", 10)  # 100-iteration chunks: a report every 10
+
+    def chunk_of_a_new_runner():
+        program = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=step_reports)
+        runs = program.init()
+        return lambda: program.chunk(runs, 0)
+
+    cache_hits(chunk_of_a_new_runner())  # compiled (or found from an earlier run)
+    assert cache_hits(chunk_of_a_new_runner()) == (0 if step_reports else 1)
+
+
+def test_a_step_fn_needs_a_runner_with_step_reports():
+    program = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=False)
+    with pytest.raises(ValueError, match="step_reports=True"):
+        loop.train(program, step_fn=print)
+
+
 def test_resume_without_a_checkpoint_says_so(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0]),
