@@ -147,6 +147,7 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
     if not dirs:
         return []
     labelled, rows, at = [], [], {}  # at: (algo, K, backend) -> {"final" | step: algo's scores}
+    last_step, episodes_of = {}, {}  # (algo, K, backend) -> its last evaluated step; its episodes
     for d in dirs:
         c = config(d)
         k, backend = int(c["args"]["envs_per_seed"]), c.get("backend", "?")
@@ -157,6 +158,8 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
             labelled.append((label, finals[algo], d, algo))
             scores = {"final": finals[algo], **{s: scores_at(episodes, s).get(algo, {}) for s in K_STEPS}}
             at[(algo, k, backend)] = scores
+            last_step[(algo, k, backend)] = max(ev.step for ev in last[algo].values())
+            episodes_of[(algo, k, backend)] = episodes
             rows.append(f"| {label} | " + " | ".join(report.mean_std_cell(scores[s].values()) if scores[s] else "–"
                                                       for s in K_STEPS) +
                         f" | {report.mean_std_cell(finals[algo].values())} | "
@@ -165,17 +168,27 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
     lines = ["", "### What K (environments per seed) changes", "",
              f"| run | {heads} | final return (each seed's last evaluation) | last evaluation | seeds | "
              "training wall-clock |", "|---" * (5 + len(K_STEPS)) + "|", *rows]
+    def compared(when, a, b):
+        """(name, a's scores, b's scores) at ``when``; "final" is each side's last evaluation where both ended
+        at the same step, else both at the shorter run's last step (a run still under way is not its end)."""
+        if when != "final":
+            return f"{when:,} steps", at[a][when], at[b][when]
+        if last_step[a] == last_step[b]:
+            return "last evaluation", at[a]["final"], at[b]["final"]
+        step = min(last_step[a], last_step[b])
+        return (f"{step:,} steps (the shorter run's last evaluation)", scores_at(episodes_of[a], step).get(a[0], {}),
+                scores_at(episodes_of[b], step).get(b[0], {}))
+
     differences = []
     for when in (*K_STEPS, "final"):
-        name_of = "last evaluation" if when == "final" else f"{when:,} steps"
-        for (algo, k, backend), scores in at.items():
+        for (algo, k, backend) in at:
             smallest = min(kk for a, kk, b in at if a == algo and b == backend)
             if k != smallest:
-                differences.append(_difference_line(f"{algo} K={k} − K={smallest} ({backend}), at {name_of}",
-                                                    scores[when], at[(algo, smallest, backend)][when]))
+                name, a, b = compared(when, (algo, k, backend), (algo, smallest, backend))
+                differences.append(_difference_line(f"{algo} K={k} − K={smallest} ({backend}), at {name}", a, b))
             if algo != "dspear" and ("dspear", k, backend) in at:
-                differences.append(_difference_line(f"dspear − {algo} at K={k} ({backend}), at {name_of}",
-                                                    at[("dspear", k, backend)][when], scores[when]))
+                name, a, b = compared(when, ("dspear", k, backend), (algo, k, backend))
+                differences.append(_difference_line(f"dspear − {algo} at K={k} ({backend}), at {name}", a, b))
     differences = [line for line in differences if line]
     if differences:
         lines += ["", "Differences over seeds (a step's row only where both sides have that evaluation):", "",

@@ -198,6 +198,19 @@ def test_the_committed_published_json_is_five_seeds_of_each_task_at_the_benchmar
                    for s in data["tasks"][task].values())
 
 
+def test_the_k_section_compares_a_run_under_way_at_its_last_step_not_at_the_others_end(tmp_path):
+    """Regression: "at last evaluation" set a run stopped at 25,000 steps beside one finished at 50,000."""
+    base = tmp_path / "envs_per_seed"
+    write_run(str(base / "k1"), "Lift", {"dspear": [300, 310, 320]}, envs_per_seed=1, steps=(20_000, 25_000),
+              backend="mujoco")
+    write_run(str(base / "k100"), "Lift", {"dspear": [200, 210, 220]}, envs_per_seed=100, steps=(25_000, 50_000),
+              backend="mujoco")
+    text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
+    # at 25k: K=1's last evaluation (mean 310), K=100's first (each seed its seed number: mean 1)
+    assert "- dspear K=100 − K=1 (mujoco), at 25,000 steps (the shorter run's last evaluation): -309.00" in text
+    assert "at last evaluation" not in text
+
+
 def test_the_k_section_compares_each_algorithm_to_its_smallest_k_and_dspear_to_sac_at_25k_and_at_the_end(tmp_path):
     base = tmp_path / "envs_per_seed"
     for name, k, dspear, sac in (("k1", 1, [300, 310, 320], [150, 160, 170]), ("k100", 100, [200, 210, 220],
