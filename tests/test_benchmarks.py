@@ -73,3 +73,27 @@ def test_singular_poses_reports_the_undamped_inverse_and_restores_the_damped_one
             worst = row[part]
             assert 1 <= worst["step"] <= 5 and 0 < worst["eig_min"] <= worst["eig_max"]
             assert np.isclose(worst["condition"], worst["eig_max"] / worst["eig_min"])
+
+
+def test_diverged_states_reads_a_flung_cube_before_its_restart():
+    """benchmarks.diverged_states on 2 native Lift envs: env 0's cube flung at 500 m/s is diverged; the record
+    names its joint and speed as they were before the env restarted, and env 1 (calm) gives none."""
+    import envs
+    from benchmarks import diverged_states
+
+    env = envs.make("Lift", backend="mujoco", n=2)
+    cube = env.model.jnt_dofadr[env.model.joint("cube_joint0").id]
+    flung = []
+
+    def act(obs):  # zero actions; before the first step, fling env 0's cube upwards
+        if not flung:
+            env.datas[0].qvel[cube + 2] = 500.0
+            flung.append(1)
+        return np.zeros((2, env.action_size), np.float32)
+
+    counted, records = diverged_states.diverged_records(env, act, steps=2)
+    assert counted == 1 and len(records) == 1
+    record = records[0]
+    assert (record["step"], record["env"], record["joint"], record["dof"]) == (1, 0, "cube_joint0", cube + 2)
+    assert record["max_abs_qvel"] > 100 and record["finite"]
+    assert env._start.__name__ == "_start"  # the env's own restart is back
