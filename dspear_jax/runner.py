@@ -205,8 +205,8 @@ class FusedRunner(Runner):
         self.step_reports = step_reports
         # All algorithms' environments step as one batch; the program tells the host its step every few
         # iterations (report_interval), unless a chunk is too short to report within.
-        every = step_reports and report_interval(train_config.eval_every // train_config.envs_per_seed,
-                                                 self.mesh.devices.flat[0].platform)
+        every = report_interval(train_config.eval_every // train_config.envs_per_seed,
+                                self.mesh.devices.flat[0].platform) if step_reports else 0
         # The compiled program calls back into the latest chunk's ``on_step`` (a chunk's callbacks can run after
         # ``chunk`` returned: the program runs asynchronously).
         self._on_step = None

@@ -55,7 +55,11 @@ def cache_hits():
     import jax
 
     hits, counting = [], []
-    listener = lambda event, **kwargs: counting and event == "/jax/compilation_cache/cache_hits" and hits.append(1)  # noqa: E731
+
+    def listener(event, **kwargs):
+        if counting and event == "/jax/compilation_cache/cache_hits":
+            hits.append(1)
+
     saved = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.monitoring.register_event_listener(listener)
