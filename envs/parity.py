@@ -158,15 +158,19 @@ def run(backends: Backends | Twins, steps: int, policy: str = "random", seed: in
     return ParityTrace(task, policy, np.asarray(actions, np.float32), backends.names, stack(ref_rows), stack(rows))
 
 
-def scripted_closed_loop(backends: Backends, steps: int = 200, seed: int = 0) -> np.ndarray:
+def scripted_closed_loop(backends: Backends, steps: int = 200, seed: int = 0, hold: int | None = None
+                         ) -> np.ndarray:
     """Per-step success flags of the scripted policy driving the compared backend closed-loop from robosuite's
-    start."""
+    start: ``steps`` of them, or fewer where ``hold`` is given and the task has stayed solved for the last ``hold``
+    steps (a slow backend need not step on once that is shown)."""
     policy = jax.jit(scripted.POLICIES[backends.task])
     _, state = backends.start(jax.random.PRNGKey(seed))
     succeeded = []
     for _ in range(steps):
         state = backends.step(state, policy(state.obs))
         succeeded.append(float(state.metrics["success"]))
+        if hold and len(succeeded) >= hold and min(succeeded[-hold:]) == 1.0:
+            break
     return np.asarray(succeeded)
 
 

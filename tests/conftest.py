@@ -19,3 +19,16 @@ import jax  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", os.environ.get(
     "JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "dspear_jax" / "xla")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+import pytest  # noqa: E402
+
+# Files whose tests compile the same MJX programs (Lift's and Door's reset_to, Lift's step: about a minute of
+# compiling each) share one worker and run one after the other, so the later file's compiles are hits in the
+# persistent cache instead of running at the same time on both cores. Every other file is a group of its own, which
+# makes pytest-xdist's ``--dist loadgroup`` (pyproject.toml) schedule as ``--dist loadfile`` would.
+SHARED_WORKER = {"test_envs_mjx.py": "mjx_envs", "test_parity.py": "mjx_envs"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(item.path.name, item.path.name)))

@@ -15,7 +15,6 @@ from envs import scene
 from envs.door import Door
 from envs.lift import Lift
 
-HORIZON = 3  # short episodes so that the auto-reset happens within the test
 EEF = slice(-15, -12)  # robot0_eef_pos inside the observation (proprio ends with quat 4, quat 4, qpos 2, qvel 2)
 
 
@@ -30,7 +29,7 @@ def robosuite_obs(rs_env):
 
 @pytest.fixture(scope="module")
 def lift():
-    env = Lift(horizon=HORIZON)
+    env = Lift()  # the default config: its jitted step is the program tests/test_parity.py compiles too
     rs = scene.robosuite_task("Lift")
     np.random.seed(0)
     rs.reset()
@@ -153,11 +152,9 @@ def test_lift_step_controls_and_auto_reset(lift):
     grip = slice(-4, -2)  # robot0_gripper_qpos inside the observation: +1 closes the fingers
     assert float(jnp.abs(firsts[0].obs[grip]).sum()) < float(jnp.abs(firsts[1].obs[grip]).sum())
 
-    ends = []
-    for state, action in zip(firsts, actions):
-        for _ in range(HORIZON - 1):
-            state = step(state, action)
-        ends.append(state)
+    # The last step of an episode: step counters set to one short of the horizon
+    last = lambda s: s.replace(info={**s.info, "steps": jnp.int32(env.config.horizon - 1)})  # noqa: E731
+    ends = [step(last(first), action) for first, action in zip(firsts, actions)]
     for end in ends:
         assert float(end.done) == 1 and float(end.truncated) == 1 and int(end.info["steps"]) == 0
         # a new episode, re-randomised: another cube position, arm near the initial joints, grip reset

@@ -35,9 +35,10 @@ def test_random_actions_track_robosuite_within_1cm(backends):
 
 
 def test_scripted_policy_succeeds_on_mjx(backends):
-    """The scripted policy (shown to succeed in robosuite by test_robosuite_env) also succeeds on MJX."""
-    succeeded = parity.scripted_closed_loop(backends, steps=200)
-    assert succeeded[-1] == 1.0, f"success over time: {np.nonzero(succeeded)[0]}"
+    """The scripted policy (shown to succeed in robosuite by test_robosuite_env) also succeeds on MJX within 200
+    steps and stays successful for 20 (1 s). Seen: Lift from step 38, Door from 116 to 200 and on."""
+    succeeded = parity.scripted_closed_loop(backends, steps=200, hold=20)
+    assert np.all(succeeded[-20:] == 1.0), f"success over time: {np.nonzero(succeeded)[0]}"
 
 
 def test_harness_cli_writes_plot_and_arrays(backends, tmp_path, monkeypatch, capsys):
