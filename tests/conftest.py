@@ -22,11 +22,13 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 import pytest  # noqa: E402
 
-# Files whose tests compile the same MJX programs (Lift's and Door's reset_to, Lift's step: about a minute of
-# compiling each) share one worker and run one after the other, so the later file's compiles are hits in the
-# persistent cache instead of running at the same time on both cores. Every other file is a group of its own, which
-# makes pytest-xdist's ``--dist loadgroup`` (pyproject.toml) schedule as ``--dist loadfile`` would.
-SHARED_WORKER = {"test_envs_mjx.py": "mjx_envs", "test_parity.py": "mjx_envs"}
+# Files whose tests compile the same programs share one worker and run one after the other, so the later file's
+# compiles are hits in the persistent cache instead of running at the same time on both cores: test_envs_mjx and
+# test_parity (MJX Lift's and Door's reset_to and Lift's step, about a minute of compiling each), test_evaluate and
+# test_policy (the fused pendulum run of tests/pendulum_env.READ_RUN_FLAGS). Every other file is a group of its
+# own, which makes pytest-xdist's ``--dist loadgroup`` (pyproject.toml) schedule as ``--dist loadfile`` would.
+SHARED_WORKER = {"test_envs_mjx.py": "mjx_envs", "test_parity.py": "mjx_envs",
+                 "test_evaluate.py": "read_run", "test_policy.py": "read_run"}
 
 
 def pytest_collection_modifyitems(items):

@@ -60,6 +60,13 @@ class PendulumEnv:
         return _step(state, action)
 
 
+# A tiny run of both actor kinds (D-SPEAR's tanh-Gaussian, TD3's deterministic), 2 seeds, 200 updates: the tests that
+# read a finished run's files train it with these flags, so on the fused backend they compile one program (a cache
+# hit after the first; tests/conftest.py gives their files one worker).
+READ_RUN_FLAGS = ["--steps", "400", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
+                  "--hidden", "64,64", "--batch-size", "32", "--no-progress", "--seeds", "2", "--algo", "dspear,td3"]
+
+
 def make_env(name, backend, physics=""):
     """``experiments.cli.make_env`` with the pendulum standing in for every task; module-level, so that the host
     env workers (spawned processes) build it too."""

@@ -10,10 +10,8 @@ import pytest
 from dspear_jax import checkpoint, host_workers, policy
 from experiments import cli, evaluate, rundir
 from tests import pendulum_env
-from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
+from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
 
-SMALL = ["--steps", "400", "--warmup", "200", "--eval-every", "200", "--eval-episodes", "2", "--hidden", "16,16",
-         "--batch-size", "16", "--no-progress", "--seeds", "2", "--algo", "dspear,sac"]
 
 
 @pytest.fixture(autouse=True)
@@ -30,7 +28,7 @@ def runs(tmp_path_factory) -> dict[str, str]:
     for backend in ("mjx", "robosuite"):
         out[backend] = str(tmp_path_factory.mktemp("runs") / backend)
         workers = ["--workers", "1"] if backend == "robosuite" else []
-        assert cli_main_on_pendulum([*SMALL, "--backend", backend, *workers, "--out", out[backend]]) == 0
+        assert cli_main_on_pendulum([*READ_RUN_FLAGS, "--backend", backend, *workers, "--out", out[backend]]) == 0
     return out
 
 
@@ -54,9 +52,9 @@ def test_a_run_of_either_backend_is_evaluated_in_either_from_its_policy_files_al
     capsys.readouterr()
     assert evaluate.main([run, "--backend", backend, "--episodes", "2", "--workers", "1"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith(f"{backend} ")]
-    assert [line.split(":")[0] for line in lines] == [f"{backend} {a} seed {s}" for a in ("dspear", "sac")
+    assert [line.split(":")[0] for line in lines] == [f"{backend} {a} seed {s}" for a in ("dspear", "td3")
                                                       for s in (0, 1)]
-    for line, (a, s) in zip(lines, [(a, s) for a in ("dspear", "sac") for s in (0, 1)]):
+    for line, (a, s) in zip(lines, [(a, s) for a in ("dspear", "td3") for s in (0, 1)]):
         played = [float(r) for r in line.split(": ", 2)[2].split(", ")]
         expected = greedy_returns(os.path.join(run, "policies", f"{a}_seed{s}.policy"), s, 2)
         assert played == pytest.approx(expected, abs=0.006), (a, s)  # printed to 2 decimals
@@ -67,7 +65,7 @@ def test_host_evaluation_is_the_same_over_workers_as_in_process(runs):
     """The host-env evaluation (the pendulum stands in for robosuite) spread over 2 fresh processes gives exactly
     the returns one process does, each seed its own policy's."""
     policies = rundir.read_policies(runs["mjx"])
-    assert [(p.meta["algorithm"], p.meta["seed"]) for p in policies] == [(a, s) for a in ("dspear", "sac")
+    assert [(p.meta["algorithm"], p.meta["seed"]) for p in policies] == [(a, s) for a in ("dspear", "td3")
                                                                          for s in (0, 1)]
     alone = evaluate.host_returns(policies, PendulumEnv, 2, workers=1)
     spread = evaluate.host_returns(policies, PendulumEnv, 2, workers=2)
@@ -78,17 +76,17 @@ def test_host_evaluation_is_the_same_over_workers_as_in_process(runs):
 
 def test_a_policy_file_is_evaluated_alone_and_acts_as_its_checkpoint(runs, capsys):
     out = runs["mjx"]
-    assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "sac")
+    assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "td3")
                                                                  for s in (0, 1)]
     # The file's actor is the checkpoint's learner's (restored through the program that wrote it).
     args = cli.saved_args(out)
     program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
     restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
-    learner = jax.tree.map(lambda x: x[1], restored["sac"].learner)
+    learner = jax.tree.map(lambda x: x[1], restored["td3"].learner)
     obs = np.random.default_rng(0).normal(size=(5, PendulumEnv.observation_size)).astype(np.float32)
-    path = os.path.join(out, "policies", "sac_seed1.policy")
+    path = os.path.join(out, "policies", "td3_seed1.policy")
     np.testing.assert_allclose(policy.load(path).act(obs),
-                               program.trainers["sac"].act(learner, obs, jax.random.PRNGKey(0), True), atol=1e-6)
+                               program.trainers["td3"].act(learner, obs, jax.random.PRNGKey(0), True), atol=1e-6)
     capsys.readouterr()
     assert evaluate.main([path, "--episodes", "2", "--workers", "1"]) == 0
     assert f"mean return {np.mean(greedy_returns(path, 1, 2)):.2f}" in capsys.readouterr().out

@@ -13,12 +13,9 @@ import pytest
 
 from dspear_jax import checkpoint, learners, policy
 from experiments import cli, rundir
-from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
+from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
 
-# Both actor kinds: D-SPEAR's tanh-Gaussian and TD3's deterministic one; 2 seeds; 200 updates.
-FLAGS = ["--steps", "400", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2", "--hidden", "64,64",
-         "--batch-size", "32", "--no-progress", "--backend", "mjx", "--seeds", "2", "--seed", "3",
-         "--algo", "dspear,td3"]
+FLAGS = [*READ_RUN_FLAGS, "--backend", "mjx", "--seed", "3"]  # seeds 3 and 4
 OBS_SIZE = 3  # the pendulum's
 
 
