@@ -13,7 +13,6 @@ from tests import pendulum_env
 from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
 
 
-
 @pytest.fixture(autouse=True)
 def pendulum(monkeypatch):
     # Picklable: host env workers build it too. The pendulum stands in for every task and backend.
