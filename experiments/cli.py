@@ -301,7 +301,11 @@ def run(args: RunArgs) -> tuple[str, int]:
         rundir.write_config(out, {
             "args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
             "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
-            "backend": args.resolved_backend(), "device": str(jax.devices()[0]),
+            "backend": args.resolved_backend(),
+            # the MJX scene's simulation as this version resolves --physics (its defaults may change later)
+            "physics": (dataclasses.asdict(PhysicsConfig.parse(args.physics))
+                        if args.resolved_backend() in ("mjx", "mujoco") else None),
+            "device": str(jax.devices()[0]),
             "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
             "processes": jax.process_count(), "jax": jax.__version__})
     elif writer_process and args.steps != saved_args(out).steps:  # extended: the config says how far it goes

@@ -77,9 +77,11 @@ def test_singular_poses_reports_the_undamped_inverse_and_restores_the_damped_one
 
 def test_diverged_states_reads_a_flung_cube_before_its_restart():
     """benchmarks.diverged_states on 2 native Lift envs: env 0's cube flung at 500 m/s is diverged; the record
-    names its joint and speed as they were before the env restarted, and env 1 (calm) gives none."""
+    names its joint and speed as they were before the env restarted, and env 1 (calm) gives none. Replayed from
+    the state its action was taken from, the cube flies as fast in robosuite and in a fresh native env."""
     import envs
     from benchmarks import diverged_states
+    from envs.robosuite_env import RobosuiteEnv
 
     env = envs.make("Lift", backend="mujoco", n=2)
     cube = env.model.jnt_dofadr[env.model.joint("cube_joint0").id]
@@ -91,9 +93,20 @@ def test_diverged_states_reads_a_flung_cube_before_its_restart():
             flung.append(1)
         return np.zeros((2, env.action_size), np.float32)
 
-    counted, records = diverged_states.diverged_records(env, act, steps=2)
+    history = []
+    counted, records = diverged_states.diverged_records(env, act, steps=2, history=history)
     assert counted == 1 and len(records) == 1
     record = records[0]
     assert (record["step"], record["env"], record["joint"], record["dof"]) == (1, 0, "cube_joint0", cube + 2)
     assert record["max_abs_qvel"] > 100 and record["finite"]
     assert env._start.__name__ == "_start"  # the env's own restart is back
+    # history[t - 1]: the state step t was taken from (the flung one) and its actions; step 2 from env 0's restart
+    assert len(history) == 2 and history[0][1][0, cube + 2] == 500.0 and history[1][3].tolist() == [0, 1]
+    assert abs(history[1][1][0, cube + 2]) < 1
+
+    diverged_states.replay_in_robosuite(records, history, 10, RobosuiteEnv("Lift"),
+                                        {"native": envs.make("Lift", backend="mujoco", n=1).single()})
+    assert record["replay_from_step"] == 0  # its episode's start: nothing earlier to replay
+    # robosuite keeps its air (density 1.2: ~25% of the speed lost in one control step at 500 m/s), ours has none
+    speeds = record["replay_max_abs_qvel"]
+    assert 100 < speeds["robosuite"] < 400 < speeds["native"] <= 500

@@ -42,7 +42,10 @@ def test_smoke_run_writes_every_output(reference_run):
         assert os.path.getsize(os.path.join(reference_run, name)) > 0, name
     assert any(f.startswith("events") for f in os.listdir(os.path.join(reference_run, "tb")))
     # config.json names the replay the run allocated (its 1,200 steps), not the registry's placeholder
-    assert "capacity=1200," in json.load(open(os.path.join(reference_run, "config.json")))["algorithms"]["dspear"]
+    config = json.load(open(os.path.join(reference_run, "config.json")))
+    assert "capacity=1200," in config["algorithms"]["dspear"]
+    # and the simulation settings the run resolved, not only its --physics overrides ("")
+    assert config["physics"]["iterations"] == 5 and config["physics"]["ls_iterations"] == 8
     assert checkpoint.exists(os.path.join(reference_run, "checkpoint"))
     metrics = rows(reference_run)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
@@ -237,7 +240,8 @@ def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahea
     kill_on_third_chunk_then_resume(out, ["--seeds", "2", "--algo", "dspear", *host], monkeypatch)
     metrics = rows(out)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
-    assert json.load(open(os.path.join(out, "config.json")))["backend"] == "robosuite"
+    config = json.load(open(os.path.join(out, "config.json")))
+    assert config["backend"] == "robosuite" and config["physics"] is None  # robosuite simulates as it does
     episodes = rows(out, "eval_episodes.csv")
     for r in metrics:  # each logged return is the mean of that evaluation's episodes, which the host env played
         mine = [float(e["return"]) for e in episodes if (e["step"], e["seed"]) == (r["step"], r["seed"])]
