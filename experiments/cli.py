@@ -390,6 +390,23 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
     return dataclasses.replace(given, capacity=capacity if given.steps != saved.steps else saved.capacity)
 
 
+def with_recorded_physics(args: RunArgs) -> RunArgs:
+    """A resumed run simulating as it ran: where the ``physics`` its config.json recorded differs from what its
+    ``--physics`` resolves to under this version's defaults, the differing fields become its overrides (noted on
+    stderr), so a changed default never changes a run halfway."""
+    recorded = rundir.read_config(args.resume).get("physics")
+    if not recorded:  # the robosuite backend, or a run from before config.json recorded it
+        return args
+    now = dataclasses.asdict(PhysicsConfig.parse(args.physics))
+    if recorded == now:
+        return args
+    defaults = dataclasses.asdict(PhysicsConfig())
+    overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
+    print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
+          f"defaults differ", file=sys.stderr)
+    return dataclasses.replace(args, physics=overrides)
+
+
 def claim_out_dir(args: RunArgs) -> None:
     """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs)."""
     out = args.out_dir()
@@ -430,7 +447,8 @@ def main(argv=None, env: str | None = None) -> int:
             given = tyro.cli(RunArgs, args=argv, default=dataclasses.replace(saved, resume=args.resume), prog=prog,
                              description=__doc__)
             # This launch's own flags come from this launch (or their defaults), never from the saved run.
-            args = dataclasses.replace(resumed(saved, given), **{f: getattr(args, f) for f in LAUNCH_FLAGS})
+            args = with_recorded_physics(dataclasses.replace(resumed(saved, given),
+                                                             **{f: getattr(args, f) for f in LAUNCH_FLAGS}))
         if env and args.env != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
+from envs.scene import PhysicsConfig
 from experiments import cli, evaluate, report, rundir
 from tests import pendulum_env
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
@@ -391,6 +392,25 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_then_overwritten(ref
     assert cli_main_on_pendulum(["--seeds", "1", "--algo", "sac", "--out", out, "--overwrite", *SMALL]) == 0
     assert {r["algo"] for r in rows(out)} == {"sac"}
     assert (tmp_path / "taken" / "notes.txt").read_text() == "mine"  # not the run's: kept
+
+
+def test_a_resumed_run_simulates_with_the_settings_it_recorded(reference_run, tmp_path, monkeypatch, capsys):
+    """A run's config.json records its resolved physics; if this version's defaults give another (here: the run
+    recorded 4 line-search steps), the resumed run keeps the recorded settings and says so."""
+    import shutil
+
+    out = str(tmp_path / "older")
+    shutil.copytree(reference_run, out)
+    config = json.load(open(os.path.join(out, "config.json")))
+    config["physics"]["ls_iterations"] = 4
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump(config, f)
+    used = []
+    real = cli.restoring_runner
+    monkeypatch.setattr(cli, "restoring_runner", lambda args, ckpt: used.append(args.physics) or real(args, ckpt))
+    assert cli.main(["--resume", out, "--dry-run", "--no-lower"]) == 0
+    assert used == ["ls_iterations=4"] and "--physics 'ls_iterations=4'" in capsys.readouterr().err
+    assert PhysicsConfig.parse(used[0]) == PhysicsConfig(ls_iterations=4)
 
 
 def test_resume_refuses_a_changed_flag_naming_it(reference_run, tmp_path, capsys):
