@@ -140,22 +140,54 @@ def _difference_line(name: str, a: dict[int, float], b: dict[int, float]) -> str
     return f"- {name}: {diff:+.2f}, 95% bootstrap interval [{low:+.2f}, {high:+.2f}] ({len(a)} and {len(b)} seeds)"
 
 
+# Flags that do not make a run another experiment: its seeds, where it was written, how it was launched.
+NOT_THE_EXPERIMENT = ("seed", "seeds", "out", "resume", "overwrite", "progress", "time_budget", "checkpoint_every",
+                      "devices", "distributed", "dry_run", "lower", "workers")
+
+
+def studies(dirs: list[str]) -> list[list[str]]:
+    """Run directories grouped into experiments: runs whose flags differ only in their seeds (and how they were
+    launched) are one experiment over the union of their seeds, e.g. seeds 0–2 and seeds 3–4 run apart. Runs of
+    one experiment that share a seed raise a one-line ValueError."""
+    groups: dict[tuple, list[str]] = {}
+    for d in dirs:
+        c = config(d)
+        key = (c.get("backend", "?"), tuple(sorted((k, str(v)) for k, v in c["args"].items()
+                                                   if k not in NOT_THE_EXPERIMENT)))
+        groups.setdefault(key, []).append(d)
+    for group in groups.values():
+        seen: dict[int, str] = {}
+        for d in group:
+            a = config(d)["args"]
+            for seed in range(a.get("seed", 0), a.get("seed", 0) + a["seeds"]):
+                if seed in seen:
+                    raise ValueError(f"{seen[seed]} and {d} are runs of one experiment that both hold seed {seed}; "
+                                     "move one out of the results folder")
+                seen[seed] = d
+    return list(groups.values())
+
+
+def _rows(group: list[str], name: str) -> list[dict]:
+    return [r for d in group for r in report.read_csv(os.path.join(d, name))]
+
+
 def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
-    """Each run's returns at K_STEPS and at its last evaluation; each algorithm's larger K minus its smallest K on
-    the same backend, and D-SPEAR minus each other algorithm at the same K and backend, at each of those steps
-    (bootstrap intervals over seeds); the curves."""
+    """Each experiment's returns at K_STEPS and at its last evaluation (an experiment: ``studies``' runs of one
+    program over their seeds together); each algorithm's larger K minus its smallest K on the same backend, and
+    D-SPEAR minus each other algorithm at the same K and backend, at each of those steps (bootstrap intervals over
+    seeds); the curves."""
     if not dirs:
         return []
     labelled, rows, at = [], [], {}  # at: (algo, K, backend) -> {"final" | step: algo's scores}
     last_step, episodes_of = {}, {}  # (algo, K, backend) -> its last evaluated step; its episodes
-    for d in dirs:
-        c = config(d)
+    for group in studies(dirs):
+        c = config(group[0])
         k, backend = int(c["args"]["envs_per_seed"]), c.get("backend", "?")
-        episodes = report.read_csv(os.path.join(d, rundir.EPISODES_CSV))
+        episodes = _rows(group, rundir.EPISODES_CSV)
         last, finals = report.last_evaluations(episodes), report.final_scores(episodes)
         for algo in finals:
             label = f"{algo}, K={k} ({backend})"
-            labelled.append((label, finals[algo], d, algo))
+            labelled.append((label, finals[algo], group, algo))
             scores = {"final": finals[algo], **{s: scores_at(episodes, s).get(algo, {}) for s in K_STEPS}}
             at[(algo, k, backend)] = scores
             last_step[(algo, k, backend)] = max(ev.step for ev in last[algo].values())
@@ -163,7 +195,8 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
             rows.append(f"| {label} | " + " | ".join(report.mean_std_cell(scores[s].values()) if scores[s] else "–"
                                                       for s in K_STEPS) +
                         f" | {report.mean_std_cell(finals[algo].values())} | "
-                        f"{report.evaluation_text({algo: last[algo]})} | {len(finals[algo])} | {wall_clock_text(d)} |")
+                        f"{report.evaluation_text({algo: last[algo]})} | {len(finals[algo])} | "
+                        f"{' + '.join(wall_clock_text(d) for d in group)} |")
     heads = " | ".join(f"return at {s:,}" for s in K_STEPS)
     lines = ["", "### What K (environments per seed) changes", "",
              f"| run | {heads} | final return (each seed's last evaluation) | last evaluation | seeds | "
@@ -205,9 +238,8 @@ def _plot_labelled(labelled, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, _, run_dir, algo in labelled:
-        steps, mean, std = report.curves_by_algo(report.read_csv(os.path.join(run_dir, rundir.METRICS_CSV)),
-                                          "eval_return")[algo]
+    for label, _, group, algo in labelled:
+        steps, mean, std = report.curves_by_algo(_rows(group, rundir.METRICS_CSV), "eval_return")[algo]
         ax.plot(steps, mean, label=label)
         ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
     ax.set(title="Evaluation return by envs per seed", xlabel="environment steps", ylabel="episode return")

@@ -37,9 +37,11 @@ CHECK = ("--backend", "robosuite", "--seeds", "1", "--steps", "1800", "--capacit
          "--eval-every", "600", "--eval-episodes", "1", "--hidden", "32,32", "--batch-size", "32", "--no-progress")
 
 # The K question on a CPU (does K = 100 learn like K = 1?): D-SPEAR and SAC, 3 seeds, 50,000 steps, on the native
-# C-MuJoCo backend (envs.native), which holds 100 envs per seed where robosuite cannot.
-def native_k(k: int) -> tuple[str, ...]:
-    return ("--backend", "mujoco", "--seeds", "3", "--steps", "50000", "--capacity", "50000", "--eval-every", "5000",
+# C-MuJoCo backend (envs.native), which holds 100 envs per seed where robosuite cannot. The "_seeds3-4" programs
+# add the paper's seeds 3 and 4 to each (experiments.paper takes both runs of a K as one 5-seed experiment).
+def native_k(k: int, more_seeds: bool = False) -> tuple[str, ...]:
+    seeds = ("--seed", "3", "--seeds", "2") if more_seeds else ("--seeds", "3")
+    return ("--backend", "mujoco", *seeds, "--steps", "50000", "--capacity", "50000", "--eval-every", "5000",
             "--eval-episodes", "10", "--envs-per-seed", str(k), "--no-progress")
 
 
@@ -50,6 +52,7 @@ PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algo
     "ablation/door": ("Door", ABLATIONS, COMMON),
     "check/lift": ("Lift", "dspear,sac", CHECK),
     **{f"envs_per_seed/native_k{k}": ("Lift", "dspear,sac", native_k(k)) for k in (1, 10, 100)},
+    **{f"envs_per_seed/native_k{k}_seeds3-4": ("Lift", "dspear,sac", native_k(k, True)) for k in (1, 10, 100)},
 }
 
 

@@ -40,23 +40,25 @@ def test_bootstrap_needs_two_seeds():
         paper.bootstrap_difference([1.0], [2.0, 3.0])
 
 
-def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps=(1000, 2000), backend="mjx"):
+def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps=(1000, 2000), backend="mjx",
+              first_seed=0):
     """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations of
     ``episodes`` episodes (each seed returns its seed number at the first of ``steps``, the given final return
-    at the second)."""
+    at the second); its seeds start at ``first_seed``."""
     os.makedirs(run_dir)
     algos = ",".join(returns_by_algo)
     seeds = len(next(iter(returns_by_algo.values())))
     with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump({"args": {"env": env, "algo": algos, "seeds": seeds, "steps": steps[1],
-                            "envs_per_seed": envs_per_seed}, "backend": backend, "device": "cuda:0", "jax": "0.11.2"}, f)
+        json.dump({"args": {"env": env, "algo": algos, "seed": first_seed, "seeds": seeds, "steps": steps[1],
+                            "envs_per_seed": envs_per_seed, "out": run_dir}, "backend": backend, "device": "cuda:0",
+                   "jax": "0.11.2"}, f)
     metric_fields = ["step", "algo", "seed", "eval_return", "train_return", "lam", "cv", "critic_loss", "q_mean"]
     with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as fm, \
             open(os.path.join(run_dir, "eval_episodes.csv"), "w", newline="") as fe:
         wm, we = csv.DictWriter(fm, metric_fields), csv.DictWriter(fe, EPISODE_FIELDS)
         wm.writeheader(), we.writeheader()
         for algo, finals in returns_by_algo.items():
-            for seed, final in enumerate(finals):
+            for seed, final in enumerate(finals, start=first_seed):
                 for step, value in ((steps[0], float(seed)), (steps[1], final)):
                     wm.writerow({"step": step, "algo": algo, "seed": seed, "eval_return": value, "train_return": 0,
                                  "lam": 0.5, "cv": 0.1, "critic_loss": 1.0, "q_mean": 2.0})
@@ -230,3 +232,24 @@ def test_the_k_section_compares_each_algorithm_to_its_smallest_k_and_dspear_to_s
     assert "- dspear K=100 − K=1 (mujoco), at 25,000 steps: +0.00" in text
     assert "sac − dspear" not in text and "K=1 − K=1" not in text
     assert os.path.getsize(tmp_path / "k.png") > 0
+
+
+def test_the_k_section_takes_runs_of_one_program_over_other_seeds_as_one_experiment(tmp_path):
+    """Seeds 3 and 4 run apart from seeds 0-2 (same flags otherwise) make one 5-seed row; the same seed twice in
+    one experiment is refused."""
+    base = tmp_path / "envs_per_seed"
+    write_run(str(base / "k1"), "Lift", {"dspear": [300, 310, 320]}, steps=(25_000, 50_000), backend="mujoco")
+    write_run(str(base / "k1_seeds3-4"), "Lift", {"dspear": [330, 340]}, steps=(25_000, 50_000), backend="mujoco",
+              first_seed=3)
+    write_run(str(base / "k100"), "Lift", {"dspear": [200, 210, 220]}, envs_per_seed=100, steps=(25_000, 50_000),
+              backend="mujoco")
+    text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
+    # one K=1 row over seeds 0-4 (finals 300..340: mean 320), at 25k each seed returned its number (mean 2)
+    assert "| dspear, K=1 (mujoco) | 2.00 ± 1.41 | 320.00 ± 14.14 | 10 episodes at step 50,000 | 5 |" in text
+    assert text.count("| dspear, K=1 (mujoco)") == 1
+    assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -110.00, 95% bootstrap interval" in text
+    assert "(3 and 5 seeds)" in text
+    write_run(str(base / "k1_again"), "Lift", {"dspear": [1, 2]}, steps=(25_000, 50_000), backend="mujoco",
+              first_seed=4)
+    with pytest.raises(ValueError, match="both hold seed 4"):
+        paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png"))
