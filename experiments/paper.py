@@ -125,6 +125,16 @@ def scores_at(episode_rows: list[dict], step: int) -> dict[str, dict[int, float]
     return {algo: {seed: float(np.mean(v)) for seed, v in seeds.items()} for algo, seeds in by_run.items()}
 
 
+def mean_over_evaluations(episode_rows: list[dict], algo: str) -> dict[int, float]:
+    """seed -> the mean over its evaluations of each evaluation's mean return (the curve's average height: less
+    at the mercy of one evaluation than the final return)."""
+    per_step: dict[int, dict[int, list[float]]] = {}
+    for r in episode_rows:
+        if r["algo"] == algo:
+            per_step.setdefault(int(r["seed"]), {}).setdefault(int(r["step"]), []).append(float(r["return"]))
+    return {seed: float(np.mean([np.mean(v) for v in steps.values()])) for seed, steps in per_step.items()}
+
+
 def wall_clock_text(run_dir: str) -> str:
     """The run's training wall-clock (timing.csv's chunks, compilation included), or why there is none."""
     path = os.path.join(run_dir, rundir.TIMING_CSV)
@@ -195,12 +205,13 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
             rows.append(f"| {label} | " + " | ".join(report.mean_std_cell(scores[s].values()) if scores[s] else "–"
                                                       for s in K_STEPS) +
                         f" | {report.mean_std_cell(finals[algo].values())} | "
+                        f"{report.mean_std_cell(mean_over_evaluations(episodes, algo).values())} | "
                         f"{report.evaluation_text({algo: last[algo]})} | {len(finals[algo])} | "
                         f"{' + '.join(wall_clock_text(d) for d in group)} |")
     heads = " | ".join(f"return at {s:,}" for s in K_STEPS)
     lines = ["", "### What K (environments per seed) changes", "",
-             f"| run | {heads} | final return (each seed's last evaluation) | last evaluation | seeds | "
-             "training wall-clock |", "|---" * (5 + len(K_STEPS)) + "|", *rows]
+             f"| run | {heads} | final return (each seed's last evaluation) | mean over its evaluations | "
+             "last evaluation | seeds | training wall-clock |", "|---" * (6 + len(K_STEPS)) + "|", *rows]
     def compared(when, a, b):
         """(name, a's scores, b's scores) at ``when``; "final" is each side's last evaluation where both ended
         at the same step, else both at the shorter run's last step (a run still under way is not its end)."""

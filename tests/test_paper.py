@@ -98,7 +98,7 @@ def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_rea
     assert "Lift: dspear − sac = +150.00" in text and "(dspear above sac" in text
     assert "dspear − td3 = +0.00" in text and "not separated from td3" in text
     assert "dspear − no-dual-stream = +110.00" in text
-    assert "| dspear, K=8 (mjx) | – | 310.00 ± 10.80 | 5 episodes at step 2,000 | 3 | not recorded |" in text
+    assert "| dspear, K=8 (mjx) | – | 310.00 ± 10.80 | 155.50 ± 5.72 | 5 episodes at step 2,000 | 3 | not recorded |" in text
     assert "- dspear K=8 − K=1 (mjx), at last evaluation: +0.00, 95% bootstrap interval" in text
     assert "| Lift | mean ± std over 5 | 198.11 ± 33.91 | 418.39 ± 48.37 | |" in text
     assert "| Door | 83 | 472.55 (248,300) | 0.79 (5,003,300) | `runs/Door-Panda-OSC-POSE-SEED83/" in text
@@ -224,7 +224,9 @@ def test_the_k_section_compares_each_algorithm_to_its_smallest_k_and_dspear_to_s
             f.write("step,chunk_s,seed_env_steps_per_s\n25000,600.0,1\n50000,300.0,1\n")
     text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
     # at 25k each seed's evaluation returned its seed number (0, 1, 2): mean 1
-    assert "| dspear, K=100 (mujoco) | 1.00 ± 0.82 | 210.00 ± 8.16 | 10 episodes at step 50,000 | 3 | 15.0 min |" in text
+    # mean over its two evaluations: seed i gives (i + its final return) / 2
+    assert ("| dspear, K=100 (mujoco) | 1.00 ± 0.82 | 210.00 ± 8.16 | 105.50 ± 4.49 | 10 episodes at step 50,000 | 3 "
+            "| 15.0 min |") in text
     assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -100.00, 95% bootstrap interval" in text
     assert "- sac K=100 − K=1 (mujoco), at last evaluation: -10.00" in text
     assert "- dspear − sac at K=1 (mujoco), at last evaluation: +150.00" in text
@@ -245,7 +247,7 @@ def test_the_k_section_takes_runs_of_one_program_over_other_seeds_as_one_experim
               backend="mujoco")
     text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
     # one K=1 row over seeds 0-4 (finals 300..340: mean 320), at 25k each seed returned its number (mean 2)
-    assert "| dspear, K=1 (mujoco) | 2.00 ± 1.41 | 320.00 ± 14.14 | 10 episodes at step 50,000 | 5 |" in text
+    assert "| dspear, K=1 (mujoco) | 2.00 ± 1.41 | 320.00 ± 14.14 | 161.00 ± 7.78 | 10 episodes at step 50,000 | 5 |" in text
     assert text.count("| dspear, K=1 (mujoco)") == 1
     assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -110.00, 95% bootstrap interval" in text
     assert "(3 and 5 seeds)" in text
