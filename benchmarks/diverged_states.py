@@ -108,11 +108,11 @@ def replay_in_robosuite(records: list[dict], history: list, k: int, reference, n
             def read(_, name=name, speed=speed, native=native):
                 top[name] = max(top[name], speed(native.batch.datas[0]))
 
-            state = native.reset_to(qpos[e], qvel[e], key, placement)
-            for action in actions:
-                with reading_restarts(native.batch, read):
+            state = native.reset_to(qpos[e], qvel[e], key, placement)  # (its own start is not read)
+            with reading_restarts(native.batch, read):
+                for action in actions:
                     state = native.step(state, action)
-                read(0)
+                    read(0)
         r.update(replay_from_step=start - 1, replay_max_abs_qvel=top)
 
 

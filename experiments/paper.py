@@ -128,11 +128,11 @@ def scores_at(episode_rows: list[dict], step: int) -> dict[str, dict[int, float]
 def mean_over_evaluations(episode_rows: list[dict], algo: str) -> dict[int, float]:
     """seed -> the mean over its evaluations of each evaluation's mean return (the curve's average height: less
     at the mercy of one evaluation than the final return)."""
-    per_step: dict[int, dict[int, list[float]]] = {}
-    for r in episode_rows:
-        if r["algo"] == algo:
-            per_step.setdefault(int(r["seed"]), {}).setdefault(int(r["step"]), []).append(float(r["return"]))
-    return {seed: float(np.mean([np.mean(v) for v in steps.values()])) for seed, steps in per_step.items()}
+    per_seed: dict[int, list[float]] = {}
+    for step in sorted({int(r["step"]) for r in episode_rows if r["algo"] == algo}):
+        for seed, score in scores_at(episode_rows, step).get(algo, {}).items():
+            per_seed.setdefault(seed, []).append(score)
+    return {seed: float(np.mean(scores)) for seed, scores in per_seed.items()}
 
 
 def wall_clock_text(run_dir: str) -> str:
@@ -160,20 +160,18 @@ def studies(dirs: list[str]) -> list[list[str]]:
     launched) are one experiment over the union of their seeds, e.g. seeds 0–2 and seeds 3–4 run apart. Runs of
     one experiment that share a seed raise a one-line ValueError."""
     groups: dict[tuple, list[str]] = {}
+    seeds: dict[tuple, dict[int, str]] = {}  # experiment -> seed -> the run holding it
     for d in dirs:
         c = config(d)
-        key = (c.get("backend", "?"), tuple(sorted((k, str(v)) for k, v in c["args"].items()
-                                                   if k not in NOT_THE_EXPERIMENT)))
+        a = c["args"]
+        key = (c.get("backend", "?"), tuple(sorted((k, str(v)) for k, v in a.items() if k not in NOT_THE_EXPERIMENT)))
         groups.setdefault(key, []).append(d)
-    for group in groups.values():
-        seen: dict[int, str] = {}
-        for d in group:
-            a = config(d)["args"]
-            for seed in range(a.get("seed", 0), a.get("seed", 0) + a["seeds"]):
-                if seed in seen:
-                    raise ValueError(f"{seen[seed]} and {d} are runs of one experiment that both hold seed {seed}; "
-                                     "move one out of the results folder")
-                seen[seed] = d
+        held = seeds.setdefault(key, {})
+        for seed in range(a.get("seed", 0), a.get("seed", 0) + a["seeds"]):
+            if seed in held:
+                raise ValueError(f"{held[seed]} and {d} are runs of one experiment that both hold seed {seed}; "
+                                 "move one out of the results folder")
+            held[seed] = d
     return list(groups.values())
 
 
