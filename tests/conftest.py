@@ -2,8 +2,11 @@
 
 The suite is compile-bound on a CPU (most tests build a small training program and run it briefly), so XLA's
 LLVM back end runs at -O1: the pendulum programs compile ~40% faster and run as fast (benchmarks/NOTES.md §14;
--O0 compiles faster still, but MJX's reset_to then ran for over 5 minutes). Tests compare programs built under the same
-flags; XLA_FLAGS that already set the level win. Subprocesses the tests start inherit the flag.
+-O0 compiles faster still, but MJX's reset_to then ran for over 5 minutes), and XLA:CPU emits its fusions with its
+older LLVM IR emitters instead of the MLIR fusion emitters (``--xla_cpu_use_fusion_emitters=false``): the same
+programs, 1.75x fewer CPU-seconds for the learner, parity and group tests (benchmarks/NOTES.md §24). Tests compare
+programs built under the same flags; XLA_FLAGS that already set either flag win. Subprocesses the tests start
+inherit the flags.
 
 A clean CI run compiles everything once; the cache only saves later runs on the same machine.
 Set JAX_COMPILATION_CACHE_DIR to move it.
@@ -11,8 +14,10 @@ Set JAX_COMPILATION_CACHE_DIR to move it.
 import os
 import pathlib
 
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # read when the backend starts
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=1".strip()
+# Read when the backend starts; a flag the user's XLA_FLAGS already sets wins.
+for flag, value in (("xla_backend_optimization_level", "1"), ("xla_cpu_use_fusion_emitters", "false")):
+    if flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{flag}={value}".strip()
 
 import jax  # noqa: E402
 
