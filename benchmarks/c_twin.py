@@ -18,7 +18,6 @@ import argparse
 import time
 
 import jax
-import mujoco
 import numpy as np
 
 from benchmarks.common import write_report
@@ -58,7 +57,8 @@ def step_in_c(task, reset_keys: jax.Array, actions: np.ndarray) -> tuple[np.ndar
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.c_twin",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="Lift", choices=["Lift"])
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--envs-per-seed", type=int, default=100)

@@ -117,7 +117,8 @@ def replay_in_robosuite(records: list[dict], history: list, k: int, reference, n
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.diverged_states",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", help="a run directory with policy files (policies/*.policy)")
     parser.add_argument("--envs", type=int, default=10)
     parser.add_argument("--steps", type=int, default=500, help="control steps (the horizon is 500)")

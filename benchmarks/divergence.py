@@ -81,7 +81,8 @@ def measure(task: str, physics_overrides: str, precision: str, seeds, envs_per_s
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.divergence",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="Lift", choices=["Lift", "Door"])
     parser.add_argument("--seeds", default="0,1,2,3,4")
     parser.add_argument("--envs-per-seed", type=int, default=100)

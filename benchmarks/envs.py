@@ -87,7 +87,7 @@ def bench_robosuite(task: str, steps: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.envs", description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", default="1,64,512,4096", help="comma-separated MJX batch sizes")
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
     parser.add_argument("--steps", type=int, default=20, help="timed MJX control steps per batch size")

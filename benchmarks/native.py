@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import resource
-import time
 
 import jax
 import numpy as np
@@ -79,7 +78,8 @@ def in_fresh_process(measure, *args) -> dict:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.native",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="1,100,1000", help="comma-separated native batch sizes")
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
     parser.add_argument("--env-steps", type=int, default=2000, help="timed env-steps per native batch size")

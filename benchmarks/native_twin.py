@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
 from benchmarks.common import write_report
 
 TOLERANCES = (1e-5, 1e-4, 1e-3, 1e-2)  # observation units (m, rad, rad/s)
@@ -41,7 +39,8 @@ def compare(task: str, policy: str, steps: int, seed: int = 0, twins=None) -> di
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.native_twin",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default="Lift,Door")
     parser.add_argument("--policies", default="scripted,random")
     parser.add_argument("--steps", type=int, default=500, help="control steps (a whole episode: 500)")

@@ -50,7 +50,8 @@ def ints(text: str) -> list[int]:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.peers",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Lift", choices=("Lift", "Door"))
     parser.add_argument("--steps", type=int, default=300, help="timed env steps with learning, per env")
     parser.add_argument("--warmup", type=int, default=300, help="the peers' random steps per env before learning")

@@ -69,7 +69,7 @@ def gates(task: str, variant: str, stress_episodes: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.physics_parity", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
     parser.add_argument("--variants", default=";iterations=5,ls_iterations=8",
                         help="semicolon-separated PhysicsConfig overrides, e.g. 'iterations=5,ls_iterations=8'")

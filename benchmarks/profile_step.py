@@ -87,7 +87,8 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.profile_step",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default="Lift,Door")
     parser.add_argument("--envs", default="1,4096")
     parser.add_argument("--physics", default="", help="PhysicsConfig overrides, e.g. 'iterations=5,ls_iterations=8'")

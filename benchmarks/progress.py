@@ -28,7 +28,8 @@ from tests.pendulum_env import PendulumEnv
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.progress",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", default="sac")
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--k", type=int, default=1, help="envs per run")

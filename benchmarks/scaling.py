@@ -43,7 +43,8 @@ def measure(args, n_devices: int) -> dict:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.scaling",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Lift", choices=("Lift", "Door"))
     parser.add_argument("--algos", default="dspear,sac,td3,ddpg")
     parser.add_argument("--seeds", type=int, default=5)

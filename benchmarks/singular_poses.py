@@ -124,7 +124,8 @@ def run(setting: str, n_envs: int, steps: int) -> dict:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.singular_poses",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, default=len(ACTIONS), choices=range(1, len(ACTIONS) + 1),
                         help="envs of the batch: the first N of the test's eight actions")
     parser.add_argument("--steps", type=int, default=500, help="control steps (the horizon is 500)")

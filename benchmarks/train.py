@@ -111,7 +111,8 @@ def measure(env, algo: str, runs: int, k: int, steps: int, repeats: int) -> dict
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.train",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Lift,Door")
     parser.add_argument("--runs", default="1,5,20,40")
     parser.add_argument("--k", default="1,8,64")

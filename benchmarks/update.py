@@ -75,7 +75,8 @@ def bench(config: learners.LearnerConfig, n_seeds: int, steps: int, repeats: int
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.update",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algos", default=",".join(algorithms.names()), help="comma-separated algorithm names")
     parser.add_argument("--seeds", default="1,5,20,40", help="comma-separated numbers of vmapped seeds")
     parser.add_argument("--steps", type=int, default=200, help="updates per timed scan")

@@ -41,17 +41,18 @@ def measure(command: list[str], cwd: str | None = None, env: dict | None = None)
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if "--" not in argv or argv.index("--") == len(argv) - 1:
-        print("error: give the command after --, e.g. python -m benchmarks.wall --out OUT.json -- pytest -q",
-              file=sys.stderr)
-        return 2
-    split = argv.index("--")
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.wall", description=__doc__.split("\n\n")[0],
+                                     usage="python -m benchmarks.wall --out OUT.json [OPTIONS] -- COMMAND ...")
     parser.add_argument("--out", required=True, help="JSON report path")
     parser.add_argument("--cwd", default=None, help="run the command in this folder")
     parser.add_argument("--size-of", default=None, help="a folder the command writes: its size is reported")
     parser.add_argument("--empty-cache", action="store_true", help="a fresh, empty JAX compilation cache")
-    args = parser.parse_args(argv[:split])
+    split = argv.index("--") if "--" in argv else len(argv)
+    args = parser.parse_args(argv[:split])  # --help ends here
+    if split >= len(argv) - 1:
+        print("error: give the command after --, e.g. python -m benchmarks.wall --out OUT.json -- pytest -q",
+              file=sys.stderr)
+        return 2
     command = argv[split + 1:]
     if args.size_of and os.path.exists(args.size_of):
         print(f"error: {args.size_of} exists; remove it or name another folder, so that its size is this run's",

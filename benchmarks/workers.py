@@ -54,7 +54,8 @@ def round_trip_ms(n_envs: int, workers: int, steps: int = 2000) -> float:
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.workers",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Lift", choices=("Lift", "Door"))
     parser.add_argument("--algo", default="dspear")
     parser.add_argument("--seeds", type=int, default=5)

@@ -24,7 +24,8 @@ def main(argv=None) -> int:
     from dspear_jax import multihost
     from experiments import cli, published, report, rundir
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m experiments.sweep",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
     parser.add_argument("--algos", default=",".join(BASELINES), help="comma list of algorithms")
     parser.add_argument("--out", default="runs/sweep", help="output directory")

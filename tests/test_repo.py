@@ -100,3 +100,15 @@ def test_no_import_circles():
     for module in sorted(graph):
         visit(module, [module])
     assert not circles, circles
+
+
+def test_every_command_line_names_the_module_to_run():
+    """`--help` shows how to run a command (`python -m experiments.paper`), not the file argparse would name."""
+    missing = []
+    for package in ("experiments", "benchmarks", "envs", "dspear_jax"):
+        for path in sorted((ROOT / package).glob("*.py")):
+            text = path.read_text()
+            module = f"{package}.{path.stem}"
+            if "ArgumentParser(" in text and f'prog="python -m {module}"' not in text:
+                missing.append(module)
+    assert not missing, f"argparse parsers without prog='python -m MODULE': {missing}"

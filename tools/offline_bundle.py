@@ -74,7 +74,8 @@ def trimmed_robosuite(dest: str) -> int:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python tools/offline_bundle.py",
+                                     description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("bundle_dir")
     parser.add_argument("--python", default="3.12", help="the offline machine's Python version")
     a = parser.parse_args()
