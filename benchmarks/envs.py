@@ -1,12 +1,16 @@
 """Environment throughput: MJX (jitted, vmapped) on the present JAX device vs robosuite on the host.
 
-    python -m benchmarks.envs [--envs 1,64,512,4096] [--tasks Lift,Door] [--steps 20]
+    python -m benchmarks.envs [--envs 1,64,512,4096] [--tasks Lift,Door] [--steps 20] [--rounds 3]
                               [--robosuite-steps 200] [--no-mjx] [--no-robosuite]
                               [--physics "iterations=5,ls_iterations=8;..."] [--out FILE]
 
 MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform random actions each step,
 timed after a compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
-process CPU) time of one batched control step. robosuite: one env in a host loop, both robosuite's own ``env.step``
+process CPU) time of one batched control step. The ``--physics`` variants of one task and batch size are all
+compiled first, then timed in ``--rounds`` alternated rounds (A B, B A, A B, ...) after one dropped warm-up round;
+each row gives the median round. Timed once each, whichever variant a process timed first ran slower (on an H200,
+by 40–65 ms a step at 4,096 envs, whichever variant it was), so a single pass measures the order, not the variant.
+robosuite: one env in a host loop, both robosuite's own ``env.step``
 and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
 writes JSON (default benchmarks/out/envs.json). ``--physics`` lists ``envs.scene.PhysicsConfig`` variants
 (semicolon-separated overrides, "" = default; ``benchmarks.physics_parity`` checks the same variants
@@ -41,7 +45,8 @@ class Timer:
                     env_steps_per_s=n_envs * steps / self.wall)
 
 
-def bench_mjx(task: str, n_envs: int, steps: int, variant: str = "") -> dict:
+def prepare_mjx(task: str, n_envs: int, variant: str = ""):
+    """A compiled batched step of ``task``'s MJX env with random actions, its warmed-up states and compile seconds."""
     from benchmarks.common import physics
     from envs import make
 
@@ -57,16 +62,50 @@ def bench_mjx(task: str, n_envs: int, steps: int, variant: str = "") -> dict:
     def step(states, key):
         return env_step(states, jax.random.uniform(key, batch + (env.action_size,), minval=-1.0, maxval=1.0))
 
-    key = jax.random.PRNGKey(1)
     start = time.perf_counter()
-    states = jax.block_until_ready(step(states, key))  # compile + one step
-    compile_s = time.perf_counter() - start
-    with Timer() as timer:
-        for key in jax.random.split(key, steps):
-            states = step(states, key)
-        jax.block_until_ready(states)
-    return dict(task=task, backend="mjx", physics=variant or "default", xla_flags=os.environ.get("XLA_FLAGS", ""),
-                n_envs=n_envs, steps=steps, compile_s=round(compile_s, 2), **timer.rates(steps, n_envs))
+    states = jax.block_until_ready(step(states, jax.random.PRNGKey(1)))  # compile + one step
+    return step, states, time.perf_counter() - start
+
+
+def alternated_rounds(runners: dict, rounds: int) -> dict:
+    """``{name: [result per round]}`` of calling each ``runners[name]()`` once a round, the order reversed every
+    other round (A B, B A, ...), so that no variant always goes first."""
+    results = {name: [] for name in runners}
+    for r in range(rounds):
+        for name in (list(runners) if r % 2 == 0 else list(runners)[::-1]):
+            results[name].append(runners[name]())
+    return results
+
+
+def bench_mjx(task: str, n_envs: int, steps: int, variants: list[str], rounds: int) -> list[dict]:
+    """One row per variant: the median of ``rounds`` alternated timings of ``steps`` batched control steps."""
+    prepared = {variant: prepare_mjx(task, n_envs, variant) for variant in variants}
+    keys = {variant: jax.random.PRNGKey(2) for variant in variants}
+
+    def runner(variant: str):
+        def run() -> Timer:
+            step, states, _ = prepared[variant]
+            keys[variant], key = jax.random.split(keys[variant])
+            with Timer() as timer:
+                for k in jax.random.split(key, steps):
+                    states = step(states, k)
+                jax.block_until_ready(states)
+            prepared[variant] = (step, states, prepared[variant][2])
+            return timer
+        return run
+
+    # One more round than counted: the first, right after the compiles, warms the device up and is dropped.
+    timings = {variant: rounds_[1:] for variant, rounds_ in
+               alternated_rounds({variant: runner(variant) for variant in variants}, rounds + 1).items()}
+    rows = []
+    for variant in variants:
+        by_wall = sorted(timings[variant], key=lambda t: t.wall)
+        rows.append(dict(task=task, backend="mjx", physics=variant or "default",
+                         xla_flags=os.environ.get("XLA_FLAGS", ""), n_envs=n_envs, steps=steps, rounds=rounds,
+                         compile_s=round(prepared[variant][2], 2),
+                         round_ms_per_step=[round(1e3 * t.wall / steps, 3) for t in timings[variant]],
+                         **by_wall[len(by_wall) // 2].rates(steps, n_envs)))
+    return rows
 
 
 def bench_robosuite(task: str, steps: int) -> list[dict]:
@@ -90,7 +129,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.envs", description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", default="1,64,512,4096", help="comma-separated MJX batch sizes")
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
-    parser.add_argument("--steps", type=int, default=20, help="timed MJX control steps per batch size")
+    parser.add_argument("--steps", type=int, default=20, help="timed MJX control steps per batch size and round")
+    parser.add_argument("--rounds", type=int, default=3, help="alternated timing rounds of the variants (median)")
     parser.add_argument("--robosuite-steps", type=int, default=200, help="timed robosuite control steps")
     parser.add_argument("--no-mjx", action="store_true", help="skip the MJX measurements")
     parser.add_argument("--no-robosuite", action="store_true", help="skip the robosuite measurements")
@@ -107,6 +147,8 @@ def main(argv: list[str] | None = None) -> dict:
         if task not in ("Lift", "Door"):
             parser.error(f"unknown task {task!r}; valid: Lift, Door")
     batch_sizes = [int(n) for n in args.envs.split(",")]
+    if args.rounds < 1 or args.steps < 1:
+        parser.error("--rounds and --steps must be at least 1")
 
     device = jax.devices()[0]
     print(f"device {device.platform}: {device.device_kind}, jax {jax.__version__}")
@@ -124,9 +166,9 @@ def main(argv: list[str] | None = None) -> dict:
     for task in tasks:
         for row in [] if args.no_robosuite else bench_robosuite(task, args.robosuite_steps):
             record(row)
-        for variant in [] if args.no_mjx else variants:
-            for n in batch_sizes:
-                record(bench_mjx(task, n, args.steps, variant))
+        for n in [] if args.no_mjx else batch_sizes:
+            for row in bench_mjx(task, n, args.steps, variants, args.rounds):
+                record(row)
     report = dict(device=f"{device.platform}: {device.device_kind}", host=platform.node(),
                   cpu_count=os.cpu_count(), jax=jax.__version__, results=results)
     args.out.parent.mkdir(parents=True, exist_ok=True)

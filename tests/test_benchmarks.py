@@ -110,3 +110,13 @@ def test_diverged_states_reads_a_flung_cube_before_its_restart():
     # robosuite keeps its air (density 1.2: ~25% of the speed lost in one control step at 500 m/s), ours has none
     speeds = record["replay_max_abs_qvel"]
     assert 100 < speeds["robosuite"] < 400 < speeds["native"] <= 500
+
+
+def test_alternated_rounds_reverse_the_order_every_other_round():
+    from benchmarks.envs import alternated_rounds
+
+    calls = []
+    runners = {name: (lambda name=name: calls.append(name) or len(calls)) for name in ("a", "b", "c")}
+    results = alternated_rounds(runners, 3)
+    assert calls == ["a", "b", "c", "c", "b", "a", "a", "b", "c"]
+    assert results == {"a": [1, 6, 7], "b": [2, 5, 8], "c": [3, 4, 9]}
