@@ -1,12 +1,14 @@
 """Environment throughput: MJX (jitted, vmapped) on the present JAX device vs robosuite on the host.
 
-    python -m benchmarks.envs [--envs 1,64,512,4096] [--tasks Lift,Door] [--steps 20] [--rounds 3]
+    python -m benchmarks.envs [--envs 1,64,512,4096,4x5x200] [--tasks Lift,Door] [--steps 20] [--rounds 3]
                               [--robosuite-steps 200] [--no-mjx] [--no-robosuite]
                               [--physics "iterations=5,ls_iterations=8;..."] [--out FILE]
 
 MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform random actions each step,
 timed after a compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
-process CPU) time of one batched control step. The ``--physics`` variants of one task and batch size are all
+process CPU) time of one batched control step. A batch written ``AxBxC`` is stepped as the table program steps its
+envs, ``vmap`` nested once per axis (algorithms, runs, each run's training and evaluation envs: 4x5x200 is a
+table's 4,000), to compare with one flat ``vmap`` of as many. The ``--physics`` variants of one task and batch size are all
 compiled first, then timed in ``--rounds`` alternated rounds (A B, B A, A B, ...) after one dropped warm-up round;
 each row gives the median round. Timed once each, whichever variant a process timed first ran slower (on an H200,
 by 40–65 ms a step at 4,096 envs, whichever variant it was), so a single pass measures the order, not the variant.
@@ -45,18 +47,29 @@ class Timer:
                     env_steps_per_s=n_envs * steps / self.wall)
 
 
-def prepare_mjx(task: str, n_envs: int, variant: str = ""):
-    """A compiled batched step of ``task``'s MJX env with random actions, its warmed-up states and compile seconds."""
+def batch_shape(spec: str) -> tuple[int, ...]:
+    """``"4096"`` -> (4096,), ``"4x5x200"`` -> (4, 5, 200) (nested vmaps), ``"1"`` -> () (one env, unbatched)."""
+    shape = tuple(int(n) for n in spec.split("x"))
+    if not shape or min(shape) < 1:
+        raise ValueError(f"--envs: {spec!r} is not a batch size or AxB... shape of positive sizes")
+    return () if shape == (1,) else shape
+
+
+def prepare_mjx(task: str, batch: tuple[int, ...], variant: str = ""):
+    """A compiled step of ``task``'s MJX env over ``batch`` (one nested vmap per axis; () for one env) with random
+    actions, its warmed-up states and compile seconds."""
     from benchmarks.common import physics
     from envs import make
 
     env = make(task, backend="mjx", physics=physics(variant))
     # One env is stepped unbatched: the latency a single env has (on a CPU, XLA runs MJX's vmapped while
     # loops and scatters of a batch of one hundreds of times slower than the unbatched step).
-    batch = () if n_envs == 1 else (n_envs,)
-    keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
-    states = jax.jit(env.reset)(keys[0]) if n_envs == 1 else jax.jit(jax.vmap(env.reset))(keys)
-    env_step = env.step if n_envs == 1 else jax.vmap(env.step)
+    reset, env_step = env.reset, env.step
+    for _ in batch:
+        reset, env_step = jax.vmap(reset), jax.vmap(env_step)
+    n_envs = int(np.prod(batch, dtype=int))
+    keys = jax.random.split(jax.random.PRNGKey(0), n_envs).reshape(batch + (-1,))
+    states = jax.jit(reset)(keys)
 
     @jax.jit
     def step(states, key):
@@ -77,9 +90,10 @@ def alternated_rounds(runners: dict, rounds: int) -> dict:
     return results
 
 
-def bench_mjx(task: str, n_envs: int, steps: int, variants: list[str], rounds: int) -> list[dict]:
+def bench_mjx(task: str, batch: tuple[int, ...], steps: int, variants: list[str], rounds: int) -> list[dict]:
     """One row per variant: the median of ``rounds`` alternated timings of ``steps`` batched control steps."""
-    prepared = {variant: prepare_mjx(task, n_envs, variant) for variant in variants}
+    prepared = {variant: prepare_mjx(task, batch, variant) for variant in variants}
+    n_envs = int(np.prod(batch, dtype=int))
     keys = {variant: jax.random.PRNGKey(2) for variant in variants}
 
     def runner(variant: str):
@@ -101,7 +115,8 @@ def bench_mjx(task: str, n_envs: int, steps: int, variants: list[str], rounds: i
     for variant in variants:
         by_wall = sorted(timings[variant], key=lambda t: t.wall)
         rows.append(dict(task=task, backend="mjx", physics=variant or "default",
-                         xla_flags=os.environ.get("XLA_FLAGS", ""), n_envs=n_envs, steps=steps, rounds=rounds,
+                         xla_flags=os.environ.get("XLA_FLAGS", ""), n_envs=n_envs,
+                         batch_shape=list(batch) or [1], steps=steps, rounds=rounds,
                          compile_s=round(prepared[variant][2], 2),
                          round_ms_per_step=[round(1e3 * t.wall / steps, 3) for t in timings[variant]],
                          **by_wall[len(by_wall) // 2].rates(steps, n_envs)))
@@ -127,7 +142,8 @@ def bench_robosuite(task: str, steps: int) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.envs", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--envs", default="1,64,512,4096", help="comma-separated MJX batch sizes")
+    parser.add_argument("--envs", default="1,64,512,4096",
+                        help="comma-separated MJX batch sizes, each N or a nested shape AxBx...")
     parser.add_argument("--tasks", default="Lift,Door", help="comma-separated tasks")
     parser.add_argument("--steps", type=int, default=20, help="timed MJX control steps per batch size and round")
     parser.add_argument("--rounds", type=int, default=3, help="alternated timing rounds of the variants (median)")
@@ -146,19 +162,23 @@ def main(argv: list[str] | None = None) -> dict:
     for task in tasks:
         if task not in ("Lift", "Door"):
             parser.error(f"unknown task {task!r}; valid: Lift, Door")
-    batch_sizes = [int(n) for n in args.envs.split(",")]
+    try:
+        batches = [batch_shape(spec) for spec in args.envs.split(",")]
+    except ValueError as err:
+        parser.error(str(err))
     if args.rounds < 1 or args.steps < 1:
         parser.error("--rounds and --steps must be at least 1")
 
     device = jax.devices()[0]
     print(f"device {device.platform}: {device.device_kind}, jax {jax.__version__}")
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
-    print(f"{'task':<6}{'backend':<28}{'physics':<34}{'envs':>6}{'ms/step':>10}{'cpu ms/step':>13}{'env-steps/s':>13}"
+    print(f"{'task':<6}{'backend':<28}{'physics':<34}{'envs':>9}{'ms/step':>10}{'cpu ms/step':>13}{'env-steps/s':>13}"
           f"{'compile s':>11}")
     results = []
 
     def record(row: dict) -> None:  # print each measurement as soon as it exists
-        print(f"{row['task']:<6}{row['backend']:<28}{row.get('physics', ''):<34}{row['n_envs']:>6}{row['ms_per_step']:>10.2f}"
+        envs = "x".join(map(str, row.get("batch_shape", [row["n_envs"]])))
+        print(f"{row['task']:<6}{row['backend']:<28}{row.get('physics', ''):<34}{envs:>9}{row['ms_per_step']:>10.2f}"
               f"{row['cpu_ms_per_step']:>13.2f}{row['env_steps_per_s']:>13.1f}"
               f"{row.get('compile_s', float('nan')):>11.1f}", flush=True)
         results.append(row)
@@ -166,8 +186,8 @@ def main(argv: list[str] | None = None) -> dict:
     for task in tasks:
         for row in [] if args.no_robosuite else bench_robosuite(task, args.robosuite_steps):
             record(row)
-        for n in [] if args.no_mjx else batch_sizes:
-            for row in bench_mjx(task, n, args.steps, variants, args.rounds):
+        for batch in [] if args.no_mjx else batches:
+            for row in bench_mjx(task, batch, args.steps, variants, args.rounds):
                 record(row)
     report = dict(device=f"{device.platform}: {device.device_kind}", host=platform.node(),
                   cpu_count=os.cpu_count(), jax=jax.__version__, results=results)

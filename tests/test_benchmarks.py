@@ -1,5 +1,5 @@
-"""Benchmarks that replay the training program outside it must replay it exactly; the wall-clock harness
-reports what it ran."""
+"""Benchmarks that replay the training program outside it must replay it exactly; the timing harnesses
+report what they ran."""
 import dataclasses
 import json
 import os
@@ -8,6 +8,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from benchmarks import c_twin
 from dspear_jax import algorithms, group, train
@@ -120,3 +121,44 @@ def test_alternated_rounds_reverse_the_order_every_other_round():
     results = alternated_rounds(runners, 3)
     assert calls == ["a", "b", "c", "c", "b", "a", "a", "b", "c"]
     assert results == {"a": [1, 6, 7], "b": [2, 5, 8], "c": [3, 4, 9]}
+
+
+def test_envs_batch_shapes_are_flat_nested_or_one_unbatched_env():
+    from benchmarks.envs import batch_shape
+
+    assert batch_shape("4096") == (4096,)
+    assert batch_shape("4x5x200") == (4, 5, 200)
+    assert batch_shape("1") == ()
+    with pytest.raises(ValueError, match="positive"):
+        batch_shape("4x0")
+
+
+def test_chunk_times_warm_up_and_learning_chunks_of_the_fused_program(tmp_path):
+    from benchmarks import chunk
+
+    out = tmp_path / "chunk.json"
+    results = chunk.main(["--algos", "dspear", "--seeds", "2", "--k", "10", "--capacities", "500,300",
+                          "--eval-every", "100", "--warmup-chunks", "1", "--learning-chunks", "1",
+                          "--hidden", "16,16", "--batch", "16", "--out", str(out)])
+    rows = [(r["capacity"], r["chunk"], r["kind"], r["compiles"]) for r in results]
+    assert rows == [(500, 0, "warm-up", True), (500, 1, "learning", False),
+                    (300, 0, "warm-up", True), (300, 1, "learning", False)]
+    assert all(r["seconds"] > 0 for r in results)
+    report = json.loads(out.read_text())
+    assert report["results"] == results and report["args"]["k"] == 10
+
+
+def test_envs_times_each_variant_and_batch_shape_in_alternated_rounds(tmp_path, monkeypatch):
+    import envs
+    from benchmarks import envs as bench_envs
+    from benchmarks.chunk import StandInEnv
+
+    # The stand-in env behind envs.make: the benchmark's batching, rounds and report, without compiling MJX.
+    monkeypatch.setattr(envs, "make", lambda task, backend, physics: StandInEnv(53, 4))
+    report = bench_envs.main(["--tasks", "Lift", "--envs", "1,2x3", "--steps", "2", "--rounds", "3",
+                              "--no-robosuite", "--physics", ";ls_iterations=16", "--out", str(tmp_path / "e.json")])
+    rows = [(r["physics"], r["batch_shape"], r["n_envs"], len(r["round_ms_per_step"])) for r in report["results"]]
+    assert rows == [("default", [1], 1, 3), ("ls_iterations=16", [1], 1, 3),
+                    ("default", [2, 3], 6, 3), ("ls_iterations=16", [2, 3], 6, 3)]
+    for row in report["results"]:
+        assert row["ms_per_step"] == pytest.approx(sorted(row["round_ms_per_step"])[1], abs=1e-3)  # the median
