@@ -6,7 +6,9 @@
 # OUT_DIR: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
 # figures; never checkpoints). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
 # BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
-# Environment: MINUTES (this whole call, default 9), WORK (runs and checkpoints on that machine, default
+# Environment: MINUTES (this whole call, default 9), START_MINUTES (start the program after the smoke only with
+# this many minutes of the call left, default 3: its first chunk always runs, so one begun with less would run past
+# the call's limit unsaved), WORK (runs and checkpoints on that machine, default
 # /tmp/dspear-work), SITE (where a bundle is installed, default /tmp/dspear-site), DRY_RUN=1 (check the program's
 # flags and print the commands, run nothing), EVALUATE=1 (once the program has finished: evaluate its policies
 # in robosuite itself on the machine's CPU cores, the table's robosuite column).
@@ -20,7 +22,7 @@ set -uo pipefail
 OUT_DIR=${1:?usage: bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]}
 PROGRAM=${2:?usage: bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]}
 BUNDLE=${3:-}
-MINUTES=${MINUTES:-9} WORK=${WORK:-/tmp/dspear-work} SITE=${SITE:-/tmp/dspear-site}
+MINUTES=${MINUTES:-9} START_MINUTES=${START_MINUTES:-3} WORK=${WORK:-/tmp/dspear-work} SITE=${SITE:-/tmp/dspear-site}
 started=$(date +%s)
 mkdir -p "$OUT_DIR" || exit 1
 exec > >(tee -a "$OUT_DIR/call.log") 2>&1
@@ -66,6 +68,11 @@ else
     fi
     rm -rf "$SMOKE" && mkdir -p "$(dirname "$PASSED")" && touch "$PASSED"
     echo "smoke passed after $(( $(date +%s) - started )) s"
+    if python3 -c "import sys; sys.exit($(minutes_left) >= $START_MINUTES)"; then
+      echo "gpu_results $PROGRAM: $(minutes_left) minutes left, under START_MINUTES=$START_MINUTES: not started;" \
+           "exit status 3 after $(( $(date +%s) - started )) s (call again at once to start it)"
+      exit 3
+    fi
   fi
   rm -rf "$RUN"  # not started on this machine (the smoke had not passed here): nothing of it to keep
   echo "starting $PROGRAM"
