@@ -43,7 +43,7 @@ if [ "${DRY_RUN:-0}" = 1 ]; then
   exit 0
 fi
 if command -v nvidia-smi >/dev/null; then nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT_DIR/gpu.txt"; fi
-python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplotlib, tqdm, tensorboardX, tyro
+python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplotlib, h5py, tqdm, tensorboardX, tyro
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
