@@ -28,7 +28,6 @@ from flax import struct
 from benchmarks import common
 from dspear_jax import algorithms, runner, train
 
-TASK_SIZES = {"Lift": (53, 4), "Door": (57, 4)}  # (observation, action) sizes of envs.make(task)
 HORIZON = 500
 
 
@@ -82,21 +81,21 @@ def time_chunks(env, algos: list[str], seeds: int, k: int, capacity: int, eval_e
     # One chunk more than timed, so the last timed chunk is not the run's last (which would drain the lanes).
     tc = train.TrainConfig(total_steps=(n_chunks + 1) * eval_every, warmup_steps=warmup_chunks * eval_every,
                            envs_per_seed=k, eval_every=eval_every, capacity=capacity)
-    runs_ = runner.FusedRunner(configs, tc, env, range(seeds), step_reports=False)
-    runs = jax.block_until_ready(runs_.init())
+    program = runner.FusedRunner(configs, tc, env, range(seeds), step_reports=False)
+    runs = jax.block_until_ready(program.init())
     seconds = []
     for c in range(n_chunks):
         t0 = time.perf_counter()
-        runs, _, _ = runs_.chunk(runs, c * eval_every)
+        runs, _, _ = program.chunk(runs, c * eval_every)
         jax.block_until_ready(runs)
         seconds.append(time.perf_counter() - t0)
-    runs_.close()
+    program.close()
     return seconds
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.chunk", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", default="Lift", choices=sorted(TASK_SIZES), help="the sizes of this task's env")
+    parser.add_argument("--task", default="Lift", choices=("Lift", "Door"), help="the sizes of this task's env")
     parser.add_argument("--algos", default="dspear,sac,td3,ddpg", help="comma-separated algorithm names")
     parser.add_argument("--seeds", type=int, default=5, help="runs per algorithm")
     parser.add_argument("--k", type=int, default=100, help="environments per seed")
@@ -112,9 +111,12 @@ def main(argv: list[str] | None = None) -> dict:
     unknown = [a for a in algos if a not in algorithms.names()]
     if unknown:
         parser.error(f"unknown algorithms {unknown}; valid: {', '.join(algorithms.names())}")
-    if args.warmup_chunks + args.learning_chunks < 1 or args.warmup_chunks < 1:
-        parser.error("time at least one warm-up chunk (--warmup-chunks >= 1)")
-    env = StandInEnv(*TASK_SIZES[args.task])
+    if args.warmup_chunks < 1 or args.learning_chunks < 0:
+        parser.error("--warmup-chunks must be at least 1 and --learning-chunks at least 0")
+    from envs import make  # the task's own sizes, read from its native env (no MJX tracing)
+
+    task_env = make(args.task, backend="mujoco")
+    env = StandInEnv(task_env.observation_size, task_env.action_size, task_env.horizon)
     hidden = tuple(int(h) for h in args.hidden.split(","))
     device = jax.devices()[0]
     print(f"device {device.platform}: {device.device_kind}, jax {jax.__version__}")

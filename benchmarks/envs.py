@@ -8,12 +8,12 @@ MJX: ``jit(vmap(step))`` over N envs (``jit(step)`` for one) with fresh uniform 
 timed after a compile-and-warm-up call; reports control steps per second summed over the N envs and the wall (and
 process CPU) time of one batched control step. A batch written ``AxBxC`` is stepped as the table program steps its
 envs, ``vmap`` nested once per axis (algorithms, runs, each run's training and evaluation envs: 4x5x200 is a
-table's 4,000), to compare with one flat ``vmap`` of as many. The ``--physics`` variants of one task and batch size are all
-compiled first, then timed in ``--rounds`` alternated rounds (A B, B A, A B, ...) after one dropped warm-up round;
-each row gives the median round. Timed once each, whichever variant a process timed first ran slower (on an H200,
-by 40–65 ms a step at 4,096 envs, whichever variant it was), so a single pass measures the order, not the variant.
-robosuite: one env in a host loop, both robosuite's own ``env.step``
-and the ``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
+table's 4,000), to compare with one flat ``vmap`` of as many. The ``--physics`` variants of one task and batch size
+are all compiled first, then timed in ``--rounds`` alternated rounds (A B, B A, A B, ...) after one dropped
+warm-up round; each row gives the median round. Timed once each, whichever variant a process timed first ran
+slower (on an H200, by 40–65 ms a step at 4,096 envs, whichever variant it was), so a single pass measures the
+order, not the variant. robosuite: one env in a host loop, both robosuite's own ``env.step`` and the
+``envs.robosuite_env`` wrapper (which adds flattening and reward terms). Prints a table and
 writes JSON (default benchmarks/out/envs.json). ``--physics`` lists ``envs.scene.PhysicsConfig`` variants
 (semicolon-separated overrides, "" = default; ``benchmarks.physics_parity`` checks the same variants
 against robosuite); each MJX row names its variant and the ``XLA_FLAGS`` it ran under. Run it with ``-m`` from
@@ -92,19 +92,19 @@ def alternated_rounds(runners: dict, rounds: int) -> dict:
 
 def bench_mjx(task: str, batch: tuple[int, ...], steps: int, variants: list[str], rounds: int) -> list[dict]:
     """One row per variant: the median of ``rounds`` alternated timings of ``steps`` batched control steps."""
-    prepared = {variant: prepare_mjx(task, batch, variant) for variant in variants}
+    step_fns, states, compile_s = {}, {}, {}
+    for variant in variants:
+        step_fns[variant], states[variant], compile_s[variant] = prepare_mjx(task, batch, variant)
     n_envs = int(np.prod(batch, dtype=int))
     keys = {variant: jax.random.PRNGKey(2) for variant in variants}
 
     def runner(variant: str):
-        def run() -> Timer:
-            step, states, _ = prepared[variant]
+        def run() -> Timer:  # each round continues the variant's episodes from where the last left them
             keys[variant], key = jax.random.split(keys[variant])
             with Timer() as timer:
                 for k in jax.random.split(key, steps):
-                    states = step(states, k)
-                jax.block_until_ready(states)
-            prepared[variant] = (step, states, prepared[variant][2])
+                    states[variant] = step_fns[variant](states[variant], k)
+                jax.block_until_ready(states[variant])
             return timer
         return run
 
@@ -117,7 +117,7 @@ def bench_mjx(task: str, batch: tuple[int, ...], steps: int, variants: list[str]
         rows.append(dict(task=task, backend="mjx", physics=variant or "default",
                          xla_flags=os.environ.get("XLA_FLAGS", ""), n_envs=n_envs,
                          batch_shape=list(batch) or [1], steps=steps, rounds=rounds,
-                         compile_s=round(prepared[variant][2], 2),
+                         compile_s=round(compile_s[variant], 2),
                          round_ms_per_step=[round(1e3 * t.wall / steps, 3) for t in timings[variant]],
                          **by_wall[len(by_wall) // 2].rates(steps, n_envs)))
     return rows
