@@ -11,7 +11,14 @@
 # the call's limit unsaved), WORK (runs and checkpoints on that machine, default
 # /tmp/dspear-work), SITE (where a bundle is installed, default /tmp/dspear-site), DRY_RUN=1 (check the program's
 # flags and print the commands, run nothing), EVALUATE=1 (once the program has finished: evaluate its policies
-# in robosuite itself on the machine's CPU cores, the table's robosuite column).
+# in robosuite itself on the machine's CPU cores, the table's robosuite column), SKIP_SMOKE=1 (no smoke: for a program
+# whose code has passed its smoke on this kind of card; its first chunk then compiles), JOB_MINUTES (see below).
+#
+# JOB_MINUTES=M: the call's work runs as a job detached from the call (its own process session), which the machine
+# keeps running between calls: the first call starts it with M minutes for all of it; this call and every later one
+# on the same machine follow it for MINUTES and bring back its outputs so far (OUT_DIR/job.log, results.tgz, a
+# partial run's CSVs too). No restart, checkpoint restore or program reload between calls. Exit status 3 while the
+# job runs (call again at once), then the job's own; a finished job is reported again, not rerun.
 #
 # The first call on a machine installs, checks the imports, runs the program's smoke (the same program for two
 # chunks: it compiles what the full run compiles, into the persistent cache; a failure stops the call here with a
@@ -36,6 +43,32 @@ SMOKE=$WORK/smoke/$(dirname "$PROGRAM")
 read -r -a FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM")"
 read -r -a SMOKE_FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM" --smoke)"
 minutes_left() { python3 -c "print(round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2))"; }
+bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
+  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
+}
+if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
+  JOB=$WORK/job/$(echo "$PROGRAM" | tr / -)
+  if [ ! -f "$JOB/pid" ]; then
+    rm -rf "$JOB" && mkdir -p "$JOB" || exit 1
+    echo "job: $PROGRAM detached, $JOB_MINUTES minutes for all of it"
+    # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc.
+    JOB_MINUTES='' MINUTES=$JOB_MINUTES setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
+      _ "$JOB/out" "$PROGRAM" "$BUNDLE" "$JOB/rc" </dev/null >/dev/null 2>&1 &
+    echo $! > "$JOB/pid"
+  else
+    echo "job: following $PROGRAM (pid $(cat "$JOB/pid"))"
+  fi
+  while [ ! -f "$JOB/rc" ] && python3 -c "import sys; sys.exit($(minutes_left) <= 0.4)"; do sleep 5; done
+  cp "$JOB/out/call.log" "$OUT_DIR/job.log" 2>/dev/null
+  for f in gpu.txt smoke.tgz; do [ -f "$JOB/out/$f" ] && cp "$JOB/out/$f" "$OUT_DIR/"; done
+  bring_back
+  if [ -f "$JOB/rc" ]; then
+    echo "gpu_results $PROGRAM: job finished, exit status $(cat "$JOB/rc") (job.log)"
+    exit "$(cat "$JOB/rc")"
+  fi
+  echo "gpu_results $PROGRAM: job still running after $(( $(date +%s) - started )) s; exit status 3 (call again at once)"
+  exit 3
+fi
 if [ "${DRY_RUN:-0}" = 1 ]; then
   echo "smoke: python3 -m experiments.sweep ${SMOKE_FLAGS[*]} --out $SMOKE"
   echo "run:   python3 -m experiments.sweep ${FLAGS[*]} --out $GROUP --time-budget M [--resume]"
@@ -47,16 +80,16 @@ python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplot
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
-bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
-  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
-}
 code=0
-PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine compiled and ran the program's smoke
+PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine ran the program's smoke (or skipped it)
 if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ]; then  # started here: resume (from step 0 if never checkpointed)
   python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" --resume 2>&1 | quiet
   code=${PIPESTATUS[0]}
 else
-  if [ ! -f "$PASSED" ]; then
+  if [ "${SKIP_SMOKE:-0}" = 1 ] && [ ! -f "$PASSED" ]; then
+    echo "no smoke (SKIP_SMOKE=1): the program's first chunk compiles"
+    mkdir -p "$(dirname "$PASSED")" && touch "$PASSED"
+  elif [ ! -f "$PASSED" ]; then
     rm -rf "$SMOKE"
     echo "smoke: $PROGRAM for 2 chunks (compiles the full program)"
     python3 -m experiments.sweep "${SMOKE_FLAGS[@]}" --out "$SMOKE" 2>&1 | quiet
