@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from dspear_jax import checkpoint, multihost
+from dspear_jax.compile_clock import CompileClock
 from dspear_jax.runner import Runner, StepReport
 from dspear_jax.train import ChunkLog
 
@@ -29,6 +30,7 @@ class ChunkReport:
     step: int  # environment steps per run done
     total_steps: int
     seconds: float  # this chunk's wall-clock (the first includes compilation)
+    compile_seconds: float  # the part of it JAX spent tracing, lowering and compiling (or loading) programs
     seed_env_steps: int  # environment steps of the logged runs in this chunk
     eval_returns: dict[str, float]  # label -> mean return of the evaluations completed in this chunk
 
@@ -116,13 +118,14 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_
         if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
             break
         t0 = time.perf_counter()
-        runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
-        for label, log in runner.split_logs(multihost.gather(current)).items():
-            check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
-        completed = [multihost.gather(completed)]
-        if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
-            runs, drained = runner.drain(runs)
-            completed += drained
+        with CompileClock() as compiling:
+            runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
+            for label, log in runner.split_logs(multihost.gather(current)).items():
+                check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
+            completed = [multihost.gather(completed)]
+            if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
+                runs, drained = runner.drain(runs)
+                completed += drained
         evaluated = {}
         for chunk_logs in completed:
             if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
@@ -137,6 +140,7 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_
         done = c + 1
         if progress_fn:
             progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
+                                    compile_seconds=compiling.seconds,
                                     seed_env_steps=tc.eval_every * runner.n_logged_runs, eval_returns=evaluated))
         if checkpoint_dir and (done % checkpoint_every == 0 or done == tc.n_chunks):
             save()

@@ -322,8 +322,8 @@ def run(args: RunArgs) -> tuple[str, int]:
 
     def progress(report: loop.ChunkReport):
         if writer:
-            writer.write_timing(report.step, report.seconds, report.seed_env_steps)
-        bar.chunk_done(report.step, report.seconds, report.eval_returns)
+            writer.write_timing(report.step, report.seconds, report.seed_env_steps, report.compile_seconds)
+        bar.chunk_done(report.step, report.seconds, report.eval_returns, report.compile_seconds)
 
     def moved(report: runner.StepReport):
         bar.advance(report.step, f"eval {report.episodes_done}/{report.episodes}" if report.episodes else "")

@@ -10,7 +10,7 @@ import numpy as np
 from experiments.rundir import EPISODES_CSV, METRICS_CSV, TB_DIR, TIMING_CSV
 
 EPISODE_FIELDS = ["step", "algo", "seed", "episode", "return"]
-TIMING_FIELDS = ["step", "chunk_s", "seed_env_steps_per_s"]
+TIMING_FIELDS = ["step", "chunk_s", "seed_env_steps_per_s", "compile_s"]
 
 
 def _keep_rows_up_to(path: str, step: int) -> None:
@@ -71,17 +71,22 @@ class RunLogger:
             if values.size and np.isfinite(values).any():  # entropy is NaN for deterministic actors
                 self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean(values)), step)
 
-    def write_timing(self, step: int, chunk_s: float, seed_env_steps: int) -> None:
-        """The chunk ending at ``step``: its wall-clock (a launch's first chunk includes compilation) and the
-        environment steps per second summed over every run in the program (seeds × algorithms, padding excluded)."""
+    def write_timing(self, step: int, chunk_s: float, seed_env_steps: int, compile_s: float) -> None:
+        """The chunk ending at ``step``: its wall-clock, the environment steps per second summed over every run in
+        the program (seeds × algorithms, padding excluded), and the part of the wall-clock spent preparing programs
+        (a launch's first chunk compiles or loads the chunk's program, the last one the drain's)."""
         self._append(self.timing_path, TIMING_FIELDS, [{"step": step, "chunk_s": round(chunk_s, 3),
-                                                        "seed_env_steps_per_s": round(seed_env_steps / chunk_s, 1)}])
+                                                        "seed_env_steps_per_s": round(seed_env_steps / chunk_s, 1),
+                                                        "compile_s": round(compile_s, 3)}])
 
     @staticmethod
     def _append(path, fields, rows):
         new = not os.path.exists(path) or os.path.getsize(path) == 0
+        if not new:  # a run resumed from an older version keeps its file's columns
+            with open(path, newline="") as f:
+                fields = next(csv.reader(f))
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerows(rows)
@@ -116,15 +121,18 @@ class Progress:
         with self._lock:
             self._show(step, note)
 
-    def chunk_done(self, step: int, seconds: float, eval_returns: dict[str, float]) -> None:
-        """A chunk ended at ``step`` after ``seconds``, completing these evaluations (algorithm -> mean return)."""
+    def chunk_done(self, step: int, seconds: float, eval_returns: dict[str, float], compile_seconds: float = 0.0
+                   ) -> None:
+        """A chunk ended at ``step`` after ``seconds`` (``compile_seconds`` of them preparing programs), completing
+        these evaluations (algorithm -> mean return)."""
         with self._lock:
             steps, self.done = step - self.done, step
             self.returns.update(eval_returns)
             if self.lines:
                 returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items()) or "still running"
-                print(f"step {step:,}/{self.total:,}: {seconds:.1f} s, {steps / max(seconds, 1e-9):.0f} steps/s "
-                      f"per run; eval {returns}", flush=True)
+                compiled = f" ({compile_seconds:.1f} s compiling)" if compile_seconds >= 0.05 else ""
+                print(f"step {step:,}/{self.total:,}: {seconds:.1f} s{compiled}, "
+                      f"{steps / max(seconds, 1e-9):.0f} steps/s per run; eval {returns}", flush=True)
             self._show(step, "")
 
     def close(self):

@@ -59,6 +59,10 @@ def test_smoke_run_writes_every_output(reference_run):
     assert [int(r["step"]) for r in timing] == [400, 800, 1200]
     for r in timing:  # 2 logged runs x 400 steps per chunk
         assert float(r["seed_env_steps_per_s"]) == pytest.approx(800 / float(r["chunk_s"]), rel=0.01)
+        assert 0 <= float(r["compile_s"]) <= float(r["chunk_s"])
+    # The first chunk prepares the program (here from the suite's compilation cache at the least: tracing,
+    # lowering, loading); the second runs what is compiled.
+    assert float(timing[0]["compile_s"]) > 0.05 and float(timing[1]["compile_s"]) < 0.05
     # Seeds differ.
     assert metrics[-1]["critic_loss"] != metrics[-2]["critic_loss"]
 
