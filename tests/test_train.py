@@ -328,6 +328,30 @@ def test_bad_flag_exits_nonzero_without_traceback_from_the_shell():
     assert "Traceback" not in proc.stderr and "unknown --algo" in proc.stderr
 
 
+def test_a_timing_file_of_an_older_version_keeps_its_columns_when_a_run_resumes(tmp_path):
+    from experiments import logs
+
+    path = tmp_path / rundir.TIMING_CSV
+    path.write_text("step,chunk_s,seed_env_steps_per_s\n400,2.0,400.0\n800,1.0,800.0\n")
+    writer = logs.RunLogger(str(tmp_path), truncate_after_step=400)
+    writer.write_timing(800, 4.0, 800, compile_s=0.5)
+    writer.close()
+    assert list(csv.reader(open(path))) == [["step", "chunk_s", "seed_env_steps_per_s"], ["400", "2.0", "400.0"],
+                                            ["800", "4.0", "200.0"]]
+
+
+def test_chunk_lines_say_what_compiling_took(capsys):
+    from experiments import logs
+
+    bar = logs.Progress(total=1200, initial=0, enabled=False, lines=True)
+    bar.chunk_done(400, 20.0, {}, compile_seconds=12.5)
+    bar.chunk_done(800, 4.0, {"sac": 1.0}, compile_seconds=0.0)
+    bar.close()
+    first, second = capsys.readouterr().out.splitlines()
+    assert first.startswith("step 400/1,200: 20.0 s (12.5 s compiling), 20 steps/s")
+    assert second.startswith("step 800/1,200: 4.0 s, 100 steps/s") and "compiling" not in second
+
+
 def test_progress_bar_moves_within_a_chunk_and_never_back(capsys):
     from experiments import logs
 
