@@ -61,13 +61,21 @@ def chunks_done(checkpoint_dir: str) -> int:
     return checkpoint.read_host(checkpoint_dir)["chunks_done"]
 
 
+def chunks_logged(checkpoint_dir: str, lag: int) -> int:
+    """Chunks whose logs were all written when the checkpoint in ``checkpoint_dir`` was saved: every chunk done
+    where the evaluations in flight had been finished (the last chunk, a stop with ``drain_on_stop``), else all
+    but the last ``lag`` (the runner's evaluations in flight)."""
+    host = checkpoint.read_host(checkpoint_dir)
+    return host.get("chunks_logged", max(host["chunks_done"] - lag, 0))
+
+
 def checkpoint_runs(checkpoint_dir: str) -> int | None:
     """Runs per algorithm of the checkpoint in ``checkpoint_dir`` (to build the runner that restores it)."""
     return checkpoint.read_host(checkpoint_dir).get("runs")
 
 
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
-          time_budget_s: float | None = None, log_fn: Callable[[str, Any], None] | None = None,
+          time_budget_s: float | None = None, drain_on_stop: bool = False, log_fn: Callable[[str, Any], None] | None = None,
           progress_fn: Callable[[ChunkReport], None] | None = None,
           step_fn: Callable[[StepReport], None] | None = None,
           checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
@@ -75,7 +83,9 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
 
     ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
     ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
-    checkpointed, before a chunk that would end past it (judged by the last chunk's time). ``log_fn(label, log)``
+    checkpointed, before a chunk that would end past it (judged by the last chunk's time); ``drain_on_stop``: the
+    budget's stop first finishes the evaluations in flight, so every chunk done is logged (when the checkpoint
+    cannot outlive the machine; the drain takes one evaluation's time past the budget). ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
     ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
     JAX's runtime, while the main thread waits for the chunk); ``checkpoint_fn(runs, steps done)`` after every
@@ -83,14 +93,14 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
     """
     try:
-        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn,
-                      step_fn, checkpoint_fn)
+        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, log_fn,
+                      progress_fn, step_fn, checkpoint_fn)
     finally:
         runner.close()
 
 
-def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_fn, progress_fn, step_fn,
-           checkpoint_fn) -> Result:
+def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, log_fn, progress_fn,
+           step_fn, checkpoint_fn) -> Result:
     tc = runner.train_config
     if step_fn and not runner.step_reports:
         raise ValueError("train: step_fn is given but the runner was built with step_reports=False; build it with "
@@ -105,27 +115,19 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_
         runs, start = runner.init(), 0
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
     all_logs: dict[str, list] = {label: [] for label in runner.groups}
-    chunk_s, done, saved = 0.0, start, start
+    chunk_s, done, saved, logged = 0.0, start, start, None
     first_seed = runner.seeds[0]
 
     def save():
-        checkpoint.save(checkpoint_dir, runs, {"chunks_done": done, "runs": runner.n_runs})
+        host = {"chunks_done": done, "runs": runner.n_runs}
+        if logged == done:  # the evaluations in flight were finished: nothing of this checkpoint is unlogged
+            host["chunks_logged"] = done
+        checkpoint.save(checkpoint_dir, runs, host)
         if checkpoint_fn:
             checkpoint_fn(runs, done * tc.eval_every)
 
-    for c in range(start, tc.n_chunks):
-        # Every process stops at the same chunk: process 0's clock decides.
-        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
-            break
-        t0 = time.perf_counter()
-        with CompileClock() as compiling:
-            runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
-            for label, log in runner.split_logs(multihost.gather(current)).items():
-                check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
-            completed = [multihost.gather(completed)]
-            if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
-                runs, drained = runner.drain(runs)
-                completed += drained
+    def emit(completed: list[dict]) -> dict[str, float]:
+        """Hand every completed log to ``log_fn`` (empty pipeline slots skipped); label -> mean return."""
         evaluated = {}
         for chunk_logs in completed:
             if int(np.asarray(next(iter(chunk_logs.values())).step)[0]) == 0:
@@ -136,8 +138,31 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, log_
                 if log_fn:
                     log_fn(label, log)
                 evaluated[label] = float(np.mean(log.eval_returns))
+        return evaluated
+
+    for c in range(start, tc.n_chunks):
+        # Every process stops at the same chunk: process 0's clock decides.
+        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
+            if drain_on_stop and done > start:
+                runs, drained = runner.drain(runs)
+                emit(drained)
+                logged = done
+                saved = -1  # the drained state is checkpointed below
+            break
+        t0 = time.perf_counter()
+        with CompileClock() as compiling:
+            runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
+            for label, log in runner.split_logs(multihost.gather(current)).items():
+                check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
+            completed = [multihost.gather(completed)]
+            if c + 1 == tc.n_chunks:  # the last chunk: finish the evaluations still in flight
+                runs, drained = runner.drain(runs)
+                completed += drained
+        evaluated = emit(completed)
         chunk_s = time.perf_counter() - t0
         done = c + 1
+        if done == tc.n_chunks:
+            logged = done  # drained with the last chunk
         if progress_fn:
             progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
                                     compile_seconds=compiling.seconds,

@@ -131,6 +131,10 @@ class RunArgs:
     """Minutes of wall-clock for this launch (0 = no limit): the run stops, checkpointed, before a chunk that
     would end past it (judged by the last chunk's time) and exits with status 3; --resume continues it. For
     machines that give commands a time limit."""
+    drain_on_stop: bool = False
+    """When --time-budget stops the run, first finish the evaluations still in flight (MJX evaluates each chunk
+    while the next chunks train), so every chunk run so far is logged: for a machine whose checkpoint is lost when
+    it goes. It takes one evaluation's time (500 steps of the evaluation envs) past the budget."""
     devices: int = 0
     """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
     the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
@@ -313,8 +317,9 @@ def run(args: RunArgs) -> tuple[str, int]:
         config["args"].update(steps=args.steps, capacity=args.capacity)
         config["train"] = dataclasses.asdict(tc)
         rundir.write_config(out, config)
-    # Logs run behind the chunks by the runner's lag (the pipelined evaluation); a finished run drained them all.
-    logged_chunks = done_chunks if drained or done_chunks == tc.n_chunks else max(done_chunks - program.lag, 0)
+    # Logs run behind the chunks by the runner's lag (the pipelined evaluation), unless the checkpoint's
+    # evaluations were finished (a finished run; a stop with --drain-on-stop).
+    logged_chunks = done_chunks if drained else loop.chunks_logged(ckpt_dir, program.lag) if restored else 0
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
@@ -339,6 +344,7 @@ def run(args: RunArgs) -> tuple[str, int]:
     try:
         result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=restored, time_budget_s=60 * args.time_budget or None,
+                              drain_on_stop=args.drain_on_stop,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
                               progress_fn=progress, step_fn=moved if program.step_reports else None,
                               checkpoint_fn=export_policies)
@@ -352,8 +358,8 @@ def run(args: RunArgs) -> tuple[str, int]:
 
 
 # Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
-LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "checkpoint_every", "devices", "distributed",
-                "dry_run", "lower", "workers")
+LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "drain_on_stop", "checkpoint_every", "devices",
+                "distributed", "dry_run", "lower", "workers")
 
 
 def saved_args(folder: str) -> RunArgs:

@@ -42,7 +42,7 @@ RUN=$WORK/$PROGRAM
 SMOKE=$WORK/smoke/$(dirname "$PROGRAM")
 read -r -a FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM")"
 read -r -a SMOKE_FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM" --smoke)"
-minutes_left() { python3 -c "print(round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2))"; }
+minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }  # > 0: a --time-budget of 0 has no limit
 bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
   [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
 }
@@ -52,7 +52,7 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
     rm -rf "$JOB" && mkdir -p "$JOB" || exit 1
     echo "job: $PROGRAM detached, $JOB_MINUTES minutes for all of it"
     # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc.
-    JOB_MINUTES='' MINUTES=$JOB_MINUTES setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
+    DRAIN=1 JOB_MINUTES='' MINUTES=$JOB_MINUTES setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
       _ "$JOB/out" "$PROGRAM" "$BUNDLE" "$JOB/rc" </dev/null >/dev/null 2>&1 &
     echo $! > "$JOB/pid"
   else
@@ -80,10 +80,14 @@ python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplot
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
+# DRAIN=1 (a job: its stop is the machine's end): the budget's stop finishes the evaluations in flight, so every
+# chunk run is logged; they take one evaluation's time, so the program stops 3 minutes before the end, not 1.
+if [ "${DRAIN:-0}" = 1 ]; then STOP=(--drain-on-stop) RESERVE=3; else STOP=() RESERVE=1; fi
 code=0
 PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine ran the program's smoke (or skipped it)
 if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ]; then  # started here: resume (from step 0 if never checkpointed)
-  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" --resume 2>&1 | quiet
+  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left $RESERVE)" "${STOP[@]}" \
+    --resume 2>&1 | quiet
   code=${PIPESTATUS[0]}
 else
   if [ "${SKIP_SMOKE:-0}" = 1 ] && [ ! -f "$PASSED" ]; then
@@ -109,7 +113,8 @@ else
   fi
   rm -rf "$RUN"  # not started on this machine (the smoke had not passed here): nothing of it to keep
   echo "starting $PROGRAM"
-  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left 1)" 2>&1 | quiet
+  python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left $RESERVE)" "${STOP[@]}" \
+    2>&1 | quiet
   code=${PIPESTATUS[0]}
 fi
 bring_back

@@ -151,8 +151,8 @@ def _difference_line(name: str, a: dict[int, float], b: dict[int, float]) -> str
 
 
 # Flags that do not make a run another experiment: its seeds, where it was written, how it was launched.
-NOT_THE_EXPERIMENT = ("seed", "seeds", "out", "resume", "overwrite", "progress", "time_budget", "checkpoint_every",
-                      "devices", "distributed", "dry_run", "lower", "workers")
+NOT_THE_EXPERIMENT = ("seed", "seeds", "out", "resume", "overwrite", "progress", "time_budget", "drain_on_stop",
+                      "checkpoint_every", "devices", "distributed", "dry_run", "lower", "workers")
 
 
 def studies(dirs: list[str]) -> list[list[str]]:

@@ -138,6 +138,20 @@ def test_time_budget_stops_checkpointed_and_resume_equals_uninterrupted(referenc
     assert rows(out) == rows(reference_run)
 
 
+def test_a_budget_stop_with_drain_on_stop_logs_every_chunk_run_and_resumes_as_uninterrupted(reference_run, tmp_path,
+                                                                                             monkeypatch):
+    monkeypatch.setattr(loop, "time", SlowClock())
+    out = str(tmp_path / "drained")
+    flags = ["--seeds", "2", "--algo", "dspear", *SMALL, "--checkpoint-every", "5", "--out", out]
+    assert cli.main([*flags, "--time-budget", str(1 / 60), "--drain-on-stop"]) == cli.STOPPED
+    # Chunk 1's evaluation, in flight when the budget stopped the run, was finished and logged.
+    assert rows(out) == rows(reference_run)[:2]
+    assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")[:4]
+    assert cli.main(["--resume", out, "--no-progress"]) == 0
+    assert rows(out) == rows(reference_run)  # not logged twice, none lost
+    assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
+
+
 def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, monkeypatch):
     """K=8: 50 iterations a chunk, so an evaluation (horizon 100) spans 2 chunks; a run killed after its second
     checkpoint (one chunk logged) and resumed logs what the uninterrupted run logs, every chunk included."""
