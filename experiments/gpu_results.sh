@@ -51,8 +51,9 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
   if [ ! -f "$JOB/pid" ]; then
     rm -rf "$JOB" && mkdir -p "$JOB" || exit 1
     echo "job: $PROGRAM detached, $JOB_MINUTES minutes for all of it"
-    # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc.
-    DRAIN=1 JOB_MINUTES='' MINUTES=$JOB_MINUTES setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
+    # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc. (MINUTES is
+    # assigned before JOB_MINUTES is emptied: a command's assignments expand left to right.)
+    MINUTES=$JOB_MINUTES DRAIN=1 JOB_MINUTES='' setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
       _ "$JOB/out" "$PROGRAM" "$BUNDLE" "$JOB/rc" </dev/null >/dev/null 2>&1 &
     echo $! > "$JOB/pid"
   else
