@@ -162,3 +162,18 @@ def test_envs_times_each_variant_and_batch_shape_in_alternated_rounds(tmp_path, 
                     ("default", [2, 3], 6, 3), ("ls_iterations=16", [2, 3], 6, 3)]
     for row in report["results"]:
         assert row["ms_per_step"] == pytest.approx(sorted(row["round_ms_per_step"])[1], abs=1e-3)  # the median
+
+
+def test_update_times_each_algorithm_and_with_together_all_in_one_loop(tmp_path):
+    import json
+
+    from benchmarks import update
+
+    out = tmp_path / "update.json"
+    update.main(["--algos", "sac,ddpg", "--seeds", "2", "--steps", "2", "--repeats", "1", "--capacity", "300",
+                 "--batch", "16", "--hidden", "8,8", "--together", "--out", str(out)])
+    rows = {r["algorithm"]: r for r in json.load(open(out))["results"]}
+    assert set(rows) == {"sac", "ddpg", "sac+ddpg"} and all(r["seeds"] == 2 for r in rows.values())
+    both = rows["sac+ddpg"]
+    assert both["ms_in_own_loops"] == rows["sac"]["ms_per_update"] + rows["ddpg"]["ms_per_update"]
+    assert both["speedup_over_own_loops"] == both["ms_in_own_loops"] / both["ms_per_update"]
