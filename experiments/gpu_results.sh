@@ -53,7 +53,7 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
     echo "job: $PROGRAM detached, $JOB_MINUTES minutes for all of it"
     # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc. (MINUTES is
     # assigned before JOB_MINUTES is emptied: a command's assignments expand left to right.)
-    MINUTES=$JOB_MINUTES DRAIN=1 JOB_MINUTES='' setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
+    MINUTES=$JOB_MINUTES DRAIN=${DRAIN:-1} JOB_MINUTES='' setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
       _ "$JOB/out" "$PROGRAM" "$BUNDLE" "$JOB/rc" </dev/null >/dev/null 2>&1 &
     echo $! > "$JOB/pid"
   else
@@ -81,7 +81,7 @@ python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplot
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
-# DRAIN=1 (a job: its stop is the machine's end): the budget's stop finishes the evaluations in flight, so every
+# DRAIN=1 (a job, unless DRAIN=0: its stop is the machine's end): the budget's stop finishes the evaluations in flight, so every
 # chunk run is logged; they take one evaluation's time, so the program stops 3 minutes before the end, not 1.
 if [ "${DRAIN:-0}" = 1 ]; then STOP=(--drain-on-stop) RESERVE=3; else STOP=() RESERVE=1; fi
 code=0
