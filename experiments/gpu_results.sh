@@ -4,7 +4,8 @@
 #   bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]
 #
 # OUT_DIR: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
-# figures; never checkpoints). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
+# figures, policies; never checkpoints; the tar holds one folder named after the task, which is
+# experiments/results/PROGRAM). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
 # BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
 # Environment: MINUTES (this whole call, default 9), START_MINUTES (start the program after the smoke only with
 # this many minutes of the call left, default 3: its first chunk always runs, so one begun with less would run past
@@ -37,11 +38,12 @@ if [ -n "$BUNDLE" ]; then
   source tools/offline_env.sh "$BUNDLE" "$SITE" || { echo "error: installing $BUNDLE failed"; exit 1; }
 fi
 python3 -m experiments.programs check "$PROGRAM" || exit 2
-GROUP=$WORK/$(dirname "$PROGRAM")  # experiments.sweep writes GROUP/<task>
-RUN=$WORK/$PROGRAM
-SMOKE=$WORK/smoke/$(dirname "$PROGRAM")
 read -r -a FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM")"
 read -r -a SMOKE_FLAGS <<<"$(python3 -m experiments.programs argv "$PROGRAM" --smoke)"
+for i in "${!FLAGS[@]}"; do [ "${FLAGS[$i]}" = --envs ] && TASK=${FLAGS[$((i + 1))],,}; done  # a program is one task
+GROUP=$WORK/$PROGRAM  # the program's folder: experiments.sweep writes the run into GROUP/<task>
+RUN=$GROUP/$TASK
+SMOKE=$WORK/smoke/$PROGRAM
 minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }  # > 0: a --time-budget of 0 has no limit
 bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
   [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
@@ -112,7 +114,7 @@ else
       exit 3
     fi
   fi
-  rm -rf "$RUN"  # not started on this machine (the smoke had not passed here): nothing of it to keep
+  rm -rf "$GROUP"  # not started on this machine (the smoke had not passed here): nothing of it to keep
   echo "starting $PROGRAM"
   python3 -m experiments.sweep "${FLAGS[@]}" --out "$GROUP" --time-budget "$(minutes_left $RESERVE)" "${STOP[@]}" \
     2>&1 | quiet

@@ -45,6 +45,14 @@ def native_k(k: int, more_seeds: bool = False) -> tuple[str, ...]:
             "--eval-episodes", "10", "--envs-per-seed", str(k), "--no-progress")
 
 
+# The K question on MJX, the programs' own simulator (a GPU's): D-SPEAR and SAC, 3 seeds, 50,000 steps, at K = 10
+# and K = 100. If K = 100 is more than 25% below K = 10 at 50,000 steps, or D-SPEAR's lead over SAC changes sign,
+# the table programs move to K = 10 (docs/results.md).
+def mjx_k(k: int) -> tuple[str, ...]:
+    return ("--backend", "mjx", "--seeds", "3", "--steps", "50000", "--capacity", "50000", "--eval-every", "5000",
+            "--eval-episodes", "10", "--envs-per-seed", str(k), "--checkpoint-every", "10", "--no-progress")
+
+
 PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algorithms, training flags)
     "table/lift": ("Lift", BASELINES, COMMON),
     "table/door": ("Door", BASELINES, COMMON),
@@ -53,6 +61,7 @@ PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algo
     "check/lift": ("Lift", "dspear,sac", CHECK),
     **{f"envs_per_seed/native_k{k}": ("Lift", "dspear,sac", native_k(k)) for k in (1, 10, 100)},
     **{f"envs_per_seed/native_k{k}_seeds3-4": ("Lift", "dspear,sac", native_k(k, True)) for k in (1, 10, 100)},
+    **{f"envs_per_seed/mjx_k{k}": ("Lift", "dspear,sac", mjx_k(k)) for k in (10, 100)},
 }
 
 
