@@ -75,8 +75,8 @@ def checkpoint_runs(checkpoint_dir: str) -> int | None:
 
 
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
-          time_budget_s: float | None = None, drain_on_stop: bool = False, log_fn: Callable[[str, Any], None] | None = None,
-          progress_fn: Callable[[ChunkReport], None] | None = None,
+          time_budget_s: float | None = None, drain_on_stop: bool = False,
+          log_fn: Callable[[str, Any], None] | None = None, progress_fn: Callable[[ChunkReport], None] | None = None,
           step_fn: Callable[[StepReport], None] | None = None,
           checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
     """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
@@ -143,11 +143,13 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
     for c in range(start, tc.n_chunks):
         # Every process stops at the same chunk: process 0's clock decides.
         if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
-            if drain_on_stop and done > start:
+            if drain_on_stop:
                 runs, drained = runner.drain(runs)
                 emit(drained)
                 logged = done
-                saved = -1  # the drained state is checkpointed below
+                if checkpoint_dir:  # the drained state: its lanes are empty, its logs all written
+                    save()
+                    saved = done
             break
         t0 = time.perf_counter()
         with CompileClock() as compiling:
