@@ -44,7 +44,8 @@ for i in "${!FLAGS[@]}"; do [ "${FLAGS[$i]}" = --envs ] && TASK=${FLAGS[$((i + 1
 GROUP=$WORK/$PROGRAM  # the program's folder: experiments.sweep writes the run into GROUP/<task>
 RUN=$GROUP/$TASK
 SMOKE=$WORK/smoke/$PROGRAM
-minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }  # > 0: a --time-budget of 0 has no limit
+# Minutes of this call left, less $1; never 0, which as a --time-budget means no limit.
+minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }
 bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
   [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
 }
@@ -55,19 +56,26 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
     echo "job: $PROGRAM detached, $JOB_MINUTES minutes for all of it"
     # setsid: its own session, so the job outlives this call; its exit status lands in $JOB/rc. (MINUTES is
     # assigned before JOB_MINUTES is emptied: a command's assignments expand left to right.)
-    MINUTES=$JOB_MINUTES DRAIN=${DRAIN:-1} JOB_MINUTES='' setsid bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
+    MINUTES=$JOB_MINUTES DRAIN=${DRAIN:-1} JOB_MINUTES='' setsid \
+      bash -c 'bash experiments/gpu_results.sh "$1" "$2" "$3"; echo $? > "$4"' \
       _ "$JOB/out" "$PROGRAM" "$BUNDLE" "$JOB/rc" </dev/null >/dev/null 2>&1 &
     echo $! > "$JOB/pid"
   else
     echo "job: following $PROGRAM (pid $(cat "$JOB/pid"))"
   fi
-  while [ ! -f "$JOB/rc" ] && python3 -c "import sys; sys.exit($(minutes_left) <= 0.4)"; do sleep 5; done
+  while [ ! -f "$JOB/rc" ] && kill -0 "$(cat "$JOB/pid")" 2>/dev/null \
+        && python3 -c "import sys; sys.exit($(minutes_left) <= 0.4)"; do sleep 5; done
+  sleep 1  # a job that just ended writes its rc
   cp "$JOB/out/call.log" "$OUT_DIR/job.log" 2>/dev/null
   for f in gpu.txt smoke.tgz; do [ -f "$JOB/out/$f" ] && cp "$JOB/out/$f" "$OUT_DIR/"; done
   bring_back
   if [ -f "$JOB/rc" ]; then
     echo "gpu_results $PROGRAM: job finished, exit status $(cat "$JOB/rc") (job.log)"
     exit "$(cat "$JOB/rc")"
+  fi
+  if ! kill -0 "$(cat "$JOB/pid")" 2>/dev/null; then
+    echo "error: the job of $PROGRAM ended without an exit status (killed?); job.log has its last lines"
+    exit 1
   fi
   echo "gpu_results $PROGRAM: job still running after $(( $(date +%s) - started )) s; exit status 3 (call again at once)"
   exit 3
@@ -83,8 +91,9 @@ python3 -c "import jax, mujoco, mujoco.mjx, robosuite, orbax.checkpoint, matplot
 print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | grep -v -e "Failed to import" || exit 1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
-# DRAIN=1 (a job, unless DRAIN=0: its stop is the machine's end): the budget's stop finishes the evaluations in flight, so every
-# chunk run is logged; they take one evaluation's time, so the program stops 3 minutes before the end, not 1.
+# DRAIN=1 (a job, unless DRAIN=0: its stop is the machine's end): the budget's stop finishes the evaluations in
+# flight, so every chunk run is logged; they take one evaluation's time, so the program stops 3 minutes before the
+# end, not 1.
 if [ "${DRAIN:-0}" = 1 ]; then STOP=(--drain-on-stop) RESERVE=3; else STOP=() RESERVE=1; fi
 code=0
 PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine ran the program's smoke (or skipped it)
