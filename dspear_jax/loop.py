@@ -115,12 +115,14 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
         runs, start = runner.init(), 0
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
     all_logs: dict[str, list] = {label: [] for label in runner.groups}
-    chunk_s, done, saved, logged = 0.0, start, start, None
+    chunk_s, done, saved = 0.0, start, start
     first_seed = runner.seeds[0]
 
-    def save():
+    def save(drained: bool = False):
+        """``drained``: the evaluations in flight were finished (so were they after the last chunk): every chunk
+        of this checkpoint is logged."""
         host = {"chunks_done": done, "runs": runner.n_runs}
-        if logged == done:  # the evaluations in flight were finished: nothing of this checkpoint is unlogged
+        if drained or done == tc.n_chunks:
             host["chunks_logged"] = done
         checkpoint.save(checkpoint_dir, runs, host)
         if checkpoint_fn:
@@ -146,9 +148,8 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
             if drain_on_stop:
                 runs, drained = runner.drain(runs)
                 emit(drained)
-                logged = done
                 if checkpoint_dir:  # the drained state: its lanes are empty, its logs all written
-                    save()
+                    save(drained=True)
                     saved = done
             break
         t0 = time.perf_counter()
@@ -163,8 +164,6 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
         evaluated = emit(completed)
         chunk_s = time.perf_counter() - t0
         done = c + 1
-        if done == tc.n_chunks:
-            logged = done  # drained with the last chunk
         if progress_fn:
             progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
                                     compile_seconds=compiling.seconds,

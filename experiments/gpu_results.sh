@@ -82,7 +82,7 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
 fi
 if [ "${DRY_RUN:-0}" = 1 ]; then
   echo "smoke: python3 -m experiments.sweep ${SMOKE_FLAGS[*]} --out $SMOKE"
-  echo "run:   python3 -m experiments.sweep ${FLAGS[*]} --out $GROUP --time-budget M [--resume]"
+  echo "run:   python3 -m experiments.sweep ${FLAGS[*]} --out $GROUP --time-budget M [--drain-on-stop] [--resume]"
   echo "evaluate: python3 -m experiments.evaluate $RUN --backend robosuite"
   exit 0
 fi
