@@ -15,16 +15,22 @@ import mujoco
 import numpy as np
 
 # Contact bitmasks. MuJoCo tests (contype_a & conaffinity_b) | (contype_b & conaffinity_a), so with
-# these bits the only candidate pairs are gripper-object, gripper-table, object-table and latch-frame.
+# these bits the only candidate pairs are gripper-object, gripper-table, object-table, object-floor and
+# latch-frame.
 GRIPPER = dict(contype=2, conaffinity=0)
 OBJECT = dict(contype=1, conaffinity=2)      # a free object (the cube): touches gripper and table
 FIXTURE = dict(contype=0, conaffinity=2)     # door parts: touched by the gripper only
 LATCH = dict(contype=0, conaffinity=2 | 4)   # latch parts: gripper, and the frame post that locks them
+# The latch tip keeps its cylinder (a box's corners catch on the post after the handle has cleared it, so the
+# door never swings: docs/scene_diet.md); MJX cannot collide a cylinder with the pads' boxes, so it meets the
+# frame post (a capsule) only.
+LATCH_TIP = dict(contype=0, conaffinity=4)
 FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
+FLOOR = dict(contype=0, conaffinity=1)       # robosuite's arena plane at z = 0, for objects (the arm cannot reach it)
 
 HAND_CAPSULE = (0.04, 0.06)  # radius, half-length (m): the Panda hand mesh as one capsule (docs/scene_diet.md)
-LATCH_TIP_BOX = (0.025, 0.025, 0.0125)  # the latch-tip cylinder (r 0.025, half-height 0.0125) as a box
+FINGER_BOX = (0.0105, 0.0133, 0.0269)  # half-sizes (m): a finger mesh's bounding box; it touches the cube as it closes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +55,10 @@ _GRIPPER_GEOMS = (
     GeomEdit("gripper0_right_hand_collision", GRIPPER, shape=("capsule", HAND_CAPSULE)),
     GeomEdit("gripper0_right_finger1_pad_collision", GRIPPER),
     GeomEdit("gripper0_right_finger2_pad_collision", GRIPPER),
+    GeomEdit("gripper0_right_finger1_collision", GRIPPER, shape=("box", FINGER_BOX)),
+    GeomEdit("gripper0_right_finger2_collision", GRIPPER, shape=("box", FINGER_BOX)),
     GeomEdit("table_collision", TABLE),
+    GeomEdit("floor", FLOOR),
 )
 LIFT_DIET = _GRIPPER_GEOMS + (GeomEdit("cube_g0", OBJECT),)
 DOOR_DIET = _GRIPPER_GEOMS + (
@@ -57,7 +66,7 @@ DOOR_DIET = _GRIPPER_GEOMS + (
     GeomEdit("Door_handle", FIXTURE),
     GeomEdit("Door_handle_base", FIXTURE, shape=("capsule", (0.025, 0.09375))),
     GeomEdit("Door_latch", LATCH),
-    GeomEdit("Door_latch_tip", LATCH, shape=("box", LATCH_TIP_BOX)),
+    GeomEdit("Door_latch_tip", LATCH_TIP),
     GeomEdit("Door_l_frame", FRAME, shape=("capsule", (0.03, 0.3))),
 )
 DIETS = {"Lift": LIFT_DIET, "Door": DOOR_DIET}
@@ -66,17 +75,19 @@ CONTROL_DT = 0.05  # s: robosuite's 20 Hz control
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    """Simulation settings of the MJX scene (speed levers; defaults pass the parity gates: benchmarks/NOTES.md §6).
+    """Simulation settings of the scene on MJX and C MuJoCo (defaults pass the task-level fidelity gates).
 
     Fields:
       timestep: physics step in seconds (robosuite: 0.002).
       substeps: physics steps per control step (robosuite at 20 Hz: 25).
       solver: "newton" or "cg" (those MJX's JAX backend supports).
-      iterations: constraint solver iterations (robosuite: 100). 5 with 8 line-search iterations keeps
-        the parity gates and is 1.3x (1 env) to 2.4x (4096 envs) faster than 10 / 50 on an H100; 2 / 4
-        lets Lift's cube blow up (benchmarks/NOTES.md §6, ``python -m benchmarks.physics_parity``).
+      iterations: constraint solver iterations (robosuite: 100). 10 with 50 line-search iterations is the cheapest
+        setting measured that passes the task-level fidelity gates on C MuJoCo (``envs.fidelity``; docs/design.md,
+        "Physics defaults"): the solves converge within 10 there, so 10 and 100 step alike. 5 / 8 (the earlier
+        default) threw the cube at a learned policy's first squeeze; 5-20 with 16 line-search steps let a cube
+        falling onto the floor bounce and slide metres.
       ls_iterations: line-search iterations per solver iteration (robosuite: 50). MJX runs them as a
-        fixed-length scan, all of them under vmap, so they are most of the solver's cost.
+        fixed-length scan, all of them under vmap, so they are most of the solver's cost on a GPU.
       tolerance: solver early-exit tolerance (robosuite: 1e-8).
       cone: friction cone, "elliptic" (robosuite) or "pyramidal".
       unrolled: run the constraint solver with every iteration and line-search trip taken, unrolled, converged
@@ -96,8 +107,8 @@ class PhysicsConfig:
     timestep: float = 0.002
     substeps: int = 25
     solver: str = "newton"
-    iterations: int = 5
-    ls_iterations: int = 8
+    iterations: int = 10
+    ls_iterations: int = 50
     tolerance: float = 1e-8
     cone: str = "elliptic"
     cube_half_size: float = 0.021

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from envs import scene
 from envs.door import Door
@@ -58,19 +59,22 @@ def _candidate_pairs(model):
             ba, bb = model.geom_bodyid[a], model.geom_bodyid[b]
             masks = (model.geom_contype[a] & model.geom_conaffinity[b]) or (model.geom_contype[b] & model.geom_conaffinity[a])
             welded = model.body_weldid[ba] == model.body_weldid[bb]
-            parent = model.body_parentid[ba] == bb or model.body_parentid[bb] == ba
+            # MuJoCo's parent filter spares the world body (the floor and a free object touch)
+            parent = (model.body_parentid[ba] == bb != 0) or (model.body_parentid[bb] == ba != 0)
             if masks and not welded and not parent:
                 pairs.append((model.geom(a).name, model.geom(b).name))
     return pairs
 
 
-@pytest.mark.parametrize("task, n_pairs", [("Lift", 7), ("Door", 20)])
+@pytest.mark.parametrize("task, n_pairs", [("Lift", 12), ("Door", 27)])
 def test_diet_keeps_robosuite_layout_and_few_primitive_pairs(task, n_pairs):
     model = scene.build_model(task)
     original = scene.robosuite_task(task).sim.model._model
     assert (model.nq, model.nv, model.nu) == (original.nq, original.nv, original.nu)
     np.testing.assert_allclose(model.body_mass[: model.nbody], original.body_mass, atol=0.01)  # cube size only
-    assert not {mujoco.mjtGeom.mjGEOM_MESH, mujoco.mjtGeom.mjGEOM_CYLINDER} & set(model.geom_type.tolist())
+    assert mujoco.mjtGeom.mjGEOM_MESH not in model.geom_type
+    mjx.put_model(model)  # raises where a candidate pair is one MJX cannot collide (a cylinder with a box)
+    assert model.geom("floor").type == mujoco.mjtGeom.mjGEOM_PLANE and model.geom("floor").pos[2] == 0.0
     assert model.opt.density == 0 and model.opt.viscosity == 0 and model.opt.timestep == 0.002
     assert len(_candidate_pairs(model)) == n_pairs
 

@@ -46,7 +46,7 @@ def test_smoke_run_writes_every_output(reference_run):
     config = json.load(open(os.path.join(reference_run, "config.json")))
     assert "capacity=1200," in config["algorithms"]["dspear"]
     # and the simulation settings the run resolved, not only its --physics overrides ("")
-    assert config["physics"]["iterations"] == 5 and config["physics"]["ls_iterations"] == 8
+    assert config["physics"]["iterations"] == 10 and config["physics"]["ls_iterations"] == 50
     assert checkpoint.exists(os.path.join(reference_run, "checkpoint"))
     metrics = rows(reference_run)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]

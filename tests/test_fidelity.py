@@ -1,0 +1,146 @@
+"""Task-level fidelity gates (envs.fidelity): the native and MJX scenes against robosuite's task, as policies meet it.
+
+Fast tests play the native backend at its default physics from a few of robosuite's starts and hold it to
+robosuite's plays of the same starts, committed in the fidelity reports (benchmarks/results/fidelity_*.json, made
+by ``python -m envs.fidelity``); the starts chosen are those where the scene used to fail (the cube thrown or
+twisted at the grasp, Door's starts 1, 2 and 5 never opening). Slow tests play every start live on both backends.
+"""
+import json
+import pathlib
+
+import mujoco
+import numpy as np
+import pytest
+
+from envs import fidelity, scene
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+REPORTS = {"Lift": ROOT / "benchmarks/results/fidelity_lift_mujoco_cpu.json",
+           "Door": ROOT / "benchmarks/results/fidelity_door_mujoco_cpu.json"}
+LIFT_POLICY = "experiments/results/cpu_lift_30k/policies/dspear_seed0.policy"
+
+
+def _robosuite(task: str, case: str, starts=None) -> fidelity.Play:
+    """robosuite's committed play of ``case`` (the report's robosuite side), at ``starts`` (None: all ten; the
+    stress gates compare against the peak over all of them, the scale of robosuite's own spread)."""
+    report = json.loads(REPORTS[task].read_text())[0]
+    play = fidelity.Play.from_summary(report["gates"][case]["robosuite"])
+    return play if starts is None else play.take(starts)
+
+
+@pytest.fixture(scope="module")
+def native():
+    """The compared side at the default physics, with robosuite's starts (robosuite only resets here)."""
+    cache = {}
+
+    def get(task):
+        if task not in cache:
+            reference = fidelity.Reference(task)
+            cache[task] = (reference, fidelity.Compared(task, "mujoco"))
+        return cache[task]
+    return get
+
+
+def _play(native, task, starts, act, steps):
+    reference, compared = native(task)
+    return compared.play([reference.start_state(i) for i in starts], act, steps)
+
+
+def test_the_floor_catches_a_cube_dropped_beside_the_table():
+    """robosuite's arena has a floor plane at z = 0; without it a flung cube fell to z = -511 m."""
+    model = scene.build_model("Lift")
+    data = mujoco.MjData(model)
+    cube = model.joint("cube_joint0").qposadr[0]
+    data.qpos[cube:cube + 7] = [0.0, 0.7, 1.0, 1, 0, 0, 0]  # beside the table (its edge is at y = 0.4)
+    for _ in range(1500):
+        mujoco.mj_step(model, data)
+    dof = model.joint("cube_joint0").dofadr[0]
+    assert abs(data.qpos[cube + 2] - model.geom("cube_g0").size[2]) < 2e-3
+    assert np.abs(data.qvel[dof:dof + 6]).max() < 0.05
+
+
+@pytest.mark.parametrize("task, probe, start", [
+    pytest.param("Lift", "push_off", 0, id="the pushed cube falls off the table and rests on the floor"),
+    # start 1 twisted the cube at 1.9 rad/s as the fingers closed (robosuite: 0.37) until the finger links
+    # touched it as robosuite's do
+    pytest.param("Lift", "shake", 1, id="grasp and shake move the cube as robosuite's"),
+    pytest.param("Door", "yank", 0, id="yanking the handle moves the door as robosuite's"),
+])
+def test_stress_probes_move_the_objects_as_robosuite_does(native, task, probe, start):
+    got = _play(native, task, [start], dict(fidelity.PROBES[task])[probe], fidelity.PROBE_STEPS)
+    verdict = fidelity.stress_gate(task, probe, _robosuite(task, f"stress:{probe}"), got)
+    assert verdict["passed"], verdict
+
+
+def test_the_scripted_door_opens_where_robosuite_opens_it(native):
+    """Starts 1, 2 and 5 open in robosuite; the latch tip as a box caught on the frame post there."""
+    starts = [1, 2, 5]
+    reference = _robosuite("Door", "scripted", starts)
+    assert reference.success.all()
+    got = _play(native, "Door", starts, fidelity._scripted("Door"), fidelity.SCRIPTED_STEPS)
+    assert fidelity.scripted_gate(reference, got)["passed"], got.summary()
+
+
+def test_a_robosuite_trained_lift_policy_scores_its_return_on_native(native):
+    """The policy that scored 22.2 where it scores 162.9 in robosuite (cubes thrown at the first squeeze)."""
+    starts = [0, 1, 2]
+    [(_, pi)] = _policies("Lift")
+    got = _play(native, "Lift", starts, fidelity._learned(pi), fidelity.TRANSFER_STEPS)
+    verdict = fidelity.transfer_gate(_robosuite("Lift", f"transfer:{LIFT_POLICY}", starts), got)
+    assert verdict["passed"], (verdict, got.summary())
+
+
+def test_a_diverged_step_fails_a_gate_whatever_the_return():
+    ok = fidelity.Play(np.array([100.0]), np.array([True]), np.array([0]), np.array([1.0]), np.zeros((1, 53)))
+    restarted = fidelity.Play(np.array([100.0]), np.array([True]), np.array([1]), np.array([1.0]), np.zeros((1, 53)))
+    assert fidelity.transfer_gate(ok, ok)["passed"] and not fidelity.transfer_gate(ok, restarted)["passed"]
+    assert fidelity.scripted_gate(ok, ok)["passed"] and not fidelity.scripted_gate(ok, restarted)["passed"]
+    assert not fidelity.stress_gate("Lift", "shake", ok, restarted)["passed"]
+
+
+def test_object_speeds_read_linear_and_angular_motion_from_observations():
+    obs = np.zeros((3, 53))
+    obs[:, 3:7] = [0, 0, 0, 1]  # xyzw identity
+    obs[1, 0] = 0.05  # 5 cm in one control step: 1 m/s
+    angle = 0.2  # rad about z in the next step: 4 rad/s
+    obs[2, 0] = 0.05
+    obs[2, 3:7] = [0, 0, np.sin(angle / 2), np.cos(angle / 2)]
+    np.testing.assert_allclose(fidelity.object_speeds("Lift", obs), [1.0, 4.0], rtol=1e-6)
+
+
+# ----- every start, live (minutes) ------------------------------------------------------------------------------
+def _policies(task: str) -> list:
+    from dspear_jax import policy as policy_lib
+
+    return [(LIFT_POLICY, policy_lib.load(str(ROOT / LIFT_POLICY)))] if task == "Lift" else []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"), ("Door", "mjx")])
+def test_every_gate_passes_on_every_start(task, backend):
+    [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), log=lambda line: None)
+    assert report["passed"], {name: gate for name, gate in report["gates"].items() if not gate["passed"]}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Lift", "Door"])
+def test_the_committed_robosuite_plays_are_robosuites(task):
+    """The fast tests hold the native backend to committed robosuite plays: robosuite still plays them."""
+    report = json.loads(REPORTS[task].read_text())[0]
+    reference = fidelity.Reference(task)
+    for name, act, steps, kind in fidelity.cases(task, _policies(task)):
+        played = reference.play(range(report["starts"]), act, steps).summary()
+        committed = report["gates"][name]["robosuite"]
+        np.testing.assert_allclose(played["returns"], committed["returns"], rtol=1e-5)
+        np.testing.assert_allclose(played["max_speed"], committed["max_speed"], rtol=1e-5)
+
+
+def test_the_cli_refuses_an_existing_report_and_unknown_gates(tmp_path, capsys):
+    existing = tmp_path / "report.json"
+    existing.write_text("{}")
+    for argv, message in ((["--task", "Lift", "--out", str(existing)], "exists; choose another file"),
+                          (["--task", "Lift", "--gates", "transfer,wobble"], "unknown gates ['wobble']")):
+        with pytest.raises(SystemExit) as stop:
+            fidelity.main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+    assert existing.read_text() == "{}"
