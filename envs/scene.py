@@ -242,7 +242,8 @@ def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.M
 
     opt = spec.option
     opt.timestep = physics.timestep
-    opt.density, opt.viscosity = 0.0, 0.0  # robosuite's air (1.2, 2e-5): negligible here, costly in MJX
+    # robosuite's air (density 1.2, viscosity 2e-5) stays: without it the hand sliding on the door panel parts
+    # from robosuite's within a few steps and Door's learned policies do not transfer (docs/design.md)
     if physics.solver not in _SOLVERS or physics.cone not in _CONES:
         raise ValueError(f"solver must be one of {sorted(_SOLVERS)} and cone one of {sorted(_CONES)}")
     opt.solver, opt.cone = _SOLVERS[physics.solver], _CONES[physics.cone]

@@ -108,9 +108,9 @@ def test_diverged_states_reads_a_flung_cube_before_its_restart():
     diverged_states.replay_in_robosuite(records, history, 10, RobosuiteEnv("Lift"),
                                         {"native": envs.make("Lift", backend="mujoco", n=1).single()})
     assert record["replay_from_step"] == 0  # its episode's start: nothing earlier to replay
-    # robosuite keeps its air (density 1.2: ~25% of the speed lost in one control step at 500 m/s), ours has none
+    # both keep robosuite's air (density 1.2: ~25% of the speed lost in one control step at 500 m/s)
     speeds = record["replay_max_abs_qvel"]
-    assert 100 < speeds["robosuite"] < 400 < speeds["native"] <= 500
+    assert 100 < speeds["robosuite"] < 400 and 100 < speeds["native"] < 400
 
 
 def test_alternated_rounds_reverse_the_order_every_other_round():

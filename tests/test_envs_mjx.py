@@ -75,7 +75,8 @@ def test_diet_keeps_robosuite_layout_and_few_primitive_pairs(task, n_pairs):
     assert mujoco.mjtGeom.mjGEOM_MESH not in model.geom_type
     mjx.put_model(model)  # raises where a candidate pair is one MJX cannot collide (a cylinder with a box)
     assert model.geom("floor").type == mujoco.mjtGeom.mjGEOM_PLANE and model.geom("floor").pos[2] == 0.0
-    assert model.opt.density == 0 and model.opt.viscosity == 0 and model.opt.timestep == 0.002
+    # robosuite's air is kept: the hand sliding on the door panel needs it to move as in robosuite
+    assert (model.opt.density, model.opt.viscosity, model.opt.timestep) == (1.2, 2e-5, 0.002)
     assert len(_candidate_pairs(model)) == n_pairs
 
 

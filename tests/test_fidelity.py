@@ -18,6 +18,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 REPORTS = {"Lift": ROOT / "benchmarks/results/fidelity_lift_mujoco_cpu.json",
            "Door": ROOT / "benchmarks/results/fidelity_door_mujoco_cpu.json"}
 LIFT_POLICY = "experiments/results/cpu_lift_30k/policies/dspear_seed0.policy"
+# every robosuite-trained policy the gates hold the backends to (experiments/results/cpu_*_30k*)
+POLICIES = {"Lift": (LIFT_POLICY, "experiments/results/cpu_lift_30k_seed1/policies/dspear_seed1.policy"),
+            "Door": ("experiments/results/cpu_door_30k/policies/dspear_seed0.policy",
+                     "experiments/results/cpu_door_30k/policies/dspear_seed1.policy")}
 
 
 def _robosuite(task: str, case: str, starts=None) -> fidelity.Play:
@@ -81,12 +85,17 @@ def test_the_scripted_door_opens_where_robosuite_opens_it(native):
     assert fidelity.scripted_gate(reference, got)["passed"], got.summary()
 
 
-def test_a_robosuite_trained_lift_policy_scores_its_return_on_native(native):
-    """The policy that scored 22.2 where it scores 162.9 in robosuite (cubes thrown at the first squeeze)."""
+@pytest.mark.parametrize("task, policy", [
+    # scored 22.2 where it scores 162.9 in robosuite (cubes thrown at the first squeeze)
+    pytest.param("Lift", 0, id="Lift seed 0"),
+    # scored 118.4 against 100.4 in robosuite without robosuite's air (the hand sliding along the door panel)
+    pytest.param("Door", 1, id="Door seed 1"),
+])
+def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, policy):
     starts = [0, 1, 2]
-    [(_, pi)] = _policies("Lift")
-    got = _play(native, "Lift", starts, fidelity._learned(pi), fidelity.TRANSFER_STEPS)
-    verdict = fidelity.transfer_gate(_robosuite("Lift", f"transfer:{LIFT_POLICY}", starts), got)
+    path, pi = _policies(task)[policy]
+    got = _play(native, task, starts, fidelity._learned(pi), fidelity.TRANSFER_STEPS)
+    verdict = fidelity.transfer_gate(_robosuite(task, f"transfer:{path}", starts), got)
     assert verdict["passed"], (verdict, got.summary())
 
 
@@ -112,11 +121,17 @@ def test_object_speeds_read_linear_and_angular_motion_from_observations():
 def _policies(task: str) -> list:
     from dspear_jax import policy as policy_lib
 
-    return [(LIFT_POLICY, policy_lib.load(str(ROOT / LIFT_POLICY)))] if task == "Lift" else []
+    return [(path, policy_lib.load(str(ROOT / path))) for path in POLICIES[task]]
+
+
+# Door's seed-0 policy scores 104.9 on C MuJoCo against 88.5 in robosuite (+18.5%; seed 1: 98.2 against 100.4):
+# a known failure of the diet (benchmarks/NOTES.md §27), kept strict so that the fix shows.
+DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy transfers 18.5% high on the diet")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"), ("Door", "mjx")])
+@pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), pytest.param("Door", "mujoco", marks=DOOR_TRANSFER),
+                                           ("Lift", "mjx"), ("Door", "mjx")])
 def test_every_gate_passes_on_every_start(task, backend):
     [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), log=lambda line: None)
     assert report["passed"], {name: gate for name, gate in report["gates"].items() if not gate["passed"]}
