@@ -115,12 +115,14 @@ def yank(obs: jax.Array, t: jax.Array) -> jax.Array:
 PROBES = dict(Lift=(("shake", shake), ("push_off", push_off)), Door=(("yank", yank),))
 
 
-def _scripted(task: str):
+def scripted_act(task: str):
+    """The task's scripted policy as a probe-shaped ``act(obs, t)``."""
     policy = scripted.POLICIES[task]
     return lambda obs, t: policy(obs)
 
 
-def _learned(pi):
+def learned_act(pi):
+    """A policy file's deterministic actor as ``act(obs, t)``."""
     return lambda obs, t: pi.apply(pi.params, obs)
 
 
@@ -214,9 +216,7 @@ class Reference:
         return self._starts[i]
 
     def play(self, starts, act, steps: int) -> Play:
-        """``act`` from each start in robosuite itself."""
-        for i in starts:
-            self.start_state(i)
+        """``act`` from each start in robosuite itself (its reset from ``start_key(i)`` is the start)."""
         return _host_play(self.task, self.env, starts, lambda i: self.env.reset(start_key(i)), act, steps)
 
 
@@ -303,9 +303,9 @@ def cases(task: str, policies=(), gates=GATES) -> list[tuple]:
     policy, the task's stress probes."""
     out = []
     if "transfer" in gates:
-        out += [(f"transfer:{name}", _learned(pi), TRANSFER_STEPS, "transfer") for name, pi in policies]
+        out += [(f"transfer:{name}", learned_act(pi), TRANSFER_STEPS, "transfer") for name, pi in policies]
     if "scripted" in gates:
-        out.append(("scripted", _scripted(task), SCRIPTED_STEPS, "scripted"))
+        out.append(("scripted", scripted_act(task), SCRIPTED_STEPS, "scripted"))
     if "stress" in gates:
         out += [(f"stress:{name}", probe, PROBE_STEPS, "stress") for name, probe in PROBES[task]]
     return out

@@ -81,7 +81,7 @@ def test_the_scripted_door_opens_where_robosuite_opens_it(native):
     starts = [1, 2, 5]
     reference = _robosuite("Door", "scripted", starts)
     assert reference.success.all()
-    got = _play(native, "Door", starts, fidelity._scripted("Door"), fidelity.SCRIPTED_STEPS)
+    got = _play(native, "Door", starts, fidelity.scripted_act("Door"), fidelity.SCRIPTED_STEPS)
     assert fidelity.scripted_gate(reference, got)["passed"], got.summary()
 
 
@@ -94,7 +94,7 @@ def test_the_scripted_door_opens_where_robosuite_opens_it(native):
 def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, policy):
     starts = [0, 1, 2]
     path, pi = _policies(task)[policy]
-    got = _play(native, task, starts, fidelity._learned(pi), fidelity.TRANSFER_STEPS)
+    got = _play(native, task, starts, fidelity.learned_act(pi), fidelity.TRANSFER_STEPS)
     verdict = fidelity.transfer_gate(_robosuite(task, f"transfer:{path}", starts), got)
     assert verdict["passed"], (verdict, got.summary())
 
