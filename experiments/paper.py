@@ -156,15 +156,17 @@ NOT_THE_EXPERIMENT = ("seed", "seeds", "out", "resume", "overwrite", "progress",
 
 
 def studies(dirs: list[str]) -> list[list[str]]:
-    """Run directories grouped into experiments: runs whose flags differ only in their seeds (and how they were
-    launched) are one experiment over the union of their seeds, e.g. seeds 0–2 and seeds 3–4 run apart. Runs of
-    one experiment that share a seed raise a one-line ValueError."""
+    """Run directories grouped into experiments: runs whose flags and recorded physics differ only in their seeds
+    (and how they were launched) are one experiment over the union of their seeds, e.g. seeds 0–2 and seeds 3–4 run
+    apart. Runs of one experiment that share a seed raise a one-line ValueError."""
     groups: dict[tuple, list[str]] = {}
     seeds: dict[tuple, dict[int, str]] = {}  # experiment -> seed -> the run holding it
     for d in dirs:
         c = config(d)
         a = c["args"]
-        key = (c.get("backend", "?"), tuple(sorted((k, str(v)) for k, v in a.items() if k not in NOT_THE_EXPERIMENT)))
+        # the physics a run recorded, not its --physics flag: the same flag simulates otherwise when defaults change
+        key = (c.get("backend", "?"), str(sorted((c.get("physics") or {}).items())),
+               tuple(sorted((k, str(v)) for k, v in a.items() if k not in NOT_THE_EXPERIMENT)))
         groups.setdefault(key, []).append(d)
         held = seeds.setdefault(key, {})
         for seed in range(a.get("seed", 0), a.get("seed", 0) + a["seeds"]):
@@ -194,6 +196,9 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
         episodes = _rows(group, rundir.EPISODES_CSV)
         last, finals = report.last_evaluations(episodes), report.final_scores(episodes)
         for algo in finals:
+            if (algo, k, backend) in at:
+                raise ValueError(f"{group[0]} is another experiment of {algo} at K={k} on {backend} (its flags or "
+                                 "physics differ); keep one of them in the results folder")
             label = f"{algo}, K={k} ({backend})"
             labelled.append((label, finals[algo], group, algo))
             scores = {"final": finals[algo], **{s: scores_at(episodes, s).get(algo, {}) for s in K_STEPS}}

@@ -36,13 +36,12 @@ COMMON = ("--backend", "mjx", "--seeds", "5", "--steps", str(STEPS), "--capacity
 CHECK = ("--backend", "robosuite", "--seeds", "1", "--steps", "1800", "--capacity", "1800", "--warmup", "300",
          "--eval-every", "600", "--eval-episodes", "1", "--hidden", "32,32", "--batch-size", "32", "--no-progress")
 
-# The K question on a CPU (does K = 100 learn like K = 1?): D-SPEAR and SAC, 3 seeds, 50,000 steps, on the native
-# C-MuJoCo backend (envs.native), which holds 100 envs per seed where robosuite cannot. The "_seeds3-4" programs
-# add the paper's seeds 3 and 4 to each (experiments.paper takes both runs of a K as one 5-seed experiment).
-def native_k(k: int, more_seeds: bool = False) -> tuple[str, ...]:
-    seeds = ("--seed", "3", "--seeds", "2") if more_seeds else ("--seeds", "3")
-    return ("--backend", "mujoco", *seeds, "--steps", "50000", "--capacity", "50000", "--eval-every", "5000",
-            "--eval-episodes", "10", "--envs-per-seed", str(k), "--no-progress")
+# The K question on a CPU (does K = 100 learn like K = 1?): D-SPEAR and SAC, 50,000 steps, on the native C-MuJoCo
+# backend (envs.native), which holds 100 envs per seed where robosuite cannot, 5 seeds; and K = 1 in robosuite
+# itself, 3 seeds, the anchor that says whether the native scene learns like robosuite's task.
+def cpu_k(backend: str, k: int, seeds: int) -> tuple[str, ...]:
+    return ("--backend", backend, "--seeds", str(seeds), "--steps", "50000", "--capacity", "50000",
+            "--eval-every", "5000", "--eval-episodes", "10", "--envs-per-seed", str(k), "--no-progress")
 
 
 # The K question on MJX, the programs' own simulator (a GPU's): D-SPEAR and SAC, 3 seeds, 50,000 steps, at K = 10
@@ -59,8 +58,8 @@ PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algo
     "ablation/lift": ("Lift", ABLATIONS, COMMON),
     "ablation/door": ("Door", ABLATIONS, COMMON),
     "check/lift": ("Lift", "dspear,sac", CHECK),
-    **{f"envs_per_seed/native_k{k}": ("Lift", "dspear,sac", native_k(k)) for k in (1, 10, 100)},
-    **{f"envs_per_seed/native_k{k}_seeds3-4": ("Lift", "dspear,sac", native_k(k, True)) for k in (1, 10, 100)},
+    **{f"envs_per_seed/mujoco_k{k}": ("Lift", "dspear,sac", cpu_k("mujoco", k, 5)) for k in (1, 100)},
+    "envs_per_seed/robosuite_k1": ("Lift", "dspear,sac", cpu_k("robosuite", 1, 3)),
     **{f"envs_per_seed/mjx_k{k}": ("Lift", "dspear,sac", mjx_k(k)) for k in (10, 100)},
 }
 

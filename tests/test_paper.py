@@ -41,7 +41,7 @@ def test_bootstrap_needs_two_seeds():
 
 
 def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps=(1000, 2000), backend="mjx",
-              first_seed=0):
+              first_seed=0, physics=None):
     """A run directory as the CLI writes it: config.json, metrics.csv and eval_episodes.csv, two evaluations of
     ``episodes`` episodes (each seed returns its seed number at the first of ``steps``, the given final return
     at the second); its seeds start at ``first_seed``."""
@@ -51,7 +51,7 @@ def write_run(run_dir, env, returns_by_algo, envs_per_seed=1, episodes=10, steps
     with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump({"args": {"env": env, "algo": algos, "seed": first_seed, "seeds": seeds, "steps": steps[1],
                             "envs_per_seed": envs_per_seed, "out": run_dir}, "backend": backend, "device": "cuda:0",
-                   "jax": "0.11.2"}, f)
+                   "jax": "0.11.2", **({"physics": physics} if physics else {})}, f)
     metric_fields = ["step", "algo", "seed", "eval_return", "train_return", "lam", "cv", "critic_loss", "q_mean"]
     with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as fm, \
             open(os.path.join(run_dir, "eval_episodes.csv"), "w", newline="") as fe:
@@ -254,4 +254,16 @@ def test_the_k_section_takes_runs_of_one_program_over_other_seeds_as_one_experim
     write_run(str(base / "k1_again"), "Lift", {"dspear": [1, 2]}, steps=(25_000, 50_000), backend="mujoco",
               first_seed=4)
     with pytest.raises(ValueError, match="both hold seed 4"):
+        paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png"))
+
+
+def test_runs_of_the_same_flags_on_other_physics_are_not_one_experiment(tmp_path):
+    """The same --physics flag simulates otherwise when the defaults change: runs whose recorded physics differ
+    are two experiments (no seed clash), and two experiments of one algorithm, K and backend are refused."""
+    base = tmp_path / "envs_per_seed"
+    write_run(str(base / "k1_old"), "Lift", {"dspear": [300, 310]}, steps=(25_000, 50_000), backend="mujoco")
+    write_run(str(base / "k1_new"), "Lift", {"dspear": [100, 110]}, steps=(25_000, 50_000), backend="mujoco",
+              physics={"iterations": 10, "ls_iterations": 50})
+    assert len(paper.studies(paper.run_dirs(str(base)))) == 2
+    with pytest.raises(ValueError, match="another experiment of dspear at K=1 on mujoco"):
         paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png"))
