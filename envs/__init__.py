@@ -5,9 +5,14 @@ check path (``envs.robosuite_env``); the MJX scene still reads its MJCF from the
 ``backend="mujoco"`` (``envs.native``) steps the MJX task's model and functions in C MuJoCo, a batch of ``n``.
 
 Importing ``envs`` also registers ``dspear/Lift-v0`` and ``dspear/Door-v0`` with gymnasium (``envs.gym``,
-docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first ``gymnasium.make``.
+docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first ``gymnasium.make``. It also drops
+robosuite's and MJX's start-up chatter in this process (``envs.quiet``).
 """
 from __future__ import annotations
+
+from envs import quiet
+
+quiet.install()  # before anything imports robosuite or MJX
 
 NAMES = ("Lift", "Door")
 BACKENDS = ("mjx", "mujoco", "robosuite")
