@@ -4,8 +4,10 @@ from __future__ import annotations
 import csv
 import os
 import threading
+import time
 
 import numpy as np
+from tqdm import tqdm
 
 from experiments.rundir import EPISODES_CSV, METRICS_CSV, TB_DIR, TIMING_CSV
 
@@ -95,30 +97,94 @@ class RunLogger:
         self.tb.close()
 
 
+class Eta:
+    """The time left, from the chunks measured so far: never from the first steps, whose rate holds start-up and
+    compiling, and not a launch-long average that a warm-up without updates, or an evaluation the bar waits through,
+    swings. A chunk's seconds, less the part spent compiling, enter an exponential average per step (weight
+    ``weight`` for the newest); chunks that start before ``warmup`` (uniform-random steps, no updates: faster than
+    the rest) count only until one that trains has been measured, and an estimate from them alone is a lower bound.
+    Within a chunk the estimate counts down from the chunk's start, never below the chunks after it."""
+
+    def __init__(self, total: int, start: int, warmup: int, weight: float = 0.3):
+        self.total, self.boundary, self.warmup, self.weight = total, start, warmup, weight
+        self.per_step: float | None = None  # seconds per step
+        self.trained = False  # whether a measured chunk trained (began at or past the warm-up)
+        self.chunk_steps = 0
+        self.boundary_time = 0.0
+
+    def chunk_done(self, step: int, seconds: float, compile_seconds: float, now: float) -> None:
+        """The chunk ending at ``step`` took ``seconds`` (``compile_seconds`` of them compiling); ``now``: a
+        monotonic clock's time."""
+        steps, start = step - self.boundary, self.boundary
+        self.boundary, self.boundary_time, self.chunk_steps = step, now, max(steps, 1)
+        per_step = max(seconds - compile_seconds, 0.0) / max(steps, 1)
+        trains = start >= self.warmup
+        if self.per_step is None or (trains and not self.trained):
+            self.per_step = per_step
+        elif trains or not self.trained:
+            self.per_step += self.weight * (per_step - self.per_step)
+        self.trained = self.trained or trains
+
+    def seconds_left(self, now: float) -> float | None:
+        """Seconds until the last step (None before a chunk is measured)."""
+        if self.per_step is None:
+            return None
+        left = self.total - self.boundary
+        after_this = max(left - self.chunk_steps, 0) * self.per_step
+        return max(left * self.per_step - (now - self.boundary_time), after_this)
+
+    def text(self, now: float) -> str:
+        """"12 steps/s, ETA 1:02:05" (the estimate's; "ETA >= ..." while only warm-up chunks are measured); "" before
+        any chunk is."""
+        left = self.seconds_left(now)
+        if left is None:
+            return ""
+        bound = "" if self.trained or self.boundary >= self.total else ">= "
+        return f"{1 / max(self.per_step, 1e-9):.3g} steps/s, ETA {bound}{tqdm.format_interval(left)}"
+
+
 class Progress:
-    """A tqdm bar over environment steps per run: steps done of the total, steps/s and ETA (tqdm's, averaged over
-    this launch, evaluations included), moved within each chunk by the runner's step reports; beside it the
-    evaluation in progress and the latest evaluation return per algorithm. Safe to call from the thread that
-    the fused program's reports arrive on."""
+    """A tqdm bar over environment steps per run: steps done of the total and the time elapsed, then the ETA
+    (``Eta``), moved within each chunk by the runner's step reports; beside it the evaluation in progress and the
+    latest evaluation return per algorithm. Until the first report it says how long the launch has been preparing
+    (building envs, compiling), refreshed every second like the rest. Safe to call from the thread that the fused
+    program's reports arrive on."""
 
-    def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False):
-        """``enabled``: the bar; ``lines``: instead, one plain line per chunk (for logs of batch jobs)."""
-        from tqdm import tqdm
-
+    def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False, warmup: int = 0):
+        """``enabled``: the bar; ``lines``: instead, one plain line per chunk (for logs of batch jobs);
+        ``warmup``: the run's uniform-random steps (the ETA's)."""
         self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True,
-                        smoothing=0)
+                        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
         self.lines, self.done, self.total = lines and not enabled, initial, total
         self.returns: dict[str, float] = {}
+        self.eta = Eta(total, initial, warmup)
+        self.note, self.reported, self.started = "", False, time.monotonic()
         self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self._ticker = threading.Thread(target=self._tick, name="progress-ticker", daemon=True)
+        if enabled:
+            self._ticker.start()
+
+    def _tick(self) -> None:
+        """Every second: the bar again, so its clocks move while nothing reports (compiling, a long step)."""
+        while not self._closed.wait(1.0):
+            with self._lock:
+                self._show(self.bar.n, self.note)
 
     def _show(self, step: int, note: str) -> None:
         if step > self.bar.n:  # a late report of an earlier step never moves the bar back
             self.bar.update(step - self.bar.n)
-        self.bar.set_postfix_str(" ".join([note] * bool(note) + [f"{a} {r:.1f}" for a, r in self.returns.items()]))
+        self.note = note
+        now = time.monotonic()
+        first = ((self.eta.text(now) or "ETA after the first chunk") if self.reported else
+                 f"preparing (building envs, compiling) {tqdm.format_interval(now - self.started)}")
+        self.bar.set_postfix_str(" ".join([first] * bool(first) + [note] * bool(note)
+                                          + [f"{a} {r:.1f}" for a, r in self.returns.items()]))
 
     def advance(self, step: int, note: str = "") -> None:
         """Within a chunk: ``step`` steps per run done; ``note`` (say, the evaluation's episodes) beside the bar."""
         with self._lock:
+            self.reported = True
             self._show(step, note)
 
     def chunk_done(self, step: int, seconds: float, eval_returns: dict[str, float], compile_seconds: float = 0.0
@@ -128,12 +194,19 @@ class Progress:
         with self._lock:
             steps, self.done = step - self.done, step
             self.returns.update(eval_returns)
+            self.reported = True
+            self.eta.chunk_done(step, seconds, compile_seconds, time.monotonic())
             if self.lines:
                 returns = " ".join(f"{a} {r:.1f}" for a, r in eval_returns.items()) or "still running"
                 compiled = f" ({compile_seconds:.1f} s compiling)" if compile_seconds >= 0.05 else ""
+                eta = self.eta.text(time.monotonic())
                 print(f"step {step:,}/{self.total:,}: {seconds:.1f} s{compiled}, "
-                      f"{steps / max(seconds, 1e-9):.0f} steps/s per run; eval {returns}", flush=True)
+                      f"{steps / max(seconds, 1e-9):.0f} steps/s per run; eval {returns}"
+                      f"{'; ' + eta if eta and step < self.total else ''}", flush=True)
             self._show(step, "")
 
     def close(self):
+        self._closed.set()
+        if self._ticker.is_alive():
+            self._ticker.join()
         self.bar.close()
