@@ -3,6 +3,14 @@
     python -m experiments.lift --seeds 5                       # D-SPEAR, paper protocol
     python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one program
     python -m experiments.lift --resume runs/lift              # continue a stopped run
+    python -m experiments.lift --seeds 1 --steps 2000 --warmup 1000 --eval-every 1000 --eval-episodes 2 --out runs/smoke
+                                                               # a smoke: every output in a minute or two
+
+Run time, approximately: the smoke 1.5 minutes on a 2-core CPU (most of it building robosuite and compiling); the
+main job (--seeds 5, 250,000 steps) about 6 h of training on a quiet 2-core CPU (robosuite, 2 workers) plus its
+evaluations, and 3-8 h of one H100 or H200 (MJX; one env per seed steps one control step after another, see
+docs/results.md). Each launch first prints where its outputs go, the backend and why, and then an ETA from the
+chunks measured.
 
 ``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
 eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ (each algorithm and seed's actor,
@@ -13,12 +21,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import re
 import sys
-from typing import Literal
+from typing import Annotated, Literal
 
 import jax
 import tyro
 
+import envs
 from dspear_jax import algorithms, checkpoint, host_workers, loop, multihost, replay, runner, train
 from envs.scene import PhysicsConfig
 from experiments import logs, report, rundir
@@ -35,14 +45,54 @@ class UsageError(ValueError):
 LEARNER_FLAGS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "target_entropy", "exploration_noise",
                  "huber_delta")
 REPLAY_FLAGS = ("alpha_critic", "beta_actor", "lambda_min")
+# Config fields -> the flags that set them, so that a config's error names what the user typed.
+CONFIG_FLAGS = {"total_steps": "steps", "warmup_steps": "warmup",
+                **{name: name for name in ("envs_per_seed", "eval_every", "eval_episodes", "capacity", "hidden",
+                                           "batch_size") + LEARNER_FLAGS + REPLAY_FLAGS}}
+
+
+def in_flags(err: ValueError) -> str:
+    """A config's ValueError in the flags' words: "TrainConfig: total_steps (2000) must be a multiple of eval_every
+    (5000)" -> "--steps 2000 must be a multiple of --eval-every 5000"."""
+    def flag(match):
+        return f"--{CONFIG_FLAGS[match[1]].replace('_', '-')}" + (f" {match[2]}" if match[2] else "")
+
+    return re.sub(rf"\b({'|'.join(CONFIG_FLAGS)})\b(?: \(([^()]*)\))?", flag, re.sub(r"^\w+Config: ", "", str(err)))
+
+
+def task_name(text: str, flag: str = "--env") -> str:
+    """The task ``text`` names, in any case (``--env lift``: the module is experiments.lift)."""
+    names = {name.lower(): name for name in envs.NAMES}
+    if text.lower() not in names:
+        raise UsageError(f"unknown {flag} {text!r}; choose from {', '.join(envs.NAMES)} (any case)")
+    return names[text.lower()]
+
+
+def algorithm_default(name: str) -> str:
+    """``--help``'s default of hyperparameter flag ``name``: what an unset flag leaves, read from every registered
+    algorithm (one value for all of them, or each algorithm's)."""
+    algos: dict[str, list[str]] = {}
+    for algo in algorithms.names():
+        config = algorithms.get(algo)
+        value = getattr(config.replay if name in REPLAY_FLAGS else config, name)
+        algos.setdefault("−dim(A)" if value is None else f"{value:g}", []).append(algo)
+    if len(algos) == 1:
+        return f"(default: {next(iter(algos))}, every algorithm)"
+    each = [f"{value} {', '.join(names)}" for value, names in algos.items()]
+    return f"(default: {'; '.join(each)})"
+
+
+def hyperparameter(name: str):
+    """tyro's settings of hyperparameter flag ``name``: its metavar, and each algorithm's default in ``--help``."""
+    return tyro.conf.arg(metavar="FLOAT", help_behavior_hint=algorithm_default(name))
 
 
 @dataclasses.dataclass(frozen=True)
 class RunArgs:
     """Train algorithms on a task (defaults: the paper's protocol)."""
 
-    env: Literal["Lift", "Door"] = "Lift"
-    """Task."""
+    env: Annotated[str, tyro.conf.arg(metavar="{Lift,Door}")] = "Lift"
+    """Task (any case: --env lift)."""
     algo: str = "dspear"
     """Algorithm, or a comma list run side by side in one program (names: see dspear_jax.algorithms)."""
     seeds: int = 5
@@ -67,28 +117,29 @@ class RunArgs:
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
     """Batch size N of both the critic and the actor batch."""
-    actor_lr: float | None = None
-    """Adam learning rate of the actor (default: the algorithm's, 3e-4 for all, the paper's)."""
-    critic_lr: float | None = None
-    """Adam learning rate of the critics (default 3e-4)."""
-    alpha_lr: float | None = None
-    """Adam learning rate of the SAC temperature α (default 3e-4; tanh-Gaussian actors only)."""
-    gamma: float | None = None
-    """Discount γ (default 0.99)."""
-    tau: float | None = None
-    """Polyak rate of the target networks (default 0.005)."""
-    target_entropy: float | None = None
-    """Temperature target of SAC and D-SPEAR (default −dim(A), −4 on Lift and Door)."""
-    exploration_noise: float | None = None
-    """Std of TD3's and DDPG's Gaussian exploration noise (default 0.1)."""
-    huber_delta: float | None = None
-    """δ of the Huber critic loss (D-SPEAR and its ablations; default 0.1)."""
-    alpha_critic: float | None = None
-    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (default 1)."""
-    beta_actor: float | None = None
-    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (default 1)."""
-    lambda_min: float | None = None
-    """Floor of the adaptive anchor ratio λ (default 0.5)."""
+    # The hyperparameters: unset, each algorithm keeps its own value (the paper's), which --help shows.
+    actor_lr: Annotated[float | None, hyperparameter("actor_lr")] = None
+    """Adam learning rate of the actor."""
+    critic_lr: Annotated[float | None, hyperparameter("critic_lr")] = None
+    """Adam learning rate of the critics."""
+    alpha_lr: Annotated[float | None, hyperparameter("alpha_lr")] = None
+    """Adam learning rate of the SAC temperature α (tanh-Gaussian actors only: D-SPEAR, SAC, the ablations)."""
+    gamma: Annotated[float | None, hyperparameter("gamma")] = None
+    """Discount γ."""
+    tau: Annotated[float | None, hyperparameter("tau")] = None
+    """Polyak rate of the target networks."""
+    target_entropy: Annotated[float | None, hyperparameter("target_entropy")] = None
+    """Temperature target of SAC and D-SPEAR (−dim(A) is −4 on Lift and Door)."""
+    exploration_noise: Annotated[float | None, hyperparameter("exploration_noise")] = None
+    """Std of TD3's and DDPG's Gaussian exploration noise (deterministic actors only)."""
+    huber_delta: Annotated[float | None, hyperparameter("huber_delta")] = None
+    """δ of the Huber critic loss (D-SPEAR and its ablations but mse)."""
+    alpha_critic: Annotated[float | None, hyperparameter("alpha_critic")] = None
+    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (priority critic streams: D-SPEAR and its ablations)."""
+    beta_actor: Annotated[float | None, hyperparameter("beta_actor")] = None
+    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (inverse actor streams: D-SPEAR and its ablations)."""
+    lambda_min: Annotated[float | None, hyperparameter("lambda_min")] = None
+    """Floor of the adaptive anchor ratio λ (D-SPEAR and its ablations with an anchor)."""
     replay_sweep: str = ""
     """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
     alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
@@ -150,6 +201,10 @@ class RunArgs:
     processes' devices, process 0 writes the outputs (a directory all processes share). The processes find each
     other through JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or a cluster JAX detects. mjx only."""
 
+    def __post_init__(self):
+        if self.env.lower() in map(str.lower, envs.NAMES):  # frozen: the canonical name, however typed
+            object.__setattr__(self, "env", task_name(self.env))
+
     def algos(self) -> tuple[str, ...]:
         names = tuple(a.strip() for a in self.algo.split(",") if a.strip())
         unknown = [a for a in names if a not in algorithms.names()]
@@ -188,11 +243,15 @@ class RunArgs:
             return dataclasses.replace(config, hidden=hidden, **learner, replay=dataclasses.replace(
                 config.replay, batch_size=self.batch_size, **buffer))
         except ValueError as err:
+            said = in_flags(err)
+            if said.startswith("--"):  # the config named the flag
+                raise UsageError(f"{said} (--algo {algo})") from None
             given = ", ".join(f"--{n.replace('_', '-')} {v}" for n, v in {**learner, **buffer}.items())
             raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}"
-                             f"{' / ' + given if given else ''}: {err}") from None
+                             f"{' / ' + given if given else ''}: {said}") from None
 
     def validate(self) -> None:
+        task_name(self.env)
         field, values = self.sweep()
         for algo in self.algos():
             config = self.learner_config(algo)
@@ -215,7 +274,7 @@ class RunArgs:
         try:
             self.train_config()
         except ValueError as err:
-            raise UsageError(str(err)) from None
+            raise UsageError(in_flags(err)) from None
         if self.physics:
             if self.resolved_backend() == "robosuite":
                 raise UsageError("--physics sets the MJX scene's simulation (mjx, mujoco); the robosuite backend uses "
@@ -235,18 +294,33 @@ class RunArgs:
             raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
         if self.warmup < self.batch_size:
             raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
+        out = self.out_dir()
+        folder = out
+        while folder and not os.path.exists(folder):  # the nearest part of the path that exists
+            folder = os.path.dirname(folder)
+        if folder and not os.path.isdir(folder):
+            flag = "--resume" if self.resume else "--out"
+            raise UsageError(f"{flag} {out}: {folder} is a file, not a folder; name a folder (new, or holding a run)")
 
     def train_config(self) -> train.TrainConfig:
         return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
                                  eval_every=self.eval_every, eval_episodes=self.eval_episodes,
                                  capacity=self.capacity or None)
 
-    def resolved_backend(self) -> str:
+    def backend_choice(self) -> tuple[str, str]:
+        """(the backend that trains, why): --backend's, or what auto chose on this machine and why."""
         if self.backend != "auto":
-            return self.backend
+            return self.backend, f"--backend {self.backend}"
         if jax.default_backend() == "gpu":
-            return "mjx"
-        return "robosuite" if self.envs_per_seed == 1 else "mujoco"
+            return "mjx", "auto on a GPU: the envs step inside the compiled program"
+        if self.envs_per_seed == 1:
+            return "robosuite", ("auto on a CPU with one env per seed: robosuite itself, the reference simulator, "
+                                 "on the host")
+        return "mujoco", (f"auto on a CPU with {self.envs_per_seed} envs per seed: the MJX scene in C MuJoCo, each "
+                          "group's envs as one batch")
+
+    def resolved_backend(self) -> str:
+        return self.backend_choice()[0]
 
     def resolved_workers(self) -> int:
         """--workers, or its default: one per core, at most one per training env (a worker with none only
@@ -297,8 +371,10 @@ def run(args: RunArgs) -> tuple[str, int]:
     tc = args.train_config()
     # A resumed run without a checkpoint (killed before its first) starts again from step 0 with its saved flags.
     restored = bool(args.resume) and rundir.checkpointed(out)
-    program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
     done_chunks = loop.chunks_done(ckpt_dir) if restored else 0
+    if writer_process:
+        print_summary(args, done_chunks)
+    program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
     # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
     drained = restored and rundir.finished(out)
     if writer_process and not args.resume:
@@ -323,7 +399,7 @@ def run(args: RunArgs) -> tuple[str, int]:
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
-                        enabled=args.progress and writer_process, lines=writer_process)
+                        enabled=args.progress and writer_process, lines=writer_process, warmup=tc.warmup_steps)
 
     def progress(report: loop.ChunkReport):
         if writer:
@@ -414,15 +490,60 @@ def with_recorded_physics(args: RunArgs) -> RunArgs:
 
 
 def claim_out_dir(args: RunArgs) -> None:
-    """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs)."""
+    """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs); a
+    folder where a launch stopped before it trained a step (``rundir.untrained``) is taken over, with a note."""
     out = args.out_dir()
     present = rundir.present(out)
     if not present:
+        return
+    if not args.overwrite and rundir.untrained(out):
+        print(f"note: {out} holds a launch that never trained a step ({', '.join(present)}); starting afresh there",
+              file=sys.stderr)
+        rundir.remove_run(out)
         return
     if not args.overwrite:
         raise UsageError(f"{out} already holds a run ({', '.join(present[:3])}{', ...' if len(present) > 3 else ''}); "
                          f"continue it with --resume {out}, start afresh with --overwrite, or choose another --out")
     rundir.remove_run(out)
+
+
+def print_summary(args: RunArgs, done_chunks: int) -> None:
+    """A launch's first lines: where its outputs go, what trains on which backend (and why), its envs and workers,
+    and how its time will be told (``done_chunks``: those a resumed run has done)."""
+    def count(n: int, what: str) -> str:
+        return f"{n:,} {what}{'s' * (n != 1)}"
+
+    backend, why = args.backend_choice()
+    tc = args.train_config()
+    field, values = args.sweep()
+    if backend == "mjx":
+        devices = jax.devices()[:args.devices or None]
+        where = f"inside the compiled program on {len(devices)} x {devices[0].device_kind}"
+    else:
+        workers = args.resolved_workers()
+        where = f"in {workers} worker processes" if workers > 1 else "in this process"
+    warmup_chunks = -(-tc.warmup_steps // tc.eval_every)  # chunks that begin before the first update
+    swept = f" x {len(values)} values of {field}" if field else ""
+    print("\n".join([
+        f"{args.env}: {', '.join(args.algos())} x {count(args.seeds, 'seed')}{swept}, {args.steps:,} steps per run, "
+        f"into {args.out_dir()}{' (resumed)' if args.resume else ''}",
+        f"  backend: {backend} ({why})",
+        f"  envs: {count(args.envs_per_seed, 'training env')} per run "
+        f"({len(args.algos()) * args.seeds * len(values) * args.envs_per_seed:,} in all), stepped {where}; "
+        f"{count(args.eval_episodes, 'evaluation episode')} every {args.eval_every:,} steps",
+        f"  time: {tc.n_chunks - done_chunks} of {count(tc.n_chunks, 'chunk')} of {args.eval_every:,} steps to go; "
+        "the ETA follows from the chunks measured"
+        + (" (the first only warms up: no updates)" if warmup_chunks == 1 else
+           f" (the first {warmup_chunks} only warm up: no updates)" if warmup_chunks else "")]),
+        flush=True)
+
+
+def mjx_on_cpu_note(args: RunArgs) -> None:
+    """Before MJX compiles on a machine without an accelerator: that it takes minutes, and the fast CPU path."""
+    if args.resolved_backend() == "mjx" and jax.default_backend() == "cpu":
+        print("note: --backend mjx on a CPU compiles its program for many minutes (several GB of memory) before the "
+              "first step and then steps slower than robosuite; --backend mujoco is the fast CPU path (the same MJX "
+              "scene in C MuJoCo)", file=sys.stderr, flush=True)
 
 
 def print_plan(program: runner.Runner, args: RunArgs) -> None:
@@ -455,11 +576,13 @@ def main(argv=None, env: str | None = None) -> int:
             # This launch's own flags come from this launch (or their defaults), never from the saved run.
             args = with_recorded_physics(dataclasses.replace(resumed(saved, given),
                                                              **{f: getattr(args, f) for f in LAUNCH_FLAGS}))
-        if env and args.env != env:
+        if env and task_name(args.env) != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
         if not args.resume and not args.dry_run and multihost.is_writer():
             claim_out_dir(args)
+        if multihost.is_writer():
+            mjx_on_cpu_note(args)
         if args.dry_run:
             print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)

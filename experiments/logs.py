@@ -146,8 +146,8 @@ class Eta:
 class Progress:
     """A tqdm bar over environment steps per run: steps done of the total and the time elapsed, then the ETA
     (``Eta``), moved within each chunk by the runner's step reports; beside it the evaluation in progress and the
-    latest evaluation return per algorithm. Until the first report it says how long the launch has been preparing
-    (building envs, compiling), refreshed every second like the rest. Safe to call from the thread that the fused
+    latest evaluation return per algorithm. Until the first report it says the launch is preparing (building
+    envs, compiling); its clock moves every second, reports or not. Safe to call from the thread that the fused
     program's reports arrive on."""
 
     def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False, warmup: int = 0):
@@ -158,7 +158,7 @@ class Progress:
         self.lines, self.done, self.total = lines and not enabled, initial, total
         self.returns: dict[str, float] = {}
         self.eta = Eta(total, initial, warmup)
-        self.note, self.reported, self.started = "", False, time.monotonic()
+        self.note, self.reported = "", False
         self._lock = threading.Lock()
         self._closed = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="progress-ticker", daemon=True)
@@ -175,9 +175,8 @@ class Progress:
         if step > self.bar.n:  # a late report of an earlier step never moves the bar back
             self.bar.update(step - self.bar.n)
         self.note = note
-        now = time.monotonic()
-        first = ((self.eta.text(now) or "ETA after the first chunk") if self.reported else
-                 f"preparing (building envs, compiling) {tqdm.format_interval(now - self.started)}")
+        first = ((self.eta.text(time.monotonic()) or "ETA after the first chunk") if self.reported
+                 else "preparing (building envs, compiling)")
         self.bar.set_postfix_str(" ".join([first] * bool(first) + [note] * bool(note)
                                           + [f"{a} {r:.1f}" for a, r in self.returns.items()]))
 

@@ -83,6 +83,37 @@ def present(run_dir: str) -> list[str]:
     return [name for name in RUN_FILES if os.path.exists(path(run_dir, name))]
 
 
+def _tb_records(file: str) -> int:
+    """Records of a TensorBoard event file (TFRecord framing: length, its CRC, data, the data's CRC)."""
+    count = 0
+    with open(file, "rb") as f:
+        while len(header := f.read(12)) == 12:
+            f.seek(int.from_bytes(header[:8], "little") + 4, os.SEEK_CUR)
+            count += 1
+    return count
+
+
+def untrained(run_dir: str) -> bool:
+    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends (it was stopped while it
+    built or compiled): a readable config.json, and at most a tb/ of event files holding nothing but their header
+    record. Any log, checkpoint, policy, report or other file there makes it a run (False)."""
+    files = present(run_dir)
+    if CONFIG not in files or set(files) - {CONFIG, TB_DIR}:
+        return False
+    try:
+        config = read_config(run_dir)
+    except ValueError:
+        return False
+    if not isinstance(config, dict) or "args" not in config:
+        return False
+    tb = path(run_dir, TB_DIR)
+    if TB_DIR not in files:
+        return True
+    return os.path.isdir(tb) and all(
+        name.startswith("events.out.tfevents.") and os.path.isfile(path(tb, name)) and _tb_records(path(tb, name)) <= 1
+        for name in os.listdir(tb))
+
+
 def remove_run(run_dir: str) -> None:
     """Delete the run's files from ``run_dir``; other files there are kept."""
     for name in present(run_dir):

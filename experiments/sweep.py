@@ -26,7 +26,7 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m experiments.sweep",
                                      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door)")
+    parser.add_argument("--envs", default="Lift,Door", help="comma list of tasks (Lift, Door; any case)")
     parser.add_argument("--algos", default=",".join(BASELINES), help="comma list of algorithms")
     parser.add_argument("--out", default="runs/sweep", help="output directory")
     parser.add_argument("--resume", action="store_true",
@@ -34,10 +34,12 @@ def main(argv=None) -> int:
     parser.add_argument("--time-budget", type=float, default=0.0,
                         help="minutes for the whole sweep (0 = no limit); stopped runs resume with --resume")
     args, rest = parser.parse_known_args(argv)
-    env_names = [e.strip() for e in args.envs.split(",") if e.strip()]
-    bad = [e for e in env_names if e not in ("Lift", "Door")]
-    if not env_names or bad:
-        print(f"error: unknown --envs {','.join(bad) or repr(args.envs)}; choose from Lift, Door", file=sys.stderr)
+    try:
+        env_names = [cli.task_name(e.strip(), "--envs") for e in args.envs.split(",") if e.strip()]
+        if not env_names:
+            raise cli.UsageError(f"--envs {args.envs!r} names no task; choose from Lift, Door")
+    except cli.UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
     deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else None
     run_dirs = []
