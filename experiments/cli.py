@@ -160,17 +160,18 @@ class RunArgs:
     """robosuite backend: act with the learner one update old so each update overlaps the next host env step
     (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
     does not have)."""
-    workers: int | None = None
+    workers: Annotated[int | None, tyro.conf.arg(
+        metavar="INT", help_behavior_hint="(default: one per core, at most one per training env)")] = None
     """robosuite backend: processes the envs are stepped in, in parallel (each owns a fixed slice of the training
-    envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Default: one per core, at
-    most one per training env (benchmarks/NOTES.md §15). Any count gives the same numbers."""
-    out: str | None = None
-    """Output directory (default runs/<env>). A folder that already holds a run is refused unless --resume or
-    --overwrite."""
+    envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Any count gives the same
+    numbers (the default's measurements: benchmarks/NOTES.md §15)."""
+    out: Annotated[str | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/<env>)")] = None
+    """Output directory. A folder that already holds a run is refused unless --resume or --overwrite (one where a
+    launch stopped before it trained a step is taken over)."""
     overwrite: bool = False
     """Start afresh in an --out that already holds a run, deleting that run's outputs (config, CSVs, TensorBoard
     events, checkpoint, report); other files there are kept."""
-    resume: str | None = None
+    resume: Annotated[str | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: a new run)")] = None
     """Continue the run in this directory from its last checkpoint, with its saved flags. This launch may change
     --steps (a longer run: more chunks; the replay keeps its slots), and the flags of this launch only (progress,
     time budget, checkpoint interval, devices, processes, dry run); any other flag that differs is refused."""

@@ -133,14 +133,16 @@ class Eta:
         after_this = max(left - self.chunk_steps, 0) * self.per_step
         return max(left * self.per_step - (now - self.boundary_time), after_this)
 
+    def steps_per_s(self) -> float | None:
+        """The estimate's steps per second (None before a chunk is measured)."""
+        return None if self.per_step is None else 1 / max(self.per_step, 1e-9)
+
     def text(self, now: float) -> str:
-        """"12 steps/s, ETA 1:02:05" (the estimate's; "ETA >= ..." while only warm-up chunks are measured); "" before
-        any chunk is."""
+        """"ETA 1:02:05" ("ETA >= ..." while only warm-up chunks are measured); "" before any chunk is."""
         left = self.seconds_left(now)
         if left is None:
             return ""
-        bound = "" if self.trained or self.boundary >= self.total else ">= "
-        return f"{1 / max(self.per_step, 1e-9):.3g} steps/s, ETA {bound}{tqdm.format_interval(left)}"
+        return f"ETA {'' if self.trained or self.boundary >= self.total else '>= '}{tqdm.format_interval(left)}"
 
 
 class Progress:
@@ -163,6 +165,7 @@ class Progress:
         self._closed = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="progress-ticker", daemon=True)
         if enabled:
+            self._show(initial, "")
             self._ticker.start()
 
     def _tick(self) -> None:
@@ -175,8 +178,9 @@ class Progress:
         if step > self.bar.n:  # a late report of an earlier step never moves the bar back
             self.bar.update(step - self.bar.n)
         self.note = note
-        first = ((self.eta.text(time.monotonic()) or "ETA after the first chunk") if self.reported
-                 else "preparing (building envs, compiling)")
+        rate = self.eta.steps_per_s()
+        first = ("preparing (building envs, compiling)" if not self.reported else "ETA after the first chunk"
+                 if rate is None else f"{rate:.3g} steps/s, {self.eta.text(time.monotonic())}")
         self.bar.set_postfix_str(" ".join([first] * bool(first) + [note] * bool(note)
                                           + [f"{a} {r:.1f}" for a, r in self.returns.items()]))
 
