@@ -77,7 +77,7 @@ def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, capsys):
 
 def test_dry_run_rejects_a_bad_flag_before_building(capsys):
     assert cli_main_on_pendulum(["--envs-per-seed", "64", "--eval-every", "5000", "--dry-run"]) == 2
-    assert "multiple of envs_per_seed" in capsys.readouterr().err
+    assert "--eval-every 5000 must be a multiple of --envs-per-seed 64" in capsys.readouterr().err
 
 
 # One program through the script's shell path (each is a few seconds of Python start-up); every program's flags are

@@ -312,7 +312,7 @@ def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch
 
 @pytest.mark.parametrize("flags, expected", [
     (["--algo", "nope"], "unknown --algo"),
-    (["--steps", "1000", "--eval-every", "300"], "multiple of eval_every"),
+    (["--steps", "1000", "--eval-every", "300"], "--steps 1000 must be a multiple of --eval-every 300"),
     (["--seeds", "0"], "--seeds must be >= 1"),
     (["--hidden", "wide"], "--hidden"),
     (["--warmup", "10"], "--warmup"),
@@ -506,7 +506,7 @@ def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_l
         assert config.critic_lr == algorithms.get(algo).critic_lr  # an unset flag keeps the algorithm's value
     assert cli_main_on_pendulum(["--gamma", "1.5", "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert "--gamma 1.5" in err and "gamma must lie in [0, 1]" in err and len(err.strip().splitlines()) == 1
+    assert "--gamma must lie in [0, 1], got 1.5" in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("env, prog", [("Lift", "python -m experiments.lift"), (None, "python -m experiments.cli")])
