@@ -112,3 +112,15 @@ def test_every_command_line_names_the_module_to_run():
             if "ArgumentParser(" in text and f'prog="python -m {module}"' not in text:
                 missing.append(module)
     assert not missing, f"argparse parsers without prog='python -m MODULE': {missing}"
+
+
+def test_readme_set_up_reads_smoke_then_main_job_then_tests_without_provenance():
+    """A user's first steps: the one-minute smoke before the hours-long main job, then the tests (the command
+    .ci/run runs, as written); commit hashes, session numbers and artefact file names live in benchmarks/NOTES.md."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    set_up = readme[readme.index("## Set-up on a fresh machine"):readme.index("## Usage")]
+    smoke, main_job = set_up.find("--out runs/smoke"), set_up.find("python -m experiments.lift --seeds 5\n")
+    tests = set_up.find('    pip install -e ".[test]" && pytest -q\n')
+    assert -1 < smoke < main_job < tests, (smoke, main_job, tests)
+    provenance = re.findall(r"\b[0-9a-f]{7,40}\b|\bsession\w*|\b\w+\.json\b", set_up)
+    assert not provenance, provenance
