@@ -63,9 +63,9 @@ def in_flags(err: ValueError) -> str:
 def task_name(text: str, flag: str = "--env") -> str:
     """The task ``text`` names, in any case (``--env lift``: the module is experiments.lift)."""
     names = {name.lower(): name for name in envs.NAMES}
-    if text.lower() not in names:
+    if str(text).lower() not in names:
         raise UsageError(f"unknown {flag} {text!r}; choose from {', '.join(envs.NAMES)} (any case)")
-    return names[text.lower()]
+    return names[str(text).lower()]
 
 
 def algorithm_default(name: str) -> str:
@@ -135,9 +135,9 @@ class RunArgs:
     huber_delta: Annotated[float | None, hyperparameter("huber_delta")] = None
     """δ of the Huber critic loss (D-SPEAR and its ablations but mse)."""
     alpha_critic: Annotated[float | None, hyperparameter("alpha_critic")] = None
-    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (priority critic streams: D-SPEAR and its ablations)."""
+    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (D-SPEAR's priority critic stream)."""
     beta_actor: Annotated[float | None, hyperparameter("beta_actor")] = None
-    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (inverse actor streams: D-SPEAR and its ablations)."""
+    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (D-SPEAR's inverse-priority actor stream)."""
     lambda_min: Annotated[float | None, hyperparameter("lambda_min")] = None
     """Floor of the adaptive anchor ratio λ (D-SPEAR and its ablations with an anchor)."""
     replay_sweep: str = ""
@@ -203,7 +203,7 @@ class RunArgs:
     other through JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or a cluster JAX detects. mjx only."""
 
     def __post_init__(self):
-        if self.env.lower() in map(str.lower, envs.NAMES):  # frozen: the canonical name, however typed
+        if str(self.env).lower() in map(str.lower, envs.NAMES):  # frozen: the canonical name, however typed
             object.__setattr__(self, "env", task_name(self.env))
 
     def algos(self) -> tuple[str, ...]:
@@ -388,7 +388,7 @@ def run(args: RunArgs) -> tuple[str, int]:
                         if args.resolved_backend() in ("mjx", "mujoco") else None),
             "device": str(jax.devices()[0]),
             "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
-            "processes": jax.process_count(), "jax": jax.__version__})
+            "processes": jax.process_count(), "jax": jax.__version__, "launch": rundir.this_launch()})
     elif writer_process and args.steps != saved_args(out).steps:  # extended: the config says how far it goes
         config = rundir.read_config(out)
         config["args"].update(steps=args.steps, capacity=args.capacity)

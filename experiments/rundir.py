@@ -18,6 +18,7 @@ import json
 import os
 import re
 import shutil
+import socket
 from typing import Any, Mapping
 
 import jax
@@ -93,10 +94,29 @@ def _tb_records(file: str) -> int:
     return count
 
 
+def this_launch() -> dict:
+    """The process writing a run's config.json (its "launch"): while it lives, its folder is not free."""
+    return {"host": socket.gethostname(), "pid": os.getpid()}
+
+
+def _alive(launch) -> bool:
+    """Whether ``launch`` (a config's "launch") is a process still running on this host."""
+    if not isinstance(launch, dict) or launch.get("host") != socket.gethostname():
+        return False  # another host's cannot be asked; a config from before launches were recorded
+    try:
+        os.kill(int(launch["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, KeyError, TypeError, ValueError):
+        return True  # someone else's process, or unreadable: taken as running
+    return True
+
+
 def untrained(run_dir: str) -> bool:
-    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends (it was stopped while it
-    built or compiled): a readable config.json, and at most a tb/ of event files holding nothing but their header
-    record. Any log, checkpoint, policy, report or other file there makes it a run (False)."""
+    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends, and that launch has
+    stopped (it was stopped while it built or compiled): a readable config.json whose launch is no longer running,
+    and at most a tb/ of event files holding nothing but their header record. Any log, checkpoint, policy, report or
+    other file there, or a launch still at work, makes it a run (False)."""
     files = present(run_dir)
     if CONFIG not in files or set(files) - {CONFIG, TB_DIR}:
         return False
@@ -104,7 +124,7 @@ def untrained(run_dir: str) -> bool:
         config = read_config(run_dir)
     except ValueError:
         return False
-    if not isinstance(config, dict) or "args" not in config:
+    if not isinstance(config, dict) or "args" not in config or _alive(config.get("launch")):
         return False
     tb = path(run_dir, TB_DIR)
     if TB_DIR not in files:

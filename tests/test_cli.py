@@ -3,6 +3,8 @@ launch never trained taken over, one-line errors in the flags' words, task names
 import json
 import os
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -88,8 +90,8 @@ def test_mjx_on_a_cpu_says_before_compiling_that_it_takes_minutes_and_names_the_
     assert "--backend mujoco is the fast CPU path" in err
 
 
-def stopped_while_compiling(out: str, monkeypatch) -> None:
-    """A launch into ``out`` stopped (Ctrl-C) before its first chunk ended: what it wrote is all it leaves."""
+def launched_and_interrupted(out: str, monkeypatch) -> None:
+    """A launch into ``out`` (in this process) interrupted before its first chunk ended."""
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
@@ -97,6 +99,25 @@ def stopped_while_compiling(out: str, monkeypatch) -> None:
     with pytest.raises(KeyboardInterrupt):
         cli.main(["--backend", "mjx", "--out", out, *TINY])
     monkeypatch.undo()
+
+
+def stopped_while_compiling(out: str, monkeypatch) -> None:
+    """A launch into ``out`` stopped (Ctrl-C) before its first chunk ended: what it wrote is all it leaves, and its
+    process is gone (here: the launch's pid made that of a child that has exited)."""
+    launched_and_interrupted(out, monkeypatch)
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    config = rundir.read_config(out)
+    assert config["launch"]["pid"] == os.getpid()
+    rundir.write_config(out, {**config, "launch": {**config["launch"], "pid": child.pid}})
+
+
+def test_a_folder_whose_launch_is_still_running_is_refused(tmp_path, monkeypatch):
+    out = str(tmp_path / "run")
+    launched_and_interrupted(out, monkeypatch)  # its launch, this process, is alive
+    assert sorted(os.listdir(out)) == ["config.json", "tb"] and not rundir.untrained(out)
+    with pytest.raises(cli.UsageError, match="already holds a run"):
+        cli.claim_out_dir(cli.RunArgs(out=out))
 
 
 def test_a_folder_whose_launch_never_trained_is_taken_over_with_a_note(tmp_path, monkeypatch, capsys):
