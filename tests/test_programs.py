@@ -33,7 +33,7 @@ def test_a_program_that_the_cli_refuses_fails_the_check(monkeypatch):
     flags = list(programs.COMMON)
     flags[flags.index("--envs-per-seed") + 1] = "64"
     monkeypatch.setitem(programs.PROGRAMS, "table/lift", ("Lift", programs.BASELINES, tuple(flags)))
-    with pytest.raises(cli.UsageError, match="multiple of envs_per_seed"):
+    with pytest.raises(cli.UsageError, match="must be a multiple of --envs-per-seed 64"):
         programs.check("table/lift")
 
 
