@@ -18,6 +18,7 @@ import json
 import os
 import re
 import shutil
+import socket
 from typing import Any, Mapping
 
 import jax
@@ -81,6 +82,56 @@ def finished(run_dir: str) -> bool:
 def present(run_dir: str) -> list[str]:
     """The run files ``run_dir`` holds (``RUN_FILES`` order)."""
     return [name for name in RUN_FILES if os.path.exists(path(run_dir, name))]
+
+
+def _tb_records(file: str) -> int:
+    """Records of a TensorBoard event file (TFRecord framing: length, its CRC, data, the data's CRC)."""
+    count = 0
+    with open(file, "rb") as f:
+        while len(header := f.read(12)) == 12:
+            f.seek(int.from_bytes(header[:8], "little") + 4, os.SEEK_CUR)
+            count += 1
+    return count
+
+
+def this_launch() -> dict:
+    """The process writing a run's config.json (its "launch"): while it lives, its folder is not free."""
+    return {"host": socket.gethostname(), "pid": os.getpid()}
+
+
+def _alive(launch) -> bool:
+    """Whether ``launch`` (a config's "launch") is a process still running on this host."""
+    if not isinstance(launch, dict) or launch.get("host") != socket.gethostname():
+        return False  # another host's cannot be asked; a config from before launches were recorded
+    try:
+        os.kill(int(launch["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, KeyError, TypeError, ValueError):
+        return True  # someone else's process, or unreadable: taken as running
+    return True
+
+
+def untrained(run_dir: str) -> bool:
+    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends, and that launch has
+    stopped (it was stopped while it built or compiled): a readable config.json whose launch is no longer running,
+    and at most a tb/ of event files holding nothing but their header record. Any log, checkpoint, policy, report or
+    other file there, or a launch still at work, makes it a run (False)."""
+    files = present(run_dir)
+    if CONFIG not in files or set(files) - {CONFIG, TB_DIR}:
+        return False
+    try:
+        config = read_config(run_dir)
+    except ValueError:
+        return False
+    if not isinstance(config, dict) or "args" not in config or _alive(config.get("launch")):
+        return False
+    tb = path(run_dir, TB_DIR)
+    if TB_DIR not in files:
+        return True
+    return os.path.isdir(tb) and all(
+        name.startswith("events.out.tfevents.") and os.path.isfile(path(tb, name)) and _tb_records(path(tb, name)) <= 1
+        for name in os.listdir(tb))
 
 
 def remove_run(run_dir: str) -> None:
