@@ -18,6 +18,7 @@ eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ 
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import os
@@ -388,7 +389,7 @@ def run(args: RunArgs) -> tuple[str, int]:
                         if args.resolved_backend() in ("mjx", "mujoco") else None),
             "device": str(jax.devices()[0]),
             "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
-            "processes": jax.process_count(), "jax": jax.__version__, "launch": rundir.this_launch()})
+            "processes": jax.process_count(), "jax": jax.__version__})
     elif writer_process and args.steps != saved_args(out).steps:  # extended: the config says how far it goes
         config = rundir.read_config(out)
         config["args"].update(steps=args.steps, capacity=args.capacity)
@@ -580,19 +581,21 @@ def main(argv=None, env: str | None = None) -> int:
         if env and task_name(args.env) != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
-        if not args.resume and not args.dry_run and multihost.is_writer():
-            claim_out_dir(args)
         if multihost.is_writer():
             mjx_on_cpu_note(args)
         if args.dry_run:
             print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)
             return 0
-        out, steps_done = run(args)
-    except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError,
-            host_workers.WorkerError) as err:
+        # one launch at a time writes a run directory; the others' processes only read
+        with rundir.exclusive(args.out_dir()) if multihost.is_writer() else contextlib.nullcontext():
+            if not args.resume and multihost.is_writer():
+                claim_out_dir(args)
+            out, steps_done = run(args)
+    except (UsageError, rundir.Busy, FloatingPointError, FileNotFoundError, multihost.JoinError,
+            checkpoint.LayoutError, host_workers.WorkerError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2 if isinstance(err, UsageError) else 1
+        return 2 if isinstance(err, (UsageError, rundir.Busy)) else 1
     if steps_done < args.steps:
         print(f"stopped by --time-budget at step {steps_done:,} of {args.steps:,} (checkpointed); continue with "
               f"python -m experiments.{args.env.lower()} --resume {out}", file=sys.stderr)

@@ -13,12 +13,13 @@ the training program).
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import glob
 import json
 import os
 import re
 import shutil
-import socket
 from typing import Any, Mapping
 
 import jax
@@ -94,29 +95,33 @@ def _tb_records(file: str) -> int:
     return count
 
 
-def this_launch() -> dict:
-    """The process writing a run's config.json (its "launch"): while it lives, its folder is not free."""
-    return {"host": socket.gethostname(), "pid": os.getpid()}
+class Busy(RuntimeError):
+    """Another launch is writing to the run directory."""
 
 
-def _alive(launch) -> bool:
-    """Whether ``launch`` (a config's "launch") is a process still running on this host."""
-    if not isinstance(launch, dict) or launch.get("host") != socket.gethostname():
-        return False  # another host's cannot be asked; a config from before launches were recorded
+@contextlib.contextmanager
+def exclusive(run_dir: str):
+    """Hold ``run_dir`` for this launch (created if absent) until the block ends: a lock on the directory, which
+    the OS drops when the process ends however it ends, so a stopped launch never keeps it. Raises ``Busy`` while
+    another launch (any process, this one included) holds it."""
+    os.makedirs(run_dir, exist_ok=True)
+    fd = os.open(run_dir, os.O_RDONLY)
     try:
-        os.kill(int(launch["pid"]), 0)
-    except ProcessLookupError:
-        return False
-    except (OSError, KeyError, TypeError, ValueError):
-        return True  # someone else's process, or unreadable: taken as running
-    return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise Busy(f"another launch is writing to {run_dir} right now; wait for it to end (or stop it), or "
+                       "choose another --out") from None
+        yield
+    finally:
+        os.close(fd)  # drops the lock
 
 
 def untrained(run_dir: str) -> bool:
-    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends, and that launch has
-    stopped (it was stopped while it built or compiled): a readable config.json whose launch is no longer running,
-    and at most a tb/ of event files holding nothing but their header record. Any log, checkpoint, policy, report or
-    other file there, or a launch still at work, makes it a run (False)."""
+    """Whether ``run_dir`` holds only what a launch writes before its first chunk ends (one stopped while it built
+    or compiled): a readable config.json and at most a tb/ of event files holding nothing but their header record.
+    Any log, checkpoint, policy, report or other file there makes it a run (False). Ask it while holding the
+    directory (``exclusive``), so that the launch that wrote it is known to have stopped."""
     files = present(run_dir)
     if CONFIG not in files or set(files) - {CONFIG, TB_DIR}:
         return False
@@ -124,7 +129,7 @@ def untrained(run_dir: str) -> bool:
         config = read_config(run_dir)
     except ValueError:
         return False
-    if not isinstance(config, dict) or "args" not in config or _alive(config.get("launch")):
+    if not isinstance(config, dict) or "args" not in config:
         return False
     tb = path(run_dir, TB_DIR)
     if TB_DIR not in files:

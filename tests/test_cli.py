@@ -3,8 +3,6 @@ launch never trained taken over, one-line errors in the flags' words, task names
 import json
 import os
 import re
-import subprocess
-import sys
 
 import pytest
 
@@ -101,28 +99,20 @@ def launched_and_interrupted(out: str, monkeypatch) -> None:
     monkeypatch.undo()
 
 
-def stopped_while_compiling(out: str, monkeypatch) -> None:
-    """A launch into ``out`` stopped (Ctrl-C) before its first chunk ended: what it wrote is all it leaves, and its
-    process is gone (here: the launch's pid made that of a child that has exited)."""
-    launched_and_interrupted(out, monkeypatch)
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    config = rundir.read_config(out)
-    assert config["launch"]["pid"] == os.getpid()
-    rundir.write_config(out, {**config, "launch": {**config["launch"], "pid": child.pid}})
-
-
-def test_a_folder_whose_launch_is_still_running_is_refused(tmp_path, monkeypatch):
+def test_a_folder_another_launch_is_writing_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
     out = str(tmp_path / "run")
-    launched_and_interrupted(out, monkeypatch)  # its launch, this process, is alive
-    assert sorted(os.listdir(out)) == ["config.json", "tb"] and not rundir.untrained(out)
-    with pytest.raises(cli.UsageError, match="already holds a run"):
-        cli.claim_out_dir(cli.RunArgs(out=out))
+    launched_and_interrupted(out, monkeypatch)
+    assert rundir.untrained(out)
+    with rundir.exclusive(out):  # another launch at work there (its lock; any process's counts)
+        assert cli.main(["--backend", "mjx", "--out", out, *TINY]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        f"error: another launch is writing to {out} right now; wait for it to end (or stop it), or choose another --out")
+    assert sorted(os.listdir(out)) == ["config.json", "tb"]  # left as it was
 
 
 def test_a_folder_whose_launch_never_trained_is_taken_over_with_a_note(tmp_path, monkeypatch, capsys):
     out = str(tmp_path / "run")
-    stopped_while_compiling(out, monkeypatch)
+    launched_and_interrupted(out, monkeypatch)  # its lock went with it
     assert sorted(os.listdir(out)) == ["config.json", "tb"] and rundir.untrained(out)
     (tmp_path / "run" / "notes.txt").write_text("mine")
     capsys.readouterr()
@@ -136,7 +126,7 @@ def test_a_folder_whose_launch_never_trained_is_taken_over_with_a_note(tmp_path,
                                      "an unreadable config.json"])
 def test_a_folder_with_anything_trained_or_foreign_is_still_refused(tmp_path, monkeypatch, capsys, trained):
     out = str(tmp_path / "run")
-    stopped_while_compiling(out, monkeypatch)
+    launched_and_interrupted(out, monkeypatch)  # its lock went with it
     tb = os.path.join(out, rundir.TB_DIR)
     if trained == "a scalar in tb/":
         from tensorboardX import SummaryWriter
