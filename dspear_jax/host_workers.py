@@ -2,7 +2,8 @@
 
 This module owns where host envs run and how their deterministic evaluation episodes are played. A program
 opens its envs with ``open_envs(make_env, sizes, workers)``: group g (one algorithm's runs × K training envs,
-flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step`` and ``evaluate`` (``LocalEnvs``' methods).
+flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step``, ``evaluate``, ``get_state`` and ``set_state``
+(``LocalEnvs``' methods).
 
 - ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another; or, where ``make_env`` also
   has ``make_batch(n)`` (``envs.native.Factory``), each group as one batched env stepped in one call
@@ -18,7 +19,13 @@ Workers are started with multiprocessing's "spawn" context, never fork: the host
 forked child would inherit in an unknown state. So ``make_env`` travels pickled (a module-level function or
 class, or a ``functools.partial`` of one; not a lambda), and a worker imports only what unpickling it and
 ``dspear_jax.policy`` need, with JAX forced onto the CPU first (the policies are small MLPs; a GPU is the
-host's). A worker ignores Ctrl-C: the host closes it.
+host's). A worker ignores Ctrl-C and SIGTERM (they reach a whole process group): the host stops cleanly, then
+closes it.
+
+A group's state (``get_state``) is a list of one picklable entry per env, in env order: what continues each
+env's episode exactly (``set_state``), in this process or in workers, whatever their count. An env with a
+``get_state(state)``/``set_state(saved)`` pair (robosuite, which keeps its simulator to itself) provides its entry;
+a JAX env's State is its own entry.
 
 Every reset reseeds the env, so an episode's result depends on its policy and reset key alone: the same
 episodes give the same returns in any process and order (tests/test_host_workers.py).
@@ -62,7 +69,12 @@ class HostEnvs(Protocol):
     def step(self, actions: np.ndarray) -> Stepped: ...
 
     def evaluate(self, policies: Sequence[Any], episodes: Sequence[tuple[int, np.ndarray]],
-                 on_episode: Callable[[int, int], None] | None = None) -> Evaluation: ...
+                 on_episode: Callable[[int, int], None] | None = None,
+                 stop: Callable[[], bool] | None = None) -> Evaluation | None: ...
+
+    def get_state(self) -> list: ...
+
+    def set_state(self, states: list) -> None: ...
 
 
 class WorkerError(RuntimeError):
@@ -110,7 +122,9 @@ def _evaluation(results: Sequence[tuple[np.ndarray, int, dict]]) -> Evaluation:
 
 class LocalEnvs:
     """``n`` host envs and an evaluation env (made at its first episode), in this process: the serial path,
-    and each worker's share. ``evaluate`` plays ``episodes`` [(index into ``policies``, reset key)] in order."""
+    and each worker's share. ``evaluate`` plays ``episodes`` [(index into ``policies``, reset key)] in order;
+    ``on_episode(played, episodes)`` hears each, and where ``stop()`` turns true it starts no further episode and
+    returns None (evaluation envs start every episode afresh, so a stopped evaluation is simply played again)."""
 
     def __init__(self, make_env: Callable[[], Any], n: int):
         self.make_env = make_env
@@ -131,13 +145,29 @@ class LocalEnvs:
             self.eval_env = self.make_env()
         return play_episode(self.eval_env, act, key)
 
-    def evaluate(self, policies, episodes, on_episode=None) -> Evaluation:
+    def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
         results = []
         for i, (p, key) in enumerate(episodes):
             results.append(self.play(policies[p].act, key))
             if on_episode:
                 on_episode(i + 1, len(episodes))
+            if stop and stop() and i + 1 < len(episodes):
+                return None
         return _evaluation(results)
+
+    def get_state(self) -> list:
+        if self.states is None:
+            raise ValueError("get_state: reset the envs first (they have no episodes yet)")
+        import jax  # only for a JAX env's State, whose arrays are fetched to numpy
+
+        return [env.get_state(s) if hasattr(env, "get_state") else jax.device_get(s)
+                for env, s in zip(self.envs, self.states)]
+
+    def set_state(self, states: list) -> None:
+        if len(states) != len(self.envs):
+            raise ValueError(f"set_state: {len(states)} env states for {len(self.envs)} envs; pass get_state() of "
+                             "as many envs")
+        self.states = [env.set_state(s) if hasattr(env, "set_state") else s for env, s in zip(self.envs, states)]
 
     def close(self) -> None:
         self.envs, self.states, self.eval_env = [], None, None
@@ -156,6 +186,12 @@ class BatchedEnvs(LocalEnvs):
 
     def step(self, actions: np.ndarray) -> Stepped:
         return self.batch.step(actions)
+
+    def get_state(self) -> list:
+        return self.batch.get_state()
+
+    def set_state(self, states: list) -> None:
+        self.batch.set_state(states)
 
     def close(self) -> None:
         super().close()
@@ -203,7 +239,8 @@ def picklable(make_env: Callable[[], Any]) -> bytes:
 
 def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
     """A worker: build its envs, then answer the host's requests until "close" or until the host is gone."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the host closes us
+    for stop in (signal.SIGINT, signal.SIGTERM):  # they reach the whole process group; the host closes us
+        signal.signal(stop, signal.SIG_IGN)
     os.environ["JAX_PLATFORMS"] = "cpu"  # before anything imports JAX (unpickling make_env may)
     try:
         import jax
@@ -223,6 +260,10 @@ def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
                 reply = groups[group].reset(payload)
             elif command == "step":
                 reply = groups[group].step(payload)
+            elif command == "get_state":
+                reply = groups[group].get_state()
+            elif command == "set_state":
+                reply = groups[group].set_state(payload)
             elif command == "policies":
                 policies, reply = payload, None
             else:  # "episode": (policy index, reset key)
@@ -289,11 +330,11 @@ class WorkerPool(_Closing):
             self._fail(w, f"failed: {value}")
         return value
 
-    def _scatter(self, group: int, command: str, array: np.ndarray) -> list:
-        """Each worker's slice of ``array`` to it, then the replies in worker (so env) order."""
+    def _scatter(self, group: int, command: str, array: np.ndarray | list | None) -> list:
+        """Each worker's slice of ``array`` (None: nothing) to it, then the replies in worker (so env) order."""
         busy = [(w, lo, hi) for w, (lo, hi) in enumerate(self._bounds[group]) if hi > lo]
         for w, lo, hi in busy:
-            self._send(w, (command, group, array[lo:hi]))
+            self._send(w, (command, group, None if array is None else array[lo:hi]))
         return [self._recv(w) for w, _, _ in busy]
 
     def reset(self, group: int, keys: np.ndarray) -> np.ndarray:
@@ -302,8 +343,18 @@ class WorkerPool(_Closing):
     def step(self, group: int, actions: np.ndarray) -> Stepped:
         return Stepped(*(np.concatenate(field) for field in zip(*self._scatter(group, "step", actions))))
 
-    def evaluate(self, policies, episodes, on_episode=None) -> Evaluation:
-        """``LocalEnvs.evaluate``'s episodes, each on whichever worker is free; results in ``episodes``' order."""
+    def get_state(self, group: int) -> list:
+        return [state for part in self._scatter(group, "get_state", None) for state in part]
+
+    def set_state(self, group: int, states: list) -> None:
+        if len(states) != self._bounds[group][-1][1]:
+            raise ValueError(f"set_state: {len(states)} env states for {self._bounds[group][-1][1]} envs; pass "
+                             "get_state() of as many envs")
+        self._scatter(group, "set_state", list(states))
+
+    def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
+        """``LocalEnvs.evaluate``'s episodes, each on whichever worker is free; results in ``episodes``' order
+        (None where ``stop()`` turned true: the episodes in play are finished first, so the pipes stay in step)."""
         workers = range(len(self._conns))
         for w in workers:
             self._send(w, ("policies", None, list(policies)))
@@ -314,11 +365,12 @@ class WorkerPool(_Closing):
         results: list = [None] * len(episodes)
 
         def hand_out(w):
-            if queue:
+            if queue and not stopped:
                 i, episode = queue.pop()
                 self._send(w, ("episode", None, episode))
                 busy[w] = i
 
+        stopped = False
         for w in workers:
             hand_out(w)
         done = 0
@@ -329,11 +381,12 @@ class WorkerPool(_Closing):
                 done += 1
                 if on_episode:
                     on_episode(done, len(episodes))
+                stopped = stopped or bool(stop and done < len(episodes) and stop())
                 hand_out(w)
-        return _evaluation(results)
+        return None if stopped else _evaluation(results)
 
     def close(self) -> None:
-        """End every worker (asked first, terminated after 5 s); idempotent."""
+        """End every worker (asked first, killed after 5 s: workers ignore SIGTERM); idempotent."""
         for conn, proc in zip(self._conns, self._procs):
             if proc.is_alive():
                 try:
@@ -343,7 +396,7 @@ class WorkerPool(_Closing):
         for proc in self._procs:
             proc.join(5)
             if proc.is_alive():
-                proc.terminate()
+                proc.kill()
                 proc.join(5)
         for conn in self._conns:
             conn.close()
@@ -362,8 +415,14 @@ class _PoolGroup:
     def step(self, actions):
         return self.pool.step(self.group, actions)
 
-    def evaluate(self, policies, episodes, on_episode=None):
-        return self.pool.evaluate(policies, episodes, on_episode)
+    def evaluate(self, policies, episodes, on_episode=None, stop=None):
+        return self.pool.evaluate(policies, episodes, on_episode, stop)
+
+    def get_state(self):
+        return self.pool.get_state(self.group)
+
+    def set_state(self, states):
+        self.pool.set_state(self.group, states)
 
 
 def open_envs(make_env: Callable[[], Any], sizes: Sequence[int], workers: int) -> InProcess | WorkerPool:

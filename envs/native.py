@@ -18,6 +18,10 @@ A step ends an episode at the horizon or where it diverged (``MjxEnv.outcome``: 
 ``physics.max_speed``, and also where C MuJoCo reset a bad state itself, as ``RobosuiteEnv`` reports); the env then
 restarts from ``sample_initial`` of its episode key, as MJX's auto-reset does.
 
+``get_state()``/``set_state(states)`` carry each env's whole state (MuJoCo's ``mjSTATE_INTEGRATION``, what
+``mj_step`` reads of the past, and the episode bookkeeping beside it), so a checkpointed run continues the same
+episodes: stepping on from ``set_state(get_state())`` gives the same numbers as never stopping.
+
 Per env it costs its MjData: ~0.5 MB resident (benchmarks/NOTES.md §17). Each MjData reserves the model's arena
 (robosuite's ``nconmax``/``njmax``: ~1.3 GB of *virtual* memory) but touches only the pages it uses.
 """
@@ -44,6 +48,7 @@ OUTCOME_FIELDS = ("qpos", "qvel", "xpos", "xquat", "site_xpos", "site_xmat")  # 
 # mostly wait (OSC of 1,000 envs: 5.8 vs 21 ms per substep, benchmarks/NOTES.md §17).
 XLA_OPTIONS = {"xla_cpu_multi_thread_eigen": False}
 MIN_CONTACTS = 16  # padded contact slots per env at first; doubled whenever an env has more contacts
+PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads of the past (warm start included)
 
 
 @struct.dataclass
@@ -89,7 +94,8 @@ class NativeEnv:
     Batch contract (the host envs' ``dspear_jax.host_workers.HostEnvs``): ``reset(keys[n]) -> obs[n, obs]``;
     ``step(actions[n, 4]) -> Stepped`` (obs after auto-reset, reward, done, truncated, final_obs, diverged), with
     the step's metrics in ``metrics`` ({name: float32[n]}: the task's terms and ``diverged``); ``reset_to(index,
-    qpos, qvel, key, placement=None)`` starts env ``index`` from a physics state as ``MjxEnv.reset_to`` does.
+    qpos, qvel, key, placement=None)`` starts env ``index`` from a physics state as ``MjxEnv.reset_to`` does;
+    ``get_state()`` is each env's whole state (a picklable dict per env) and ``set_state`` puts such a list back.
     ``single()`` is the State-contract view of a batch of one (``envs.base``: parity harness, evaluation).
     Episode bookkeeping per env: ``steps``, ``rng`` (raw key of the next episode), ``grip``, ``initial_joint``,
     ``placement`` ({name: [n, ...]}).
@@ -199,6 +205,41 @@ class NativeEnv:
         return Stepped(obs=obs.copy(), reward=np.asarray(reward, np.float32), done=flag, truncated=flag,
                        final_obs=final_obs, diverged=diverged.astype(np.float32))
 
+    def get_state(self) -> list[dict]:
+        """Each env's whole state, one picklable dict of numpy arrays per env: MuJoCo's integration state and the
+        episode bookkeeping (step count, next episode key, grip, nullspace target, placement, last observation and
+        metrics); ``set_state`` continues from it exactly."""
+        if self.obs is None:
+            raise ValueError("NativeEnv.get_state: reset(keys) first (the envs have no episodes yet)")
+        size = mujoco.mj_stateSize(self.model, PHYSICS_STATE)
+        states = []
+        for e, data in enumerate(self.datas):
+            physics = np.empty(size)
+            mujoco.mj_getState(self.model, data, physics, PHYSICS_STATE)
+            states.append(dict(physics=physics, steps=self.steps[e].copy(), rng=self.rng[e].copy(),
+                               grip=self.grip[e].copy(), initial_joint=self.initial_joint[e].copy(),
+                               placement={k: v[e].copy() for k, v in self.placement.items()}, obs=self.obs[e].copy(),
+                               metrics={k: v[e].copy() for k, v in self.metrics.items()},
+                               contact_slots=self._contact_slots))
+        return states
+
+    def set_state(self, states: list[dict]) -> None:
+        """Every env continued from ``get_state()``'s list (of a batch of this task and size, or slices of such
+        batches joined in env order)."""
+        if len(states) != self.n:
+            raise ValueError(f"NativeEnv.set_state: {len(states)} env states for a batch of {self.n}; pass "
+                             "get_state() of a batch of the same size")
+        stacked = lambda field: np.stack([s[field] for s in states])  # noqa: E731
+        self.steps, self.rng, self.grip = stacked("steps"), stacked("rng"), stacked("grip")
+        self.initial_joint, self.obs = stacked("initial_joint"), stacked("obs")
+        self.placement = {k: np.stack([s["placement"][k] for s in states]) for k in states[0]["placement"]}
+        self.metrics = {k: np.stack([s["metrics"][k] for s in states]) for k in states[0]["metrics"]}
+        self._contact_slots = max(s["contact_slots"] for s in states)  # the outcome program's padded shape as it was
+        for e, (data, state) in enumerate(zip(self.datas, states)):
+            mujoco.mj_resetData(self.model, data)
+            mujoco.mj_setState(self.model, data, state["physics"], PHYSICS_STATE)
+            self._overrides[e] = self._model_rows(e)
+
     # ----- internals ------------------------------------------------------------------------------
     def _start(self, e: int, qpos: np.ndarray, qvel: np.ndarray, rng: np.ndarray) -> None:
         """Env ``e`` at a new episode's state (its placement already in ``self.placement``): fresh data (the solver
@@ -206,15 +247,19 @@ class NativeEnv:
         data, m = self.datas[e], self.model
         mujoco.mj_resetData(m, data)
         data.qpos[:], data.qvel[:] = qpos, qvel
-        placement = {name: value[e] for name, value in self.placement.items()}
-        self._overrides[e] = [(getattr(m, field), row, np.asarray(value, np.float64))
-                              for field, (row, value) in self.task.model_overrides(placement).items()]
+        self._overrides[e] = self._model_rows(e)
         for array, row, value in self._overrides[e]:
             array[row] = value
         mujoco.mj_fwdPosition(m, data)
         mujoco.mj_fwdVelocity(m, data)
         self.steps[e], self.rng[e], self.grip[e] = 0, rng, 0.0
         self.initial_joint[e] = np.asarray(qpos, np.float32)[self.task._arm_qpos]
+
+    def _model_rows(self, e: int) -> list:
+        """Env ``e``'s placement as the model rows its position stages write: (model array, row, value)."""
+        placement = {name: value[e] for name, value in self.placement.items()}
+        return [(getattr(self.model, field), row, np.asarray(value, np.float64))
+                for field, (row, value) in self.task.model_overrides(placement).items()]
 
     def _observe_starts(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Every env's observation and metrics (diverged 0) of its current state, as an episode start reports."""

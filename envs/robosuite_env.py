@@ -8,6 +8,12 @@ Differences from robosuite's GymWrapper, on purpose:
   - the horizon ends an episode as *truncated* (GymWrapper reports it as terminated);
   - ``step`` auto-resets like the MJX env (the finished step's obs in ``info["final_obs"]``);
   - ``reset(key)`` seeds robosuite from a JAX key, leaving numpy's global RNG as it was.
+
+``get_state(state)``/``set_state(saved)`` carry an episode in progress across processes (a checkpoint): the
+episode's reset key and the actions taken since. Replaying them rebuilds everything robosuite keeps (its sim,
+the model's cube size and placement, the controllers' goals, the robots' buffers and observables, the clock)
+bit for bit, because robosuite is deterministic given its seed and actions; a whole state restore would have to
+know every such field of robosuite's. It costs the episode's steps once, on resume.
 """
 from __future__ import annotations
 
@@ -108,6 +114,9 @@ class RobosuiteEnv:
         self.observation_size = int(self._flatten(self.raw._get_observations(force_update=True)).size)
         self._last: State | None = None  # robosuite cannot rewind: step only continues this state
         self._diverged = 0.0  # whether C MuJoCo reset a diverged state during the last step (metrics["diverged"])
+        # The episode in progress as its reset key and actions since (get_state); key None: started by reset_to.
+        self._episode_key: np.ndarray | None = None
+        self._actions: list[np.ndarray] = []
 
     @property
     def horizon(self) -> int:
@@ -167,6 +176,7 @@ class RobosuiteEnv:
 
     def reset(self, key: jax.Array) -> State:
         """A new episode; robosuite's placement, joint noise (and cube size) seeded from ``key``."""
+        self._episode_key, self._actions = np.asarray(key), []
         key, sub = jax.random.split(key)
         saved = np.random.get_state()  # robosuite draws from numpy's global RNG
         np.random.seed(_seed_from_key(sub))
@@ -219,6 +229,7 @@ class RobosuiteEnv:
         sim.forward()
         env.timestep, env.cur_time, env.done = 0, 0, False
         self._diverged = 0.0
+        self._episode_key, self._actions = None, []
         env._obs_cache = {}
         for observable in env._observables.values():
             observable.reset()
@@ -232,6 +243,7 @@ class RobosuiteEnv:
         checks.expect_shape("RobosuiteEnv.step", "action", action, (self.action_size,),
                             " (one env's action: robosuite steps one env at a time)")
         bad_before = self._bad_states()
+        self._actions.append(action)
         obs_dict, reward, done, _ = self.raw.step(action)
         self._diverged = float(self._bad_states() > bad_before)
         steps = int(state.info["steps"]) + 1
@@ -243,3 +255,21 @@ class RobosuiteEnv:
         fresh = self.reset(state.info["rng"])
         self._last = final.replace(obs=fresh.obs, info=dict(fresh.info, final_obs=final.obs))
         return self._last
+
+    def get_state(self, state: State) -> dict:
+        """The episode of ``state`` (the State returned last) as what ``set_state`` replays: its reset key and the
+        actions taken since (picklable numpy arrays)."""
+        if state is not self._last:
+            raise ValueError("RobosuiteEnv.get_state: pass the State returned by the last reset/step")
+        if self._episode_key is None:
+            raise ValueError("RobosuiteEnv.get_state: an episode started by reset_to cannot be replayed; only "
+                             "episodes started by reset(key) (training's) can be saved")
+        return dict(key=self._episode_key.copy(), actions=np.array(self._actions).reshape(-1, self.action_size))
+
+    def set_state(self, saved: dict) -> State:
+        """Continue the episode ``get_state`` saved (in this or another env of the same task and config): reset
+        from its key and replay its actions; returns the State it had."""
+        state = self.reset(saved["key"])
+        for action in saved["actions"]:
+            state = self.step(state, action)
+        return state
