@@ -2,7 +2,9 @@
 
 The pytree is stored as its flat list of leaves; restoring needs a template of the same structure (the state a
 fresh ``init`` builds), which also restores what orbax cannot store: zero-size arrays (MJX data has several) and
-typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON.
+typed PRNG keys (stored as their raw key data). Host-side logs go beside it as JSON, and what else the host keeps
+(``host_state``: host envs' states, a chunk in progress; any picklable object) as a pickle, ``host_state.pkl``:
+read it only from checkpoints you trust, as any pickle.
 
 A run killed at any instant keeps its last complete checkpoint. A checkpoint is complete once its ``host.json``
 exists: ``save`` writes the state into ``DIR.saving``, then ``host.json`` atomically (last), then swaps
@@ -19,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import shutil
 from typing import Any
 
@@ -31,6 +34,7 @@ from dspear_jax import multihost
 
 STATE_DIR = "state"
 HOST_FILE = "host.json"
+HOST_STATE_FILE = "host_state.pkl"
 
 
 def _is_key(x) -> bool:
@@ -62,8 +66,9 @@ def _remove(path: str) -> None:
     shutil.rmtree(path, ignore_errors=True)
 
 
-def save(directory: str, state: Any, host: dict) -> None:
-    """Write ``state`` (pytree of arrays) and ``host`` (JSON-able dict) to ``directory``, replacing what was there."""
+def save(directory: str, state: Any, host: dict, host_state: Any = None) -> None:
+    """Write ``state`` (pytree of arrays), ``host`` (JSON-able dict) and ``host_state`` (picklable; None: none) to
+    ``directory``, replacing what was there."""
     host = {**host, "layout": _layout(state)}
     directory = os.path.abspath(directory)
     tmp, old = directory + SAVING, directory + OLD
@@ -76,6 +81,9 @@ def save(directory: str, state: Any, host: dict) -> None:
     checkpointer.wait_until_finished()
     multihost.barrier("checkpoint-written")
     if multihost.is_writer():
+        if host_state is not None:
+            with open(os.path.join(tmp, HOST_STATE_FILE), "wb") as f:
+                pickle.dump(host_state, f, protocol=pickle.HIGHEST_PROTOCOL)
         with open(os.path.join(tmp, HOST_FILE + ".part"), "w") as f:
             json.dump(host, f)
         os.replace(os.path.join(tmp, HOST_FILE + ".part"), os.path.join(tmp, HOST_FILE))  # now complete
@@ -133,6 +141,15 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
         else:
             restored.append(stored[str(i)])
     return jax.tree.unflatten(treedef, restored), host
+
+
+def read_host_state(directory: str) -> Any:
+    """The ``host_state`` saved with the newest complete checkpoint of ``directory`` (None if it has none)."""
+    path = os.path.join(_latest_or_raise(directory), HOST_STATE_FILE)
+    if not os.path.exists(path):
+        return None
+    with open(path, "rb") as f:
+        return pickle.load(f)
 
 
 def read_host(directory: str) -> dict:

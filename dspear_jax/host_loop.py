@@ -7,22 +7,58 @@ vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes 
 Where the environments run (this process, or worker processes stepping them in parallel) is
 ``dspear_jax.host_workers``'s business; the numbers are the same either way.
 
-Resume: the learner, replay and RNG are checkpointed as for the fused program, but a host simulator's state
-cannot be, so a resumed host run starts new training episodes where it stopped.
+Resume: the learner, replay and RNG are checkpointed as for the fused program, and beside them every training
+env's whole state (``HostEnvs.get_state``), so a resumed run continues the same episodes and logs what an
+uninterrupted run logs. A chunk can also be checkpointed and stopped within: at its safe points (between training
+iterations, between evaluation episodes) ``SafePoints`` asks whether to stop and saves the chunk's ``Progress``
+(iterations done, their statistics, the action chosen for the next), from which ``HostGroup.chunk`` resumes
+exactly. An evaluation stopped part-way is played again whole (its episodes depend on the policy and key alone).
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from dspear_jax import host_workers, policy
 from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
 
 REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
+
+
+@struct.dataclass
+class Progress:
+    """How far one algorithm's runs are through a chunk's training: what continues it exactly (a pytree, so
+    ``jax.device_get`` brings its arrays to the host for a checkpoint)."""
+
+    iterations: int = struct.field(pytree_node=False, default=0)  # iterations done
+    stats: tuple = ()  # each done iteration's statistics from ``Trainer.record`` (device or numpy arrays)
+    action: Any = None  # the action chosen for the next iteration (None: to choose from ``runs.env_state``)
+
+
+@dataclasses.dataclass(frozen=True)
+class SafePoints:
+    """How a host-stepped chunk is checkpointed and stopped from within, at its safe points: between training
+    iterations and between evaluation episodes."""
+
+    stop: Callable[[], bool]  # polled at every safe point: True stops the chunk there, checkpointed
+    checkpoint: Callable[[dict, dict, int], None]  # (runs, {algo: Progress}, steps done in the chunk): save them
+    every_s: float = math.inf  # wall-clock seconds between checkpoints within a chunk
+
+
+def summary(stats) -> tuple[dict, tuple]:
+    """Iterations' statistics -> (metrics averaged over the updates per run, (sum and count of finished episode
+    returns, count of diverged steps) per run)."""
+    metrics, trained, (ret_sum, ret_count, diverged) = jax.tree.map(lambda *x: np.stack(x, 1), *jax.device_get(stats))
+    weight = trained.astype(np.float32)
+    metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
+    return metrics, (ret_sum.sum(1), ret_count.sum(1), diverged.sum(1))
 
 
 class HostRunner:
@@ -68,11 +104,25 @@ class HostRunner:
         Returns (runs, metrics averaged over the updates per run, (sum and count of finished episode returns, count
         of diverged steps)).
         """
-        stats = []
+        runs, progress = self.train_from(runs, start_step, n_steps, Progress(), on_steps)
+        return runs, *summary(progress.stats)
+
+    def train_from(self, runs: RunState, start_step: int, n_steps: int, progress: Progress,
+                   on_steps: Callable[[int], None] | None = None,
+                   safe_point: Callable[[RunState, Progress], bool] | None = None) -> tuple[RunState, Progress]:
+        """``train_steps``' ``n_steps`` from ``start_step``, continued from ``progress``: (runs, progress). After
+        every iteration but the last, ``safe_point(runs, progress)`` may stop it (True): the progress returned then
+        has fewer iterations than ``n_steps // K``, and ``train_from(runs, ..., progress)`` continues exactly."""
+        stats = list(progress.stats)
         n_iterations = n_steps // self.k
+        if progress.iterations == n_iterations:
+            return runs, progress
         last_report = time.monotonic()
-        runs, action = self._chosen(runs, runs.env_state, jnp.int32(start_step))
-        for i in range(n_iterations):
+        if progress.action is None:
+            runs, action = self._chosen(runs, runs.env_state, jnp.int32(start_step + progress.iterations * self.k))
+        else:
+            action = jnp.asarray(progress.action)
+        for i in range(progress.iterations, n_iterations):
             step = start_step + i * self.k
             stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
             outcome = Outcome(*(self._per_run(x) for x in (stepped.reward, stepped.done, stepped.truncated,
@@ -86,27 +136,31 @@ class HostRunner:
             if more and not self.act_ahead:
                 runs, next_action = self._chosen(runs, next_obs, jnp.int32(step + self.k))
             stats.append(stat)
-            if more:
-                action = next_action
             if on_steps and time.monotonic() - last_report >= REPORT_EVERY_S:
                 on_steps((i + 1) * self.k)
                 last_report = time.monotonic()
-        metrics, trained, (ret_sum, ret_count, diverged) = jax.tree.map(lambda *x: np.stack(x, 1),
-                                                                        *jax.device_get(stats))
-        weight = trained.astype(np.float32)
-        metrics = {k: (v * weight).sum(1) / np.maximum(weight.sum(1), 1.0) for k, v in metrics.items()}
-        return runs, metrics, (ret_sum.sum(1), ret_count.sum(1), diverged.sum(1))
+            if more:
+                action = next_action
+                if safe_point:
+                    done = Progress(i + 1, tuple(stats), action)
+                    if safe_point(runs, done):
+                        return runs, done
+        return runs, Progress(n_iterations, tuple(stats))
 
-    def evaluate(self, runs: RunState, start_step: int, on_episode: Callable[[int, int], None] | None = None):
+    def evaluate(self, runs: RunState, start_step: int, on_episode: Callable[[int, int], None] | None = None,
+                 stop: Callable[[], bool] | None = None):
         """Each run's deterministic episodes on the host: (returns [runs, episodes], per-episode metric means).
-        ``on_episode(episodes played, episodes)`` is heard after each episode."""
+        ``on_episode(episodes played, episodes)`` is heard after each episode; where ``stop()`` turns true between
+        episodes, None."""
         tc, cfg, env = self.trainer.train_config, self.trainer.learner_config, self.trainer.env
         actor_params = jax.device_get(runs.learner.actor_params)
         policies = [policy.Policy(cfg.actor, cfg.hidden, env.observation_size, env.action_size,
                                   jax.tree.map(lambda a, r=r: a[r], actor_params)) for r in range(self.n_runs)]
         episodes = [(r, np.asarray(jax.random.PRNGKey(1_000_003 * (start_step + 1) + 1_000 * r + e)))
                     for r in range(self.n_runs) for e in range(tc.eval_episodes)]
-        played = self.envs.evaluate(policies, episodes, on_episode)
+        played = self.envs.evaluate(policies, episodes, on_episode, stop)
+        if played is None:
+            return None
         per_run = lambda x: x.reshape(self.n_runs, tc.eval_episodes)  # noqa: E731
         lengths = per_run(played.lengths)
         return per_run(played.returns), {name: per_run(total) / lengths for name, total in played.metric_sums.items()}
@@ -122,20 +176,49 @@ class HostGroup:
         self.train_config = next(iter(trainers.values())).train_config
         self.n_runs = n_runs
 
-    def chunk(self, runs: dict, start_step: int, report: Callable[..., None] | None = None
-              ) -> tuple[dict, dict, dict]:
+    def chunk(self, runs: dict, start_step: int, report: Callable[..., None] | None = None,
+              progress: dict | None = None, safe: SafePoints | None = None) -> tuple[dict, dict, dict | None]:
         """``eval_every`` steps of every algorithm's runs, then their evaluations: (runs, {algo: completed ChunkLog},
         {algo: this chunk's ChunkLog}), the two logs the same. ``report(steps, episodes_done=0, episodes=0)`` hears
         how far the chunk is: steps per run done in it (the algorithms' mean) and, while evaluating, the episodes
-        played of the chunk's evaluation."""
+        played of the chunk's evaluation. ``progress`` ({algo: Progress}, a checkpoint's): continue the chunk from
+        there. ``safe``: checkpoint the chunk within, and stop it when asked; a stopped chunk returns (runs, {},
+        None), checkpointed by ``safe.checkpoint``."""
         tc, n = self.train_config, len(self.runners)
+        iterations = tc.eval_every // tc.envs_per_seed
         episodes = n * self.n_runs * tc.eval_episodes
+        runs, progress = dict(runs), dict(progress or {})
+        steps = lambda: sum(p.iterations for p in progress.values()) * tc.envs_per_seed // n  # noqa: E731
+        last_saved = time.monotonic()
+
+        def safe_point(a, run, done: Progress) -> bool:
+            nonlocal last_saved
+            runs[a], progress[a] = run, done
+            stop = safe.stop()
+            if stop or time.monotonic() - last_saved >= safe.every_s:
+                safe.checkpoint(dict(runs), dict(progress), steps())
+                last_saved = time.monotonic()
+            return stop
+
+        # Every algorithm trains, then every one is evaluated: once training is done, a stop needs no more than
+        # the (replayable) evaluations.
+        for i, (a, r) in enumerate(self.runners.items()):
+            runs[a], progress[a] = r.train_from(
+                runs[a], start_step, tc.eval_every, progress.get(a, Progress()),
+                report and (lambda done, i=i: report((i * tc.eval_every + done) // n)),
+                safe and (lambda run, done, a=a: safe_point(a, run, done)))
+            if progress[a].iterations < iterations:
+                return runs, {}, None
         out, logs = {}, {}
         for i, (a, r) in enumerate(self.runners.items()):
-            run, metrics, (ret_sum, count, diverged) = r.train_steps(
-                runs[a], start_step, tc.eval_every, report and (lambda done, i=i: report((i * tc.eval_every + done) // n)))
-            returns, eval_metrics = r.evaluate(run, start_step, report and (
-                lambda done, total, i=i: report((i + 1) * tc.eval_every // n, i * total + done, episodes)))
+            run = runs[a]
+            evaluated = None if safe and safe.stop() else r.evaluate(run, start_step, report and (
+                lambda done, total, i=i: report(tc.eval_every, i * total + done, episodes)), safe and safe.stop)
+            if evaluated is None:
+                safe.checkpoint(runs, progress, steps())
+                return runs, {}, None
+            returns, eval_metrics = evaluated
+            metrics, (ret_sum, count, diverged) = summary(progress[a].stats)
             finite = np.array([all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(
                 (jax.tree.map(lambda x, k=k: x[k], run.learner.actor_params),
                  jax.tree.map(lambda x, k=k: x[k], run.learner.critic_params)))) for k in range(self.n_runs)])

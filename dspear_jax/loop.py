@@ -4,8 +4,8 @@
     result = loop.train(runner, checkpoint_dir="runs/mine/checkpoint", progress_fn=print)
 
 ``train(runner, ...)`` drives either runner of ``dspear_jax.runner``: resume from a checkpoint, finiteness checks
-before each checkpoint, a time budget, and the callbacks it is given (each completed log, each chunk, progress within
-a chunk, each checkpoint). Nothing here writes files but checkpoints.
+before each checkpoint, a time budget, a stop on request, and the callbacks it is given (each completed log, each
+chunk, progress within a chunk, each checkpoint). Nothing here writes files but checkpoints.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from dspear_jax import checkpoint, multihost
+from dspear_jax import checkpoint, host_loop, multihost
 from dspear_jax.compile_clock import CompileClock
 from dspear_jax.runner import Runner, StepReport
 from dspear_jax.train import ChunkLog
@@ -41,8 +41,9 @@ class Result:
 
     runs: dict  # every algorithm's final RunStates (batched over runs, padding included)
     logs: dict[str, list[ChunkLog]]  # label -> the logs completed in this call, in step order (padding dropped)
-    steps_done: int  # environment steps per run done (fewer than total_steps if the time budget stopped it)
+    steps_done: int  # environment steps per run done (fewer than total_steps if stopped: a budget, a request)
     chunks_done: int
+    stopped: str | None = None  # "budget" (the time budget), "request" (``stop``), None (ran to the end)
 
 
 def check_finite(label: str, log, first_seed: int) -> None:
@@ -75,7 +76,8 @@ def checkpoint_runs(checkpoint_dir: str) -> int | None:
 
 
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
-          time_budget_s: float | None = None, drain_on_stop: bool = False,
+          time_budget_s: float | None = None, drain_on_stop: bool = False, checkpoint_s: float | None = None,
+          stop: Callable[[], bool] | None = None,
           log_fn: Callable[[str, Any], None] | None = None, progress_fn: Callable[[ChunkReport], None] | None = None,
           step_fn: Callable[[StepReport], None] | None = None,
           checkpoint_fn: Callable[[dict, int], None] | None = None) -> Result:
@@ -85,7 +87,12 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
     checkpointed, before a chunk that would end past it (judged by the last chunk's time); ``drain_on_stop``: the
     budget's stop first finishes the evaluations in flight, so every chunk done is logged (when the checkpoint
-    cannot outlive the machine; the drain takes one evaluation's time past the budget). ``log_fn(label, log)``
+    cannot outlive the machine; the drain takes one evaluation's time past the budget). ``checkpoint_s``: also
+    checkpoint every that many seconds of wall-clock within a host-stepped chunk (a fused chunk is one compiled
+    call). ``stop()``: polled at every safe point (between chunks; within a host-stepped chunk between its
+    iterations and evaluation episodes); True stops the run there, checkpointed (a host-stepped chunk with its
+    progress, which a resume continues exactly; the fused program after the chunk in flight, and its
+    evaluations in flight as the budget's stop does), and ``Result.stopped`` says "request". ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
     ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
     JAX's runtime, while the main thread waits for the chunk); ``checkpoint_fn(runs, steps done)`` after every
@@ -93,14 +100,14 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     logs are gathered on all. The runner is closed (``Runner.close``) when this returns or raises.
     """
     try:
-        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, log_fn,
-                      progress_fn, step_fn, checkpoint_fn)
+        return _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, checkpoint_s,
+                      stop, log_fn, progress_fn, step_fn, checkpoint_fn)
     finally:
         runner.close()
 
 
-def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, log_fn, progress_fn,
-           step_fn, checkpoint_fn) -> Result:
+def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drain_on_stop, checkpoint_s, stop,
+           log_fn, progress_fn, step_fn, checkpoint_fn) -> Result:
     tc = runner.train_config
     if step_fn and not runner.step_reports:
         raise ValueError("train: step_fn is given but the runner was built with step_reports=False; build it with "
@@ -110,23 +117,36 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
             raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")
         runs, host = checkpoint.restore(checkpoint_dir, runner.template())
         start = host["chunks_done"]
-        runs = runner.restart(runner.place(runs), start)
+        runs = runner.restart(runner.place(runs), start, checkpoint.read_host_state(checkpoint_dir))
     else:
-        runs, start = runner.init(), 0
+        runs, start, host = runner.init(), 0, {}
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
     all_logs: dict[str, list] = {label: [] for label in runner.groups}
     chunk_s, done, saved = 0.0, start, start
+    # partial_steps: the steps per run done of the chunk after ``done`` (a checkpoint within it, the one resumed)
+    stopped, partial_steps = None, host.get("chunk_steps", 0)
     first_seed = runner.seeds[0]
 
-    def save(drained: bool = False):
+    def save(runs, drained: bool = False, progress: dict | None = None, chunk_steps: int = 0):
         """``drained``: the evaluations in flight were finished (so were they after the last chunk): every chunk
-        of this checkpoint is logged."""
+        of this checkpoint is logged. ``progress``: the chunk after ``done`` is part-way, ``chunk_steps`` in."""
         host = {"chunks_done": done, "runs": runner.n_runs}
         if drained or done == tc.n_chunks:
             host["chunks_logged"] = done
-        checkpoint.save(checkpoint_dir, runs, host)
+        if progress is not None:
+            host["chunk_steps"] = chunk_steps
+        checkpoint.save(checkpoint_dir, runs, host, runner.host_state(progress))
         if checkpoint_fn:
-            checkpoint_fn(runs, done * tc.eval_every)
+            checkpoint_fn(runs, done * tc.eval_every + chunk_steps)
+
+    def checkpoint_within(runs, progress, chunk_steps):
+        nonlocal partial_steps
+        if checkpoint_dir:
+            save(runs, progress=progress, chunk_steps=chunk_steps)
+        partial_steps = chunk_steps
+
+    safe = host_loop.SafePoints(stop=stop or (lambda: False), checkpoint=checkpoint_within,
+                                every_s=checkpoint_s or math.inf)
 
     def emit(completed: list[dict]) -> dict[str, float]:
         """Hand every completed log to ``log_fn`` (empty pipeline slots skipped); label -> mean return."""
@@ -143,18 +163,23 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
         return evaluated
 
     for c in range(start, tc.n_chunks):
-        # Every process stops at the same chunk: process 0's clock decides.
-        if c > start and multihost.agree(time.monotonic() + chunk_s > deadline):
-            if drain_on_stop:
+        # Every process stops at the same chunk: process 0's clock (and its stop request) decides.
+        over_budget = c > start and multihost.agree(time.monotonic() + chunk_s > deadline)
+        if over_budget or multihost.agree(bool(stop and stop())):
+            stopped = "budget" if over_budget else "request"
+            if drain_on_stop and done > start:
                 runs, drained = runner.drain(runs)
                 emit(drained)
                 if checkpoint_dir:  # the drained state: its lanes are empty, its logs all written
-                    save(drained=True)
+                    save(runs, drained=True)
                     saved = done
             break
         t0 = time.perf_counter()
         with CompileClock() as compiling:
-            runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn)
+            runs, completed, current = runner.chunk(runs, c * tc.eval_every, step_fn, safe)
+            if current is None:  # stopped within the chunk, checkpointed there
+                stopped, saved = "request", done
+                break
             for label, log in runner.split_logs(multihost.gather(current)).items():
                 check_finite(label, log, first_seed)  # now, before this chunk's parameters are checkpointed
             completed = [multihost.gather(completed)]
@@ -163,14 +188,15 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
                 completed += drained
         evaluated = emit(completed)
         chunk_s = time.perf_counter() - t0
-        done = c + 1
+        done, partial_steps = c + 1, 0
         if progress_fn:
             progress_fn(ChunkReport(step=done * tc.eval_every, total_steps=tc.total_steps, seconds=chunk_s,
                                     compile_seconds=compiling.seconds,
                                     seed_env_steps=tc.eval_every * runner.n_logged_runs, eval_returns=evaluated))
         if checkpoint_dir and (done % checkpoint_every == 0 or done == tc.n_chunks):
-            save()
+            save(runs)
             saved = done
-    if checkpoint_dir and saved < done:  # stopped by the time budget between checkpoints
-        save()
-    return Result(runs=runs, logs=all_logs, steps_done=done * tc.eval_every, chunks_done=done)
+    if checkpoint_dir and saved < done:  # stopped between checkpoints
+        save(runs)
+    return Result(runs=runs, logs=all_logs, steps_done=done * tc.eval_every + partial_steps,
+                  chunks_done=done, stopped=stopped)

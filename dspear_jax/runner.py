@@ -14,8 +14,10 @@ steps and its evaluation) at a time:
   ``lag`` chunks later (``lanes.EvalLanes``).
 - ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
   compiled learner pieces (``host_loop.HostGroup``); evaluations complete at once (``lag`` 0).
-Both have one ``chunk(runs, start_step, on_step)``: (runs, the logs completed by this chunk, this chunk's logs).
-Nothing here writes files.
+Both have one ``chunk(runs, start_step, on_step, safe)``: (runs, the logs completed by this chunk, this chunk's
+logs); a host-stepped chunk can also be checkpointed and stopped within (``safe``, ``host_loop.SafePoints``), and
+``host_state`` is what a checkpoint keeps beside the runs (the host envs' states, a chunk's progress). Nothing
+here writes files.
 """
 from __future__ import annotations
 
@@ -135,9 +137,16 @@ class Runner:
         """Put restored runs back on the mesh (a checkpoint restores onto the default device)."""
         return jax.device_put(runs, self.run_sharding)
 
-    def restart(self, runs: dict, chunks_done: int) -> dict:
-        """Runs about to continue after ``chunks_done`` chunks (host envs start new episodes; fused: as they are)."""
+    def restart(self, runs: dict, chunks_done: int, host_state: Any = None) -> dict:
+        """Runs about to continue after ``chunks_done`` chunks; ``host_state``: the checkpoint's ``host_state()``
+        (None: the fused program's, or a host-stepped checkpoint written before host states were kept, whose
+        envs then start new episodes)."""
         return runs
+
+    def host_state(self, progress: dict | None = None) -> Any:
+        """What a checkpoint keeps beside the runs for ``restart`` (picklable; None: nothing): the host envs'
+        states, and ``progress``, a chunk's that ``host_loop.SafePoints.checkpoint`` was handed."""
+        return None
 
     def split_logs(self, logs: dict) -> dict:
         """Whole (gathered) per-algorithm logs -> per-label logs of the logged seeds (padding dropped)."""
@@ -172,12 +181,13 @@ class Runner:
             "state_bytes": nbytes(template),
         }
 
-    def chunk(self, runs: dict, start_step: int, on_step: Callable[[StepReport], None] | None = None
-              ) -> tuple[dict, dict, dict]:
+    def chunk(self, runs: dict, start_step: int, on_step: Callable[[StepReport], None] | None = None,
+              safe: host_loop.SafePoints | None = None) -> tuple[dict, dict, dict | None]:
         """(runs, the logs completed by this chunk, this chunk's logs), dicts keyed by algorithm, batched over
         runs. A completed log of step 0 is an empty pipeline slot. ``on_step`` hears ``StepReport``s within the
         chunk (on the fused path from a thread of JAX's runtime, possibly after this returns, while the caller
-        waits for the chunk's results)."""
+        waits for the chunk's results). ``safe``: host-stepped chunks are checkpointed and stopped within by it
+        (a stopped one returns this chunk's logs as None); a fused chunk is one compiled call, never stopped."""
         raise NotImplementedError
 
     def drain(self, runs: dict) -> tuple[dict, list[dict]]:
@@ -236,7 +246,7 @@ class FusedRunner(Runner):
             plan["lowered_s"] = round(time.perf_counter() - t0, 1)
         return plan
 
-    def chunk(self, runs, start_step, on_step=None):
+    def chunk(self, runs, start_step, on_step=None, safe=None):
         self._on_step = on_step
         return self._chunk(runs, jnp.int32(start_step))
 
@@ -267,20 +277,30 @@ class HostSteppedRunner(Runner):
         self.host = host_loop.HostGroup(self.trainers, self.n_runs, act_ahead=act_ahead)
         self.restart_seed = self.seeds[0]
         self._envs: host_workers.InProcess | host_workers.WorkerPool | None = None
+        self._progress: dict | None = None  # a checkpoint's chunk in progress, for the next chunk to continue
 
     def plan(self, lower: bool = True) -> dict:
         return {"backend": "host-stepped (environments on the host)", "workers": self.workers, **super().plan(lower)}
 
-    def restart(self, runs, chunks_done):
+    def restart(self, runs, chunks_done, host_state=None):
         if self._envs is None:
             runners = self.host.runners.values()
             self._envs = host_workers.open_envs(self.make_env, [self.n_runs * self.train_config.envs_per_seed]
                                                 * len(runners), self.workers)
             for r, envs in zip(runners, self._envs.groups):
                 r.envs = envs
+        if host_state is not None:  # the same episodes, where they were
+            for r, states in zip(self.host.runners.values(), host_state["envs"]):
+                r.envs.set_state(states)
+            self._progress = host_state["chunk"]
+            return runs
+        self._progress = None
         key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
         return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
                 for a, r in self.host.runners.items()}
+
+    def host_state(self, progress=None):
+        return {"envs": [r.envs.get_state() for r in self.host.runners.values()], "chunk": jax.device_get(progress)}
 
     def close(self):
         if self._envs is not None:
@@ -289,9 +309,11 @@ class HostSteppedRunner(Runner):
             for r in self.host.runners.values():
                 r.envs = None
 
-    def chunk(self, runs, start_step, on_step=None):
+    def chunk(self, runs, start_step, on_step=None, safe=None):
+        progress, self._progress = self._progress, None
         return self.host.chunk(runs, start_step, report=on_step and (
-            lambda steps, *episodes: self._report(on_step, start_step + steps, *episodes)))
+            lambda steps, *episodes: self._report(on_step, start_step + steps, *episodes)), progress=progress,
+            safe=safe)
 
 
 @dataclasses.dataclass(frozen=True)

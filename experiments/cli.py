@@ -4,6 +4,10 @@
     python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one program
     python -m experiments.lift --resume runs/lift              # continue a stopped run
 
+Ctrl-C (SIGINT) or SIGTERM stops a run cleanly within seconds: checkpointed where it is (host-stepped backends:
+mid-chunk, continued exactly; mjx: after the chunk in flight), the report written, one line saying how to go on,
+exit status 130 (143 for SIGTERM). A second Ctrl-C kills it at once (the last complete checkpoint is kept).
+
 ``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
 eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ (each algorithm and seed's actor,
 ``dspear_jax.policy.load``), and the report (table.md, curves.png, stability.png).
@@ -13,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import signal
 import sys
 from typing import Literal
 
@@ -25,6 +30,7 @@ from experiments import logs, report, rundir
 from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
 
 STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # stop a run cleanly; its exit status is then 128 + the signal
 
 
 class UsageError(ValueError):
@@ -125,6 +131,9 @@ class RunArgs:
     time budget, checkpoint interval, devices, processes, dry run); any other flag that differs is refused."""
     checkpoint_every: int = 1
     """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
+    checkpoint_minutes: float = 2.0
+    """Host-stepped backends (robosuite, mujoco): also checkpoint every this many minutes of wall-clock within a
+    chunk, so a long chunk on a slow machine is resumable from within it, exactly (0 = at chunk ends only)."""
     progress: bool = True
     """Show a progress bar."""
     time_budget: float = 0.0
@@ -207,6 +216,9 @@ class RunArgs:
             raise UsageError("--devices with --distributed: a multi-process run uses every process's devices")
         if self.time_budget < 0:
             raise UsageError(f"--time-budget must be >= 0 minutes, got {self.time_budget}")
+        if self.checkpoint_minutes < 0:
+            raise UsageError(f"--checkpoint-minutes must be >= 0 (0 = at chunk ends only), got "
+                             f"{self.checkpoint_minutes}")
         if self.capacity < 0:
             raise UsageError(f"--capacity must be >= 0 (0 = --steps), got {self.capacity}")
         for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
@@ -285,9 +297,39 @@ def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
     return build_runner(args, loop.checkpoint_runs(ckpt_dir) or args.seeds)
 
 
-def run(args: RunArgs) -> tuple[str, int]:
-    """Train, log and report; returns the output directory and the steps per run done so far (fewer than
-    ``--steps`` where ``--time-budget`` stopped the run)."""
+class StopSignals:
+    """While entered: the first SIGINT or SIGTERM asks the run to stop at its next safe point (``requested``; the
+    signal is kept in ``signal``), and a second of either kills the process at once (the signals' default action
+    again). Left, the handlers are as they were. Signals can be handled in the main thread only: elsewhere
+    nothing is installed."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._saved: dict = {}
+
+    def requested(self) -> bool:
+        return self.signal is not None
+
+    def _handle(self, signum, frame) -> None:
+        self.signal = signum
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_DFL)
+
+    def __enter__(self):
+        try:
+            self._saved = {s: signal.signal(s, self._handle) for s in STOP_SIGNALS}
+        except ValueError:  # not the main thread
+            self._saved = {}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._saved.items():
+            signal.signal(s, handler)
+
+
+def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Result, bool]:
+    """Train, log and report; returns the output directory, what ``loop.train`` returned (fewer steps than
+    ``--steps`` where ``--time-budget`` or ``stop``'s signal stopped the run) and whether it holds a checkpoint."""
     out = args.out_dir()
     ckpt_dir = rundir.checkpoint_dir(out)
     writer_process = multihost.is_writer()
@@ -299,6 +341,9 @@ def run(args: RunArgs) -> tuple[str, int]:
     restored = bool(args.resume) and rundir.checkpointed(out)
     program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
     done_chunks = loop.chunks_done(ckpt_dir) if restored else 0
+    if restored and isinstance(program, runner.HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
+        print(f"note: the checkpoint in {ckpt_dir} holds no host env states (written by an older version): the "
+              "resumed run starts new training episodes", file=sys.stderr)
     # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
     drained = restored and rundir.finished(out)
     if writer_process and not args.resume:
@@ -344,7 +389,8 @@ def run(args: RunArgs) -> tuple[str, int]:
     try:
         result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=restored, time_budget_s=60 * args.time_budget or None,
-                              drain_on_stop=args.drain_on_stop,
+                              drain_on_stop=args.drain_on_stop, checkpoint_s=60 * args.checkpoint_minutes or None,
+                              stop=stop and stop.requested,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
                               progress_fn=progress, step_fn=moved if program.step_reports else None,
                               checkpoint_fn=export_policies)
@@ -354,12 +400,12 @@ def run(args: RunArgs) -> tuple[str, int]:
         bar.close()
     if writer_process:
         report.write_report(out)
-    return out, result.steps_done
+    return out, result, rundir.checkpointed(out)
 
 
 # Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
-LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "drain_on_stop", "checkpoint_every", "devices",
-                "distributed", "dry_run", "lower", "workers")
+LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "drain_on_stop", "checkpoint_every",
+                "checkpoint_minutes", "devices", "distributed", "dry_run", "lower", "workers")
 
 
 def saved_args(folder: str) -> RunArgs:
@@ -464,14 +510,25 @@ def main(argv=None, env: str | None = None) -> int:
             print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)
             return 0
-        out, steps_done = run(args)
+        with StopSignals() as stop:
+            out, result, checkpointed = run(args, stop)
     except (UsageError, FloatingPointError, FileNotFoundError, multihost.JoinError, checkpoint.LayoutError,
             host_workers.WorkerError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
-    if steps_done < args.steps:
-        print(f"stopped by --time-budget at step {steps_done:,} of {args.steps:,} (checkpointed); continue with "
-              f"python -m experiments.{args.env.lower()} --resume {out}", file=sys.stderr)
+    resume = f"python -m experiments.{args.env.lower()} --resume {out}"
+    if result.stopped == "request":
+        kept = ("nothing was checkpointed yet (resuming starts from step 0)" if not checkpointed else
+                f"checkpointed at step {result.steps_done:,}" + (
+                    ", after finishing the chunk in flight" if args.resolved_backend() == "mjx" else
+                    " with the host envs' states (resumes exactly)"))
+        print(f"stopped by {signal.Signals(stop.signal).name} at step {result.steps_done:,} of {args.steps:,}: "
+              f"{kept}, {'report written' if report.missing(out) is None else 'no evaluation to report yet'}; "
+              f"continue with {resume}", file=sys.stderr)
+        return 128 + stop.signal
+    if result.steps_done < args.steps:
+        print(f"stopped by --time-budget at step {result.steps_done:,} of {args.steps:,} (checkpointed); continue "
+              f"with {resume}", file=sys.stderr)
         return STOPPED
     print(f"wrote {out}")
     return 0

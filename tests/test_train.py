@@ -73,11 +73,11 @@ def kill_on_third_chunk_then_resume(out, flags, monkeypatch, chunk: int = 3):
     calls = []
     reals = {cls: cls.chunk for cls in (runner.FusedRunner, runner.HostSteppedRunner)}
     for cls, real in reals.items():
-        def dies_on_that_chunk(self, runs, start_step, on_step=None, real_chunk=real):
+        def dies_on_that_chunk(self, runs, start_step, on_step=None, safe=None, real_chunk=real):
             calls.append(start_step)
             if len(calls) == chunk:
                 raise KeyboardInterrupt("killed")
-            return real_chunk(self, runs, start_step, on_step)
+            return real_chunk(self, runs, start_step, on_step, safe)
 
         monkeypatch.setattr(cls, "chunk", dies_on_that_chunk)
     with pytest.raises(KeyboardInterrupt):
