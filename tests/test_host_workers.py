@@ -33,6 +33,13 @@ class FailingPendulum(PendulumEnv):
         raise ValueError("the pendulum broke\nsecond line")
 
 
+class Still:
+    """A policy of no torque (module-level: picklable for the workers)."""
+
+    def act(self, obs):
+        return np.zeros(1, np.float32)
+
+
 def no_children_left():
     assert multiprocessing.active_children() == []
 
@@ -101,3 +108,29 @@ def test_choosing_actions_returns_no_replay():
         assert key.shape == runs.key.shape and action.shape == (2, TC.envs_per_seed, PendulumEnv.action_size)
     finally:
         program.close()
+
+
+def test_env_states_move_between_this_process_and_workers_whatever_their_count():
+    """A group's get_state in this process, set_state into 2 workers (slices of 2 and 1 envs) and back: every env
+    steps on as if it had never moved. An evaluation asked to stop returns None after the episodes in play, and
+    the workers answer in step afterwards."""
+    moves = np.random.default_rng(0).uniform(-2, 2, (8, 3, 1)).astype(np.float32)
+    here = host_workers.open_envs(PendulumEnv, [3], workers=0).groups[0]
+    here.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), 3)))
+    for a in moves[:3]:
+        here.step(a)
+    with host_workers.open_envs(PendulumEnv, [3], workers=2) as pool:
+        there = pool.groups[0]
+        there.reset(np.zeros((3, 2), np.uint32))
+        there.set_state(here.get_state())
+        for a in moves[3:6]:
+            np.testing.assert_array_equal(there.step(a).obs, here.step(a).obs)
+        back = host_workers.open_envs(PendulumEnv, [3], workers=0).groups[0]
+        back.set_state(there.get_state())
+        episodes = [(0, np.asarray(jax.random.PRNGKey(e))) for e in range(6)]
+        assert there.evaluate([Still()], episodes, stop=lambda: True) is None
+        for a in moves[6:]:
+            expected = here.step(a).obs
+            np.testing.assert_array_equal(back.step(a).obs, expected)
+            np.testing.assert_array_equal(there.step(a).obs, expected)
+    no_children_left()

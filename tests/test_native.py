@@ -269,3 +269,26 @@ def test_an_arm_stretched_to_a_singular_pose_gets_finite_torques():
     diverged = sum(int(np.sum(env.step(actions).diverged)) for _ in range(200))
     bad = [int(d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number) for d in env.datas]
     assert bad == [0] * len(actions) and diverged == 0, (bad, diverged)
+
+
+def test_a_batch_continues_exactly_from_its_saved_state(lift):
+    """get_state (pickled, as a checkpoint keeps it) then set_state into another batch: the next steps are the
+    ones the batch itself takes, bit for bit, across an episode's auto-reset (steps 4 and 8 end episodes)."""
+    import pickle
+
+    moves = actions(5, 10)
+    lift.reset(keys(2))
+    for a in moves[:3]:
+        lift.step(a)
+    saved = pickle.loads(pickle.dumps(lift.get_state()))
+    other = native.NativeEnv(lift.task, N)
+    other.reset(keys(9))  # other episodes, all replaced
+    other.set_state(saved)
+    for a in moves[3:]:
+        mine, theirs = lift.step(a), other.step(a)
+        for name, value in mine._asdict().items():
+            np.testing.assert_array_equal(getattr(theirs, name), value, err_msg=name)
+        for name, value in lift.metrics.items():
+            np.testing.assert_array_equal(other.metrics[name], value, err_msg=name)
+    with pytest.raises(ValueError, match=r"^NativeEnv.set_state: 2 env states for a batch of 3"):
+        other.set_state(saved[:2])

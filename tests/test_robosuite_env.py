@@ -130,3 +130,25 @@ def test_scripted_policy_succeeds_in_robosuite(name, steps, lift, door):
     for _ in range(steps):
         state = env.step(state, np.asarray(policy(state.obs)))
     assert state.metrics["success"] == 1.0, state.metrics
+
+
+def test_an_episode_continues_exactly_in_another_env_from_its_saved_state():
+    """get_state/set_state (a checkpoint's): robosuite's whole episode (sim, the hard reset's cube size, controller,
+    clock) rebuilt in another env; the next steps, across the horizon's auto-reset, are the first env's bit for bit."""
+    import pickle
+
+    first, second = (RobosuiteEnv("Lift", RobosuiteConfig(horizon=6)) for _ in range(2))
+    moves = np.random.default_rng(4).uniform(-1, 1, (10, 4))
+    state = first.reset(jax.random.PRNGKey(5))
+    for action in moves[:4]:
+        state = first.step(state, action)
+    other = second.set_state(pickle.loads(pickle.dumps(first.get_state(state))))
+    np.testing.assert_array_equal(second.raw.cube.size, first.raw.cube.size)
+    assert int(other.info["steps"]) == 4
+    for action in moves[4:]:
+        state, other = first.step(state, action), second.step(other, action)
+        np.testing.assert_array_equal(other.obs, state.obs)
+        assert (other.reward, other.done, other.metrics) == (state.reward, state.done, state.metrics)
+    with pytest.raises(ValueError, match="started by reset_to cannot be replayed"):
+        first.get_state(first.reset_to(first.raw.sim.data.qpos.copy(), first.raw.sim.data.qvel.copy(),
+                                       jax.random.PRNGKey(0)))

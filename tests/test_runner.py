@@ -176,3 +176,36 @@ def test_act_ahead_host_path_trains():
     assert [int(np.asarray(log.step)[0]) for log in logs] == [200, 400, 600]
     assert all(np.isfinite(np.asarray(log.metrics["critic_loss"])).all() for log in logs)
     assert float(np.asarray(logs[-1].metrics["lam"])[0]) < 1.0
+
+
+@pytest.mark.parametrize("act_ahead, stop_at", [(True, 150), (False, 102)])  # act_ahead off: the CLI tests
+def test_a_host_run_stopped_within_a_chunk_resumes_exactly(tmp_path, act_ahead, stop_at):
+    """``stop`` turning true at a safe point within a host-stepped chunk: the run stops there, checkpointed with the
+    chunk's progress (the pending action of --act-ahead included) and the envs' states, and the resumed run logs
+    what one uninterrupted call logs. Polls: 1 before each chunk, 1 per iteration but the last (100 a chunk),
+    1 before and 1 after each evaluation episode; so poll 150 stops the second chunk's training after 44
+    iterations, poll 102 the first chunk's evaluation after its first episode (played again whole on resume)."""
+    import itertools
+
+    from dspear_jax import checkpoint
+
+    def program(**options):
+        return runner.HostSteppedRunner(configs("sac"), TC, PendulumEnv, seeds=[0, 1], act_ahead=act_ahead,
+                                        workers=0, **options)
+
+    whole = loop.train(program()).logs["sac"]
+    ckpt, polls = str(tmp_path / "ckpt"), itertools.count(1)
+    first = loop.train(program(), checkpoint_dir=ckpt, stop=lambda: next(polls) == stop_at)
+    assert first.stopped == "request"
+    assert (first.chunks_done, first.steps_done) == ((1, 200 + 44 * 2) if stop_at == 150 else (0, 200))
+    host = checkpoint.read_host(ckpt)
+    assert (host["chunks_done"], host["chunk_steps"]) == (first.chunks_done, first.steps_done % 200 or 200)
+    rest = loop.train(program(n_runs=loop.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
+    assert rest.stopped is None and rest.steps_done == 600
+    resumed = first.logs["sac"] + rest.logs["sac"]
+    assert [int(np.asarray(log.step)[0]) for log in resumed] == [200, 400, 600]
+    for a, b in zip(resumed, whole):
+        for field in ("eval_returns", "train_return", "train_diverged"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, field)), np.asarray(getattr(b, field)), field)
+        for name in b.metrics:
+            np.testing.assert_array_equal(np.asarray(a.metrics[name]), np.asarray(b.metrics[name]), name)
