@@ -1,0 +1,202 @@
+"""Host-stepped runs through the CLI, stopped and resumed: killed at several moments (in process, an exception
+raised at that moment stands in for SIGKILL: nothing of ours runs after it), then a real SIGKILL, SIGTERM and
+Ctrl-C (SIGINT) to a CLI in a process of its own. Every resumed run logs the uninterrupted run's rows exactly.
+
+Robosuite's and the native task's episodes are cut to ``HORIZON`` steps here, so the kills land within training
+episodes, within evaluation episodes and after checkpoints within chunks.
+"""
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dspear_jax import checkpoint, host_loop, host_workers
+from experiments import cli
+from tests.pendulum_env import cli_main_on_pendulum
+
+HORIZON = 20
+TINY = ["--env", "Lift", "--seeds", "1", "--steps", "100", "--warmup", "32", "--eval-every", "50", "--eval-episodes",
+        "1", "--batch-size", "16", "--hidden", "16,16", "--workers", "0", "--no-progress"]
+BACKEND_FLAGS = {"robosuite": ["--backend", "robosuite"],  # the default CPU job's backend: one env per seed
+                 "mujoco": ["--backend", "mujoco", "--envs-per-seed", "2"]}  # a batch of 2 native envs
+
+
+def short_robosuite(name, backend, physics=""):
+    """``experiments.tasks.make_env`` with ``HORIZON``-step episodes."""
+    import envs
+
+    return envs.make(name, backend=backend, horizon=HORIZON)
+
+
+def short_native(name, physics=""):
+    """``experiments.tasks.native_factory`` with ``HORIZON``-step episodes."""
+    from envs.mjx_env import EnvConfig
+    from envs.native import Factory
+
+    return Factory(name, EnvConfig(horizon=HORIZON))
+
+
+def use_short_episodes(patch: pytest.MonkeyPatch) -> None:
+    patch.setattr(cli, "make_env", short_robosuite)
+    patch.setattr(cli, "native_factory", short_native)
+
+
+@pytest.fixture(autouse=True)
+def short_episodes(monkeypatch):
+    use_short_episodes(monkeypatch)
+
+
+def rows(run_dir, name="metrics.csv"):
+    with open(os.path.join(run_dir, name), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """backend -> the run folder of the uninterrupted run (checkpoints at chunk ends only)."""
+    made = {}
+
+    def run(backend):
+        if backend not in made:
+            out = str(tmp_path_factory.mktemp(backend) / "whole")
+            with pytest.MonkeyPatch.context() as patch:
+                use_short_episodes(patch)
+                assert cli.main([*TINY, *BACKEND_FLAGS[backend], "--checkpoint-minutes", "0", "--out", out]) == 0
+            made[backend] = out
+        return made[backend]
+
+    return run
+
+
+class Killed(BaseException):
+    """Stands in for SIGKILL: nothing after it runs (BaseException: no ``except Exception`` swallows it)."""
+
+
+class TickingClock:
+    """host_loop's ``time``: each reading a second after the last (about 3 an iteration), so the checkpoints within
+    a chunk (every 60 * --checkpoint-minutes s) come at the same iterations on any machine."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def monotonic(self):
+        self.now += 1.0
+        return self.now
+
+
+# Each launch dies at the n-th call of this launch of "step" (a training step of the envs) or "play" (an evaluation
+# episode): mid-chunk after a checkpoint there, during the evaluation, just after the chunk's end; the last launch
+# runs to the end.
+KILLS = [("step", 20), ("play", 1), ("step", 6)]
+
+
+@pytest.mark.parametrize("backend", ["robosuite", "mujoco"])
+def test_a_host_run_killed_at_several_moments_resumes_to_the_uninterrupted_rows(backend, uninterrupted, tmp_path,
+                                                                                monkeypatch):
+    """Checkpoints within chunks every 8 iterations (--checkpoint-minutes 0.4 on the ticking clock); killed at each
+    of KILLS and resumed with --resume each time: the finished run's metrics.csv and eval_episodes.csv are the
+    uninterrupted run's, row for row. (In this process throughout: a native evaluation played in a worker process
+    differs from this process's in the last float32 bit, resumed or not; tests/test_host_workers.py moves env
+    states between this process and workers.)"""
+    monkeypatch.setattr(host_loop, "time", TickingClock())
+    out = str(tmp_path / "killed")
+    calls = {}
+    for cls in (host_workers.LocalEnvs, host_workers.BatchedEnvs):
+        for method, what in (("step", "step"), ("play", "play")):
+            real = cls.__dict__.get(method)
+            if real is None:
+                continue
+
+            def counted(self, *args, real=real, what=what):
+                calls[what] = calls.get(what, 0) + 1
+                if calls[what] == kill[1] and what == kill[0]:
+                    raise Killed(what)
+                return real(self, *args)
+
+            monkeypatch.setattr(cls, method, counted)
+    resumed_from = []
+    resume = ["--resume", out, "--checkpoint-minutes", "0.4", "--no-progress", "--workers", "0"]
+    for kill in KILLS:
+        calls.clear()
+        with pytest.raises(Killed):
+            cli.main(resume if resumed_from else
+                     [*TINY, *BACKEND_FLAGS[backend], "--checkpoint-minutes", "0.4", "--out", out])
+        host = checkpoint.read_host(os.path.join(out, "checkpoint"))
+        resumed_from.append((host["chunks_done"], host.get("chunk_steps")))
+    kill = ("never", 0)
+    assert cli.main(resume) == 0
+    # (chunks done, steps of the next chunk done): within chunk 1 after 16 steps per run, after 48 (the last
+    # checkpoint before chunk 1's evaluation), at chunk 1's end (chunk 2 had no checkpoint within yet)
+    k = 2 if backend == "mujoco" else 1
+    assert resumed_from == [(0, 16 * k), (0, 48), (1, None)], resumed_from
+    whole = uninterrupted(backend)
+    assert rows(out) == rows(whole)
+    assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
+
+
+PENDULUM_HOST = ["--seeds", "2", "--algo", "dspear", "--steps", "1200", "--warmup", "200", "--eval-every", "400",
+                 "--eval-episodes", "2", "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend",
+                 "robosuite"]  # the pendulum stepped on the host, as robosuite would be
+
+
+def test_sigkill_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_path):
+    """A CLI run (the pendulum on the host, 2 env workers) in a session of its own, signalled as a terminal's Ctrl-C
+    or a job manager's stop signals it, the whole process group, each time just after a checkpoint within a chunk:
+    SIGKILL (nothing runs; the checkpoint stays), SIGTERM (exit 143), SIGINT (exit 130). The clean stops print one
+    line, the step, what was kept and the --resume command, no traceback, and write the report; the run resumed
+    to its end logs the uninterrupted run's rows."""
+    whole = str(tmp_path / "whole")
+    assert cli_main_on_pendulum([*PENDULUM_HOST, "--workers", "0", "--out", whole]) == 0
+    out = str(tmp_path / "stopped")
+    launch = [sys.executable, "-c", "import sys; from tests.pendulum_env import cli_main_on_pendulum; "
+              "sys.exit(cli_main_on_pendulum(sys.argv[1:]))"]
+    import jax
+
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    ckpt = os.path.join(out, "checkpoint")
+
+    def where():
+        return (lambda h: (h["chunks_done"], h.get("chunk_steps")))(checkpoint.read_host(ckpt)) \
+            if checkpoint.exists(ckpt) else None
+
+    for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT, None):
+        argv = (["--resume", out, "--checkpoint-minutes", "0.005"] if os.path.exists(os.path.join(out, "config.json"))
+                else [*PENDULUM_HOST, "--workers", "2", "--checkpoint-minutes", "0.005", "--out", out])
+        before = where()
+        proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, start_new_session=True)
+        while sig is not None and proc.poll() is None:
+            now = where()
+            if now != before and now is not None and now[1] is not None and (
+                    sig != signal.SIGINT or os.path.exists(os.path.join(out, "metrics.csv"))):
+                os.killpg(proc.pid, sig)
+                signalled = time.monotonic()
+                break
+            time.sleep(0.01)
+        stdout, stderr = proc.communicate(timeout=300)
+        if sig is None:
+            assert proc.returncode == 0, stderr[-3000:]
+            break
+        if sig == signal.SIGKILL:
+            assert proc.returncode == -signal.SIGKILL, stderr[-3000:]
+            continue
+        assert proc.returncode == 128 + sig, stderr[-3000:]
+        assert time.monotonic() - signalled < 60  # within seconds here; the machine is shared
+        assert "Traceback" not in stdout + stderr, stderr[-3000:]
+        stopped = [line for line in stderr.splitlines() if line.startswith("stopped by")]
+        assert len(stopped) == 1 and stopped[0].startswith(f"stopped by {signal.Signals(sig).name} at step "), stderr
+        assert "with the host envs' states" in stopped[0] and stopped[0].endswith(
+            f"continue with python -m experiments.lift --resume {out}"), stopped[0]
+        steps = int(stopped[0].split(" at step ")[1].split(" ")[0].replace(",", ""))
+        assert steps % 400 and where() == (steps // 400, steps % 400)  # stopped, checkpointed within a chunk
+        if sig == signal.SIGINT:
+            assert "report written" in stopped[0]
+            for name in ("table.md", "curves.png"):
+                assert os.path.getsize(os.path.join(out, name)) > 0, name
+    assert rows(out) == rows(whole)
+    assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
