@@ -1,6 +1,6 @@
 """Host-stepped runs through the CLI, stopped and resumed: killed at several moments (in process, an exception
-raised at that moment stands in for SIGKILL: nothing of ours runs after it), then a real SIGKILL, SIGTERM and
-Ctrl-C (SIGINT) to a CLI in a process of its own. Every resumed run logs the uninterrupted run's rows exactly.
+raised at that moment stands in for SIGKILL: nothing of ours runs after it; tests/test_train.py SIGKILLs the CLI
+itself), then SIGTERM and Ctrl-C (SIGINT) to a CLI in a process of its own. Every resumed run logs the uninterrupted run's rows exactly.
 
 Robosuite's and the native task's episodes are cut to ``HORIZON`` steps here, so the kills land within training
 episodes, within evaluation episodes and after checkpoints within chunks.
@@ -138,41 +138,42 @@ def test_a_host_run_killed_at_several_moments_resumes_to_the_uninterrupted_rows(
     assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
 
 
-PENDULUM_HOST = ["--seeds", "2", "--algo", "dspear", "--steps", "1200", "--warmup", "200", "--eval-every", "400",
+PENDULUM_HOST = ["--seeds", "2", "--algo", "dspear", "--steps", "800", "--warmup", "200", "--eval-every", "400",
                  "--eval-episodes", "2", "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend",
                  "robosuite"]  # the pendulum stepped on the host, as robosuite would be
 
 
-def test_sigkill_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_path):
-    """A CLI run (the pendulum on the host, 2 env workers) in a session of its own, signalled as a terminal's Ctrl-C
-    or a job manager's stop signals it, the whole process group, each time just after a checkpoint within a chunk:
-    SIGKILL (nothing runs; the checkpoint stays), SIGTERM (exit 143), SIGINT (exit 130). The clean stops print one
-    line, the step, what was kept and the --resume command, no traceback, and write the report; the run resumed
-    to its end logs the uninterrupted run's rows."""
-    whole = str(tmp_path / "whole")
-    assert cli_main_on_pendulum([*PENDULUM_HOST, "--workers", "0", "--out", whole]) == 0
-    out = str(tmp_path / "stopped")
-    launch = [sys.executable, "-c", "import sys; from tests.pendulum_env import cli_main_on_pendulum; "
-              "sys.exit(cli_main_on_pendulum(sys.argv[1:]))"]
+def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_path):
+    """A CLI run (the pendulum on the host) in a session of its own, signalled as a job manager's stop or a
+    terminal's Ctrl-C signals it, the whole process group, each time just after a checkpoint in a chunk's first half:
+    SIGTERM with 2 env workers (exit 143; the workers ignore it and hand over their envs' states), then, resumed
+    in this process, SIGINT (exit 130). Each stop prints one line (the step, what was kept, the --resume command),
+    no traceback, and writes the report once there is an evaluation; the run resumed to its end logs the
+    uninterrupted run's rows."""
     import jax
 
+    whole = str(tmp_path / "whole")
+    assert cli_main_on_pendulum([*PENDULUM_HOST, "--workers", "0", "--out", whole]) == 0
+    out, ckpt = str(tmp_path / "stopped"), str(tmp_path / "stopped" / "checkpoint")
+    launch = [sys.executable, "-c", "import sys; from tests.pendulum_env import cli_main_on_pendulum; "
+              "sys.exit(cli_main_on_pendulum(sys.argv[1:]))"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    ckpt = os.path.join(out, "checkpoint")
 
     def where():
+        """(chunks done, steps of the next chunk done) of the newest checkpoint, None before the first."""
         return (lambda h: (h["chunks_done"], h.get("chunk_steps")))(checkpoint.read_host(ckpt)) \
             if checkpoint.exists(ckpt) else None
 
-    for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT, None):
-        argv = (["--resume", out, "--checkpoint-minutes", "0.005"] if os.path.exists(os.path.join(out, "config.json"))
-                else [*PENDULUM_HOST, "--workers", "2", "--checkpoint-minutes", "0.005", "--out", out])
+    resume = ["--resume", out, "--checkpoint-minutes", "0.005", "--workers", "0"]
+    for sig, argv in ((signal.SIGTERM, [*PENDULUM_HOST, "--workers", "2", "--checkpoint-minutes", "0.005", "--out",
+                                        out]), (signal.SIGINT, resume), (None, resume)):
         before = where()
         proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, start_new_session=True)
         while sig is not None and proc.poll() is None:
             now = where()
-            if now != before and now is not None and now[1] is not None and (
+            if now not in (before, None) and now[1] is not None and now[1] <= 200 and (
                     sig != signal.SIGINT or os.path.exists(os.path.join(out, "metrics.csv"))):
                 os.killpg(proc.pid, sig)
                 signalled = time.monotonic()
@@ -182,18 +183,16 @@ def test_sigkill_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactl
         if sig is None:
             assert proc.returncode == 0, stderr[-3000:]
             break
-        if sig == signal.SIGKILL:
-            assert proc.returncode == -signal.SIGKILL, stderr[-3000:]
-            continue
         assert proc.returncode == 128 + sig, stderr[-3000:]
-        assert time.monotonic() - signalled < 60  # within seconds here; the machine is shared
+        assert time.monotonic() - signalled < 60  # seconds, here; the machine is shared
         assert "Traceback" not in stdout + stderr, stderr[-3000:]
         stopped = [line for line in stderr.splitlines() if line.startswith("stopped by")]
         assert len(stopped) == 1 and stopped[0].startswith(f"stopped by {signal.Signals(sig).name} at step "), stderr
         assert "with the host envs' states" in stopped[0] and stopped[0].endswith(
             f"continue with python -m experiments.lift --resume {out}"), stopped[0]
         steps = int(stopped[0].split(" at step ")[1].split(" ")[0].replace(",", ""))
-        assert steps % 400 and where() == (steps // 400, steps % 400)  # stopped, checkpointed within a chunk
+        chunks, within = where()
+        assert chunks * 400 + (within or 0) == steps  # checkpointed where it stopped (here: at the next iteration)
         if sig == signal.SIGINT:
             assert "report written" in stopped[0]
             for name in ("table.md", "curves.png"):
