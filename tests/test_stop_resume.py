@@ -1,6 +1,7 @@
 """Host-stepped runs through the CLI, stopped and resumed: killed at several moments (in process, an exception
 raised at that moment stands in for SIGKILL: nothing of ours runs after it; tests/test_train.py SIGKILLs the CLI
-itself), then SIGTERM and Ctrl-C (SIGINT) to a CLI in a process of its own. Every resumed run logs the uninterrupted run's rows exactly.
+itself), then SIGTERM and Ctrl-C (SIGINT) to a CLI in a process of its own. Every resumed run logs the
+uninterrupted run's rows exactly.
 
 Robosuite's and the native task's episodes are cut to ``HORIZON`` steps here, so the kills land within training
 episodes, within evaluation episodes and after checkpoints within chunks.
