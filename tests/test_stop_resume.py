@@ -200,3 +200,17 @@ def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_pa
                 assert os.path.getsize(os.path.join(out, name)) > 0, name
     assert rows(out) == rows(whole)
     assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
+
+
+def test_a_checkpoint_without_host_env_states_resumes_with_new_episodes_and_says_so(tmp_path, capsys):
+    """A host-stepped checkpoint of an older version (no host_state.pkl) still resumes: new training episodes,
+    and a one-line note on stderr saying so."""
+    out = str(tmp_path / "older")
+    flags = [a if a != "800" else "400" for a in PENDULUM_HOST]
+    assert cli_main_on_pendulum([*flags, "--workers", "0", "--out", out]) == 0
+    os.remove(os.path.join(out, "checkpoint", checkpoint.HOST_STATE_FILE))
+    capsys.readouterr()
+    assert cli_main_on_pendulum(["--resume", out, "--steps", "800", "--no-progress", "--workers", "0"]) == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "holds no host env states" in notes[0] and "new training episodes" in notes[0]
+    assert [int(r["step"]) for r in rows(out)] == [400, 400, 800, 800]
