@@ -627,9 +627,9 @@ def main(argv=None, env: str | None = None) -> int:
         if env and task_name(args.env) != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
-        if multihost.is_writer():
-            mjx_on_cpu_note(args)
         if args.dry_run:
+            if multihost.is_writer():
+                mjx_on_cpu_note(args)
             print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)
             return 0
@@ -637,6 +637,8 @@ def main(argv=None, env: str | None = None) -> int:
         with rundir.exclusive(args.out_dir()) if multihost.is_writer() else contextlib.nullcontext():
             if not args.resume and multihost.is_writer():
                 claim_out_dir(args)
+            if multihost.is_writer():
+                mjx_on_cpu_note(args)
             with StopSignals() as stop:
                 out, result, checkpointed = run(args, stop)
     except (UsageError, rundir.Busy, FloatingPointError, FileNotFoundError, multihost.JoinError,

@@ -5,12 +5,15 @@ one batched env step with the evaluation lanes, and the drain, at toy sizes (1 a
 network): ``--dry-run`` traces and lowers the chunk and the drain without compiling them (about 75 s of CPU on a
 2-core machine, almost all of it tracing MJX under vmap).
 """
+import pytest
+
 from experiments import cli
 
 TOY = ["--env", "Lift", "--algo", "sac", "--seeds", "1", "--envs-per-seed", "2", "--steps", "40", "--warmup", "8",
        "--eval-every", "20", "--eval-episodes", "1", "--hidden", "8", "--batch-size", "8", "--backend", "mjx"]
 
 
+@pytest.mark.slow  # ~150 CPU-s of compiling; run it (pytest -m slow) before any GPU call, with the program's DRY_RUN
 def test_the_fused_mjx_lift_program_builds_and_lowers(tmp_path, capsys):
     out = str(tmp_path / "lift")
     assert cli.main([*TOY, "--out", out, "--dry-run"]) == 0

@@ -84,6 +84,7 @@ def check_processes(results, devices):
     assert all(f"of 2 devices {devices}" in out for _, out, _ in results)
 
 
+@pytest.mark.slow  # two launches of two processes each (~65 CPU-s); multi-process machines are not lent now
 def test_two_processes_of_one_device_split_two_runs_and_match_one_process(tmp_path):
     one, spread = str(tmp_path / "one"), str(tmp_path / "spread")
     assert cli_main_on_pendulum(["--out", one, *TINY]) == 0

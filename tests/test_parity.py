@@ -11,7 +11,9 @@ from envs import parity
 from envs.robosuite_env import RobosuiteConfig
 
 
-@pytest.fixture(scope="module", params=["Lift", "Door"])
+# Door slow: its MJX compile is the suite's dearest (~150 CPU-s); test_envs_mjx keeps MJX Door fast, and the
+# slow fidelity gates play MJX Door against robosuite on every start
+@pytest.fixture(scope="module", params=["Lift", pytest.param("Door", marks=pytest.mark.slow)])
 def backends(request):
     return parity.Backends(request.param, RobosuiteConfig(hard_reset=False))
 

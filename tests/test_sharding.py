@@ -24,10 +24,10 @@ SCRIPT = textwrap.dedent("""
     cli.make_env = lambda name, backend, physics="": PendulumEnv()
     real_chunk = runner.FusedRunner.chunk
 
-    def chunk(self, runs, start_step, on_step=None):
+    def chunk(self, runs, start_step, *rest):
         leaf = jax.tree.leaves(runs)[0]
         print("devices holding the runs:", len(leaf.sharding.device_set), flush=True)
-        return real_chunk(self, runs, start_step, on_step)
+        return real_chunk(self, runs, start_step, *rest)
 
     runner.FusedRunner.chunk = chunk
     sys.exit(cli.main(sys.argv[1:]))

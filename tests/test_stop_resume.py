@@ -95,7 +95,8 @@ class TickingClock:
 KILLS = [("step", 20), ("play", 1), ("step", 6)]
 
 
-@pytest.mark.parametrize("backend", ["robosuite", "mujoco"])
+# mujoco slow: tests/test_native.py continues a native batch exactly from its saved state (fast)
+@pytest.mark.parametrize("backend", ["robosuite", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_a_host_run_killed_at_several_moments_resumes_to_the_uninterrupted_rows(backend, uninterrupted, tmp_path,
                                                                                 monkeypatch):
     """Checkpoints within chunks every 8 iterations (--checkpoint-minutes 0.4 on the ticking clock); killed at each

@@ -251,7 +251,9 @@ def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
     assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
 
 
-@pytest.mark.parametrize("act_ahead", [False, pytest.param(True, marks=pytest.mark.slow)])
+# slow: tests/test_stop_resume.py resumes the host path exactly through the CLI, killed at three moments
+@pytest.mark.slow
+@pytest.mark.parametrize("act_ahead", [False, True])
 def test_host_stepped_backend_trains_and_resumes(tmp_path, monkeypatch, act_ahead):
     """The robosuite path (envs stepped on the host around jitted learner steps), with the pendulum on the host."""
     out = str(tmp_path / "host")
