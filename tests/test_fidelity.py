@@ -125,7 +125,8 @@ def _policies(task: str) -> list:
 
 
 # Door's seed-0 policy scores 104.9 on C MuJoCo against 88.5 in robosuite (+18.5%; seed 1: 98.2 against 100.4):
-# a known failure of the diet (benchmarks/NOTES.md §27), kept strict so that the fix shows.
+# a known failure, kept strict so that a fix shows. robosuite itself moves this policy's mean by -13.7% when each
+# episode's first action is nudged by 1e-4 (benchmarks/transfer_floor.py, NOTES §29): below the gate's resolution.
 DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy transfers 18.5% high on the diet")
 
 
