@@ -24,7 +24,8 @@ from benchmarks.common import write_report
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.transfer_floor", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", choices=("Lift", "Door"), required=True)
     parser.add_argument("--policy", action="append", required=True, help="a policy file (repeatable)")
     parser.add_argument("--starts", type=int, default=30)
