@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 
@@ -33,6 +34,7 @@ def main(argv=None) -> int:
                         help="continue every task's run from its checkpoint (finished tasks are kept as they are)")
     parser.add_argument("--time-budget", type=float, default=0.0,
                         help="minutes for the whole sweep (0 = no limit); stopped runs resume with --resume")
+    given = list(sys.argv[1:] if argv is None else argv)
     args, rest = parser.parse_known_args(argv)
     try:
         env_names = [cli.task_name(e.strip(), "--envs") for e in args.envs.split(",") if e.strip()]
@@ -57,6 +59,9 @@ def main(argv=None) -> int:
                 return cli.STOPPED
             flags += ["--time-budget", str(minutes_left)]
         code = cli.main(flags + rest)
+        if code in (cli.STOPPED, 128 + signal.SIGINT, 128 + signal.SIGTERM):  # the task said how to resume it alone
+            again = " ".join(["python -m experiments.sweep", *(a for a in given if a != "--resume"), "--resume"])
+            print(f"the sweep stopped in {env}; continue every task with {again}", file=sys.stderr)
         if code:
             return code
     if "--dry-run" in rest or not multihost.is_writer():  # nothing ran; a --distributed sweep: process 0 writes

@@ -180,6 +180,14 @@ def test_task_names_are_taken_in_any_case(monkeypatch, capsys):
     assert one_line_error(capsys) == "error: unknown --envs 'dor'; choose from Lift, Door (any case)"
 
 
+def test_a_stopped_sweep_says_how_to_resume_the_whole_sweep(monkeypatch, capsys):
+    monkeypatch.setattr(cli, "main", lambda flags: 130)  # the first task stopped by Ctrl-C
+    assert sweep.main(["--envs", "Lift,Door", "--out", "runs/s", "--seeds", "5"]) == 130
+    assert capsys.readouterr().err.strip() == ("the sweep stopped in Lift; continue every task with "
+                                               "python -m experiments.sweep --envs Lift,Door --out runs/s --seeds 5 "
+                                               "--resume")
+
+
 def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"], env="Lift")
