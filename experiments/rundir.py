@@ -14,7 +14,6 @@ the training program).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import glob
 import json
 import os
@@ -25,6 +24,11 @@ from typing import Any, Mapping
 import jax
 
 from dspear_jax import checkpoint, policy as policy_lib
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks; a run directory is then not guarded against a second launch
+    fcntl = None
 
 CONFIG = "config.json"
 METRICS_CSV = "metrics.csv"
@@ -105,6 +109,9 @@ def exclusive(run_dir: str):
     the OS drops when the process ends however it ends, so a stopped launch never keeps it. Raises ``Busy`` while
     another launch (any process, this one included) holds it."""
     os.makedirs(run_dir, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
     fd = os.open(run_dir, os.O_RDONLY)
     try:
         try:
