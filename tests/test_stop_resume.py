@@ -140,6 +140,67 @@ def test_a_host_run_killed_at_several_moments_resumes_to_the_uninterrupted_rows(
     assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
 
 
+def cli_main_with_short_episodes(argv) -> int:
+    """``experiments.cli.main(argv)`` on ``HORIZON``-step episodes (for a CLI in a process of its own)."""
+    with pytest.MonkeyPatch.context() as patch:
+        use_short_episodes(patch)
+        return cli.main(argv)
+
+
+def checkpointed_within_chunk_1(out) -> bool:
+    """The run's newest complete checkpoint was saved within its first chunk."""
+    try:
+        host = checkpoint.read_host(os.path.join(out, "checkpoint"))
+    except OSError:  # none yet, or a save renamed it away while we looked
+        return False
+    return host["chunks_done"] == 0 and bool(host.get("chunk_steps"))
+
+
+# What the run folder shows at each moment a real SIGKILL lands (the run is killed the first time it does): just
+# after a checkpoint within chunk 1, while a later checkpoint is being written, between that save's renames.
+SIGKILL_MOMENTS = {
+    "after a checkpoint within a chunk": checkpointed_within_chunk_1,
+    "mid checkpoint save": lambda out: os.path.isdir(os.path.join(out, "checkpoint.saving")),
+    "between the checkpoint's renames": lambda out: os.path.isdir(os.path.join(out, "checkpoint.old")),
+}
+
+
+@pytest.mark.slow  # fast: the in-process kills above reach the same states at fixed moments
+def test_the_default_cpu_job_sigkilled_at_several_moments_resumes_to_the_uninterrupted_rows(uninterrupted, tmp_path):
+    """The default CPU job's backend (robosuite, one env per seed, tiny sizes) in a CLI process of its own, SIGKILLed
+    the first time its folder shows each of SIGKILL_MOMENTS (nothing of ours runs after a SIGKILL), resumed each
+    time: the finished run logs the uninterrupted run's rows."""
+    import jax
+
+    out = str(tmp_path / "killed")
+    launch = [sys.executable, "-c", "import sys; from tests.test_stop_resume import cli_main_with_short_episodes; "
+              "sys.exit(cli_main_with_short_episodes(sys.argv[1:]))"]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    every = ["--checkpoint-minutes", "0.003"]  # a checkpoint at every safe point 0.2 s after the last
+    killed = []
+    for name, reached in [*SIGKILL_MOMENTS.items(), ("never", None)]:
+        argv = ["--resume", out, "--no-progress", "--workers", "0", *every] if os.path.exists(
+            os.path.join(out, "config.json")) else [*TINY, *BACKEND_FLAGS["robosuite"], *every, "--out", out]
+        proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        while proc.poll() is None:
+            if reached and reached(out):
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                killed.append(name)
+                break
+            time.sleep(0.002)
+        if proc.returncode != -signal.SIGKILL:
+            assert proc.returncode == 0, proc.stderr.read().decode()[-3000:]
+            if name == "never" or not os.path.exists(os.path.join(out, "table.md")):
+                continue
+            break  # it finished before this moment came (a fast machine): what was killed so far is checked
+    assert killed[:2] == ["after a checkpoint within a chunk", "mid checkpoint save"], killed
+    whole = uninterrupted("robosuite")
+    assert rows(out) == rows(whole)
+    assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
+
+
 PENDULUM_HOST = ["--seeds", "2", "--algo", "dspear", "--steps", "800", "--warmup", "200", "--eval-every", "400",
                  "--eval-episodes", "2", "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend",
                  "robosuite"]  # the pendulum stepped on the host, as robosuite would be
