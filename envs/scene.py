@@ -21,10 +21,15 @@ GRIPPER = dict(contype=2, conaffinity=0)
 OBJECT = dict(contype=1, conaffinity=2)      # a free object (the cube): touches gripper and table
 FIXTURE = dict(contype=0, conaffinity=2)     # door parts: touched by the gripper only
 LATCH = dict(contype=0, conaffinity=2 | 4)   # latch parts: gripper, and the frame post that locks them
-# The latch tip keeps its cylinder (a box's corners catch on the post after the handle has cleared it, so the
-# door never swings: docs/scene_diet.md); MJX cannot collide a cylinder with the pads' boxes, so it meets the
-# frame post (a capsule) only.
+# The latch tip keeps its cylinder's shape (a box's corners catch on the post after the handle has cleared it, so
+# the door never swings: docs/scene_diet.md) as a prism: MJX collides a capsule with a cylinder by a few steps of
+# gradient descent on their distance fields, which at the cylinder's rim misses the post by 1.3 mm where C MuJoCo
+# finds it pressed 0.2 mm in, so MJX's door swung past the latch. It meets the frame post (a capsule) only.
 LATCH_TIP = dict(contype=0, conaffinity=4)
+# Sides of the latch tip's prism: vertices on robosuite's cylinder rim, one of them where the rim meets the post at
+# robosuite's start 0 (within 1 degree), where the 16-gon and the cylinder are the same distance from the post in
+# C MuJoCo and in MJX (to 1e-5 m); mid-edge the prism lies at most 0.5 mm inside the rim.
+LATCH_TIP_SIDES = 16
 FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
 FLOOR = dict(contype=0, conaffinity=1)       # robosuite's arena plane at z = 0, for objects (the arm cannot reach it)
@@ -44,6 +49,8 @@ class GeomEdit:
         ``("box", (hx, hy, hz))`` replaces it (MJX cannot collide cylinders with boxes and is slow on
         meshes). A mesh becomes a shape centred on the mesh's bounding box with its z axis along the
         box's longest side; a cylinder keeps its pose (its axis stays the shape's z axis).
+        ``("prism", (sides,))`` makes a cylinder a convex mesh: the prism whose ``sides``-gon ends have their
+        vertices on the cylinder's end circles (MJX collides meshes exactly, cylinders approximately).
     """
 
     name: str
@@ -66,7 +73,7 @@ DOOR_DIET = _GRIPPER_GEOMS + (
     GeomEdit("Door_handle", FIXTURE),
     GeomEdit("Door_handle_base", FIXTURE, shape=("capsule", (0.025, 0.09375))),
     GeomEdit("Door_latch", LATCH),
-    GeomEdit("Door_latch_tip", LATCH_TIP),
+    GeomEdit("Door_latch_tip", LATCH_TIP, shape=("prism", (LATCH_TIP_SIDES,))),
     GeomEdit("Door_l_frame", FRAME, shape=("capsule", (0.03, 0.3))),
 )
 DIETS = {"Lift": LIFT_DIET, "Door": DOOR_DIET}
@@ -203,6 +210,18 @@ def _apply(spec: mujoco.MjSpec, original: mujoco.MjModel, edit: GeomEdit) -> Non
         return
     kind, size = edit.shape
     gid = mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_GEOM, edit.name)
+    if kind == "prism":
+        if original.geom_type[gid] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+            raise ValueError(f"geom {edit.name!r} is not a cylinder; only a cylinder becomes a prism")
+        radius, half = original.geom_size[gid][:2]
+        angles = 2 * np.pi * np.arange(size[0]) / size[0]
+        rim = np.stack([radius * np.cos(angles), radius * np.sin(angles)], axis=1)
+        ends = [np.column_stack([rim, np.full(size[0], z)]) for z in (-half, half)]
+        mesh = spec.add_mesh(name=f"{edit.name}_prism", uservert=np.concatenate(ends).ravel().tolist())
+        geom.pos, geom.quat = original.geom_pos[gid], original.geom_quat[gid]
+        geom.fromto = np.full(6, np.nan)
+        geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
+        return
     if original.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
         geom.pos, geom.quat = _mesh_shape_pose(original, gid)
         geom.meshname = ""
@@ -229,12 +248,13 @@ def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.M
         body.inertia = original.body_inertia[bid]
 
     diet = {edit.name: edit for edit in DIETS[task]}
+    unused = [*spec.sensors, *spec.meshes, *spec.materials, *spec.textures]  # before the diet adds any mesh
     for geom in list(spec.geoms):
         if geom.name in diet:
             _apply(spec, original, diet[geom.name])
         else:
             spec.delete(geom)
-    for element in [*spec.sensors, *spec.meshes, *spec.materials, *spec.textures]:
+    for element in unused:
         spec.delete(element)  # sensors are unused; meshes and textures only served deleted geoms
 
     if task == "Lift":

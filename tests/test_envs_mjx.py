@@ -97,6 +97,45 @@ def test_door_latch_still_locks_the_door_in_c_mujoco():
     assert opened[0] < 0.05 and opened[1] > 0.3
 
 
+def test_mjx_finds_the_latch_tip_pressed_on_the_frame_post_where_c_mujoco_does():
+    """The handle turned 1.16 rad and the door pushed to 0.061 rad, where C MuJoCo's scripted door (robosuite's
+    start 0) rests on the latch until it clears: the tip presses on the frame post. Those two geoms alone, posed
+    so, collide in MJX at C MuJoCo's distance. As a cylinder, MJX's distance-field search put the tip 1.1 mm off
+    the post (C: 0.18 mm in), and its door swung past the latch."""
+    model = scene.build_model("Door")
+    data = mujoco.MjData(model)
+    data.qpos[:7] = scene.robosuite_task("Door").robots[0].init_qpos
+    data.qpos[model.joint("Door_hinge").qposadr[0]], data.qpos[model.joint("Door_latch_joint").qposadr[0]] = (
+        0.0612, 1.1609)
+    mujoco.mj_forward(model, data)
+    post, tip = model.geom("Door_l_frame").id, model.geom("Door_latch_tip").id
+    pressed = [data.contact[i].dist for i in range(data.ncon) if {data.contact[i].geom1, data.contact[i].geom2} ==
+               {post, tip}]
+    assert pressed and -1e-3 < min(pressed) < 0, pressed
+
+    spec = mujoco.MjSpec()
+    for g in (post, tip):
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
+        body = spec.worldbody.add_body(pos=data.geom_xpos[g], quat=quat)
+        shape = dict(type=mujoco.mjtGeom(model.geom_type[g]), size=model.geom_size[g])
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh = model.geom_dataid[g]
+            start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+            spec.add_mesh(name="tip", uservert=model.mesh_vert[start:start + count].ravel().tolist())
+            shape["meshname"] = "tip"
+        if g == tip:
+            body.add_freejoint()  # bodies welded to the world do not collide
+        body.add_geom(**shape)
+    pair = spec.compile()
+    c_data = mujoco.MjData(pair)
+    mujoco.mj_forward(pair, c_data)
+    c_dist = min(c_data.contact[i].dist for i in range(c_data.ncon))
+    np.testing.assert_allclose(c_dist, min(pressed), atol=1e-6)  # the pair posed alone is the scene's pair
+    out = jax.jit(mjx.forward)(mjx.put_model(pair), mjx.put_data(pair, mujoco.MjData(pair)))
+    np.testing.assert_allclose(np.asarray(out._impl.contact.dist).min(), c_dist, atol=2e-5)
+
+
 # ----- Lift ----------------------------------------------------------------------------------------
 def test_lift_sizes_and_observation_equal_robosuite_at_the_same_state(lift):
     env = lift["env"]

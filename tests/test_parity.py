@@ -38,16 +38,11 @@ def test_random_actions_track_robosuite_within_1cm(backends):
 
 def test_scripted_policy_succeeds_on_mjx(backends):
     """The scripted policy (shown to succeed in robosuite by test_robosuite_env) also succeeds on MJX within 200
-    steps and stays successful for 20 (1 s). Seen: Lift from step 38, Door from 116 to 200 and on."""
+    steps and stays successful for 20 (1 s). Seen: Lift from step 38. Door failed to stay open while its latch tip
+    was a cylinder: MJX's capsule-cylinder distance missed the frame post, so the door swung past the latch at step
+    80 and fell back (robosuite opens it at 106; envs/scene.py's LATCH_TIP)."""
     succeeded = parity.scripted_closed_loop(backends, steps=200, hold=20)
-    held = bool(np.all(succeeded[-20:] == 1.0))
-    if backends.task == "Door":
-        # Known since robosuite's air is back in the scene (MJX's fluid forces equal C MuJoCo's; C MuJoCo holds the
-        # door open from step 100, robosuite from 106): MJX opens it at step 80 and loses it at 89. Strict: the
-        # day MJX holds it again, this fails and the branch goes.
-        assert not held, "MJX holds the Door open again: remove this known-failure branch"
-        pytest.xfail(f"MJX Door opens at {np.nonzero(succeeded)[0][:1]} but does not hold it (benchmarks/NOTES.md §27)")
-    assert held, f"success over time: {np.nonzero(succeeded)[0]}"
+    assert np.all(succeeded[-20:] == 1.0), f"success over time: {np.nonzero(succeeded)[0]}"
 
 
 def test_harness_cli_writes_plot_and_arrays(backends, tmp_path, monkeypatch, capsys):
