@@ -44,13 +44,13 @@ def warmup_actions(seed: int, envs_per_seed: int, steps: int, action_size: int =
 
 def step_in_c(task, reset_keys: jax.Array, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The envs started from ``reset_keys`` [K] through ``actions`` [steps, K, 4] in C MuJoCo, one native batch of
-    ``task``: (max |qvel| after each control step [K, steps], inf where the state went non-finite; qpos after each
-    [K, steps, nq])."""
+    ``task`` (an ``envs.task.Task``): (max |qvel| after each control step [K, steps], inf where the state went
+    non-finite; qpos after each [K, steps, nq])."""
     batch = NativeEnv(task, len(reset_keys))
     batch.reset(np.asarray(reset_keys))
     speeds, poses = [], []
     for action in actions:
-        diverged = batch.step(action).diverged
+        diverged = batch.step(action).metrics["diverged"]
         speeds.append(np.where(diverged, np.inf, [np.abs(data.qvel).max() for data in batch.datas]))
         poses.append(np.stack([data.qpos.copy() for data in batch.datas]))
     return np.stack(speeds, 1), np.stack(poses, 1)
@@ -72,10 +72,10 @@ def main(argv=None) -> None:
                             **({"iterations": args.iterations} if args.iterations else {}))
     env = envs.make(args.task, backend="mjx", physics=physics)
     reset_keys, actions = warmup_actions(args.seed, args.envs_per_seed, args.steps)
-    starts = np.asarray(jax.vmap(lambda k: env.sample_initial(k)[0])(reset_keys))
+    starts = np.asarray(jax.vmap(lambda k: env.task.sample_initial(k)[0])(reset_keys))
     t0 = time.perf_counter()
-    speeds, poses = step_in_c(env, reset_keys, actions)
-    cube = slice(env._cube_qpos, env._cube_qpos + 3)
+    speeds, poses = step_in_c(env.task, reset_keys, actions)
+    cube = slice(env.task.cube_qpos, env.task.cube_qpos + 3)
     cube_travel = np.linalg.norm(poses[:, :, cube] - starts[:, None, cube], axis=-1).max(1)
     worst = int(np.argmax(speeds.max(1)))
     result = {"task": args.task, "seed": args.seed, "envs": args.envs_per_seed, "steps": args.steps,

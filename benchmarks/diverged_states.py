@@ -35,17 +35,17 @@ from benchmarks.common import write_report
 def reading_restarts(env, read):
     """Within it, ``read(e)`` sees env e's MjData just before the native batch ``env`` restarts it (a finished
     or diverged episode), while the step that ended it is still there to read."""
-    start = env._start
+    start = env.start
 
     def read_then_start(e, *args):
         read(e)
         start(e, *args)
 
-    env._start = read_then_start
+    env.start = read_then_start
     try:
         yield
     finally:
-        env._start = start
+        env.start = start
 
 
 def diverged_records(env, act, steps: int, seed: int = 1, history: list | None = None) -> tuple[int, list[dict]]:
@@ -74,7 +74,7 @@ def diverged_records(env, act, steps: int, seed: int = 1, history: list | None =
                 history.append((np.array([d.qpos for d in env.datas]), np.array([d.qvel for d in env.datas]),
                                 {k: np.array(v) for k, v in env.placement.items()}, env.steps.copy(), actions))
             out = env.step(actions)
-            flagged = set(np.nonzero(out.diverged)[0].tolist())
+            flagged = set(np.nonzero(out.metrics["diverged"])[0].tolist())
             diverged += [r for r in records[before:] if r["env"] in flagged]
             counted, obs = counted + len(flagged), out.obs
     return counted, diverged

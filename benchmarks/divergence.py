@@ -44,7 +44,7 @@ def warmup_program(env, seeds, envs_per_seed: int, steps: int):
         def one(run):
             run, action = trainer.choose_action(run, run.env_state.obs, step)
             stepped = jax.vmap(env.step)(run.env_state, action)
-            run, _ = trainer.record(run, action, train.Outcome.of(stepped), step)
+            run, _ = trainer.record(run, action, stepped, step)
             qvel = jnp.max(jnp.abs(stepped.pipeline_state.qvel), axis=-1)
             obs = jnp.max(jnp.abs(stepped.info["final_obs"]), axis=-1)
             return run.replace(env_state=stepped), (stepped.metrics["diverged"], qvel, obs)

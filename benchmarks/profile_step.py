@@ -53,10 +53,10 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
     step = jax.jit(jax.vmap(env.step))
     for i in range(3):
         state = step(state, jax.random.uniform(jax.random.PRNGKey(i), (n_envs, 4), minval=-1, maxval=1))
-    model = env._episode_model(jax.tree.map(lambda x: x[0], state.info["placement"]))
+    model = env.episode_model(jax.tree.map(lambda x: x[0], state.info["placement"]))
     data = state.pipeline_state
-    goal_pos = data.site_xpos[:, env._eef_site] + 0.01
-    goal_mat, initial = data.site_xmat[:, env._eef_site], state.info["initial_joint"]
+    goal_pos = data.site_xpos[:, env.task.eef_site] + 0.01
+    goal_mat, initial = data.site_xmat[:, env.task.eef_site], state.info["initial_joint"]
 
     def osc_stage(d, g, m, q):  # feeds the torques back as a negligible velocity change, so the loop is serial
         return d.replace(qvel=d.qvel + 1e-30 * jnp.sum(env.arm_torques(model, d, g, m, q)))
@@ -76,7 +76,7 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
     actions = jnp.zeros((n_envs, 4))
     wall, cpu = timed(step, (state, actions), max(reps // 10, 3))
     rows.append(dict(stage="control step (env.step)", n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=wall))
-    mass = jax.vmap(lambda d: mjx.full_m(model, d)[env._arm_dof][:, env._arm_dof])(data)
+    mass = jax.vmap(lambda d: mjx.full_m(model, d)[env.task.arm_dof][:, env.task.arm_dof])(data)
     for name, fn in (("inv 7x7 (jnp.linalg.inv)", jnp.linalg.inv),
                      ("pinv 7x7 (jnp.linalg.pinv, hermitian)", lambda a: jnp.linalg.pinv(a, hermitian=True)),
                      ("inv 7x7 (osc.spd_inverse)", osc.spd_inverse)):

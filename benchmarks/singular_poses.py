@@ -14,7 +14,7 @@ tests/test_native.py's regression scenario: ``envs.make("Lift", backend="mujoco"
 Per setting and env it reports C MuJoCo's mjWARN_BADCTRL count ("Nan, Inf or huge value in CTRL": C MuJoCo zeroes
 the controls), the control step (1-based) during which the first appeared (None: never), the diverged steps, and
 the largest condition number of ``J M⁻¹ Jᵀ``, the operational-space inertia inverse the OSC inverts: computed in
-float64 with ``mj_fullM`` and ``mj_jacSite`` (the end-effector site, the arm dofs: ``MjxEnv.osc_torques``' slices)
+float64 with ``mj_fullM`` and ``mj_jacSite`` (the end-effector site, the arm dofs: ``Task.osc_torques``' slices)
 from each env's MjData at every substep's position stage (where the OSC reads them), for the position part
 (3×3, ``lambda_pos``) and the full 6×6 (``lambda_full``), with the eigenvalues at the worst pose. Warnings a reset
 clears (``mj_resetData`` at an episode's end) are counted before it. The XLA optimisation level moves which states
@@ -48,12 +48,12 @@ def conditioning(setting: str):
 
     saved = osc.CONDITIONING
     osc.CONDITIONING = {"damped": saved, "undamped": 0.0}[setting]
-    native._PROGRAMS.clear()
+    native.clear_programs()
     try:
         yield osc.CONDITIONING
     finally:
         osc.CONDITIONING = saved
-        native._PROGRAMS.clear()
+        native.clear_programs()
 
 
 class Watch:
@@ -62,13 +62,13 @@ class Watch:
 
     def __init__(self, env):
         self.env, m, n = env, env.model, env.n
-        self.arm, self.site = env.task._arm_dof, env.task._eef_site
+        self.arm, self.site = env.task.arm_dof, env.task.eef_site
         self.mass, self.jac = np.zeros((m.nv, m.nv)), np.zeros((6, m.nv))
         self.banked = np.zeros(n, np.int64)  # warnings of episodes already reset
         self.worst = {part: [dict(condition=0.0, step=None, eig_min=None, eig_max=None) for _ in range(n)]
                       for part in ("pos", "full")}
         self.step = 0
-        position_stage, start = env._position_stage, env._start
+        position_stage, start = env.position_stage, env.start
 
         def watched_position_stage():
             position_stage()
@@ -78,7 +78,7 @@ class Watch:
             self.banked[e] += self.env.datas[e].warning[mujoco.mjtWarning.mjWARN_BADCTRL].number
             start(e, *args)
 
-        env._position_stage, env._start = watched_position_stage, watched_start
+        env.position_stage, env.start = watched_position_stage, watched_start
 
     def bad_ctrl(self) -> np.ndarray:
         current = [d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number for d in self.env.datas]
@@ -113,7 +113,7 @@ def run(setting: str, n_envs: int, steps: int) -> dict:
         diverged = np.zeros(n_envs, np.int64)
         for t in range(1, steps + 1):
             watch.step = t
-            diverged += np.asarray(env.step(actions).diverged, np.int64)
+            diverged += np.asarray(env.step(actions).metrics["diverged"], np.int64)
             for e in np.nonzero(watch.bad_ctrl() > 0)[0]:
                 first[e] = first[e] or t
         bad = watch.bad_ctrl()

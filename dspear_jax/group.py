@@ -17,7 +17,8 @@ import numpy as np
 
 from dspear_jax import lanes
 from dspear_jax.lanes import EvalLanes
-from dspear_jax.train import ChunkLog, Env, Outcome, RunState, TrainConfig, Trainer
+from dspear_jax.train import ChunkLog, RunState, TrainConfig, Trainer
+from envs.base import Env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +137,7 @@ class Group:
                 run, action = acted[a]
                 train_state = jax.tree.map(lambda x: x[:, :k_envs], stepped[a])
                 lane_state = jax.tree.map(lambda x: self._unflat(x[:, k_envs:], n_lanes), stepped[a])
-                run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, Outcome.of(train_state), step)
+                run, stats = jax.vmap(t.record, in_axes=(0, 0, 0, None))(run, action, train_state, step)
                 evals = jax.vmap(self._advance)(run.evals, lane_state)
                 out[a] = (run.replace(env_state=train_state, evals=evals), stats)
             return {a: run for a, (run, _) in out.items()}, {a: stats for a, (_, stats) in out.items()}

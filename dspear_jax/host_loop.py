@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 
 from dspear_jax import host_workers, policy
-from dspear_jax.train import ChunkLog, Outcome, RunState, Trainer
+from dspear_jax.train import ChunkLog, RunState, Trainer
 
 REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
 
@@ -125,9 +125,8 @@ class HostRunner:
         for i in range(progress.iterations, n_iterations):
             step = start_step + i * self.k
             stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
-            outcome = Outcome(*(self._per_run(x) for x in (stepped.reward, stepped.done, stepped.truncated,
-                                                           stepped.final_obs, stepped.diverged)))
-            next_obs = self._per_run(stepped.obs)
+            outcome = jax.tree.map(self._per_run, stepped)
+            next_obs = outcome.obs
             more = i + 1 < n_iterations
             if more and self.act_ahead:
                 runs, next_action = self._chosen(runs, next_obs, jnp.int32(step + self.k))

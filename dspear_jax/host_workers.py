@@ -37,20 +37,12 @@ import multiprocessing.connection
 import os
 import pickle
 import signal
-from typing import Any, Callable, NamedTuple, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Callable, NamedTuple, Protocol, Sequence
 
 import numpy as np
 
-
-class Stepped(NamedTuple):
-    """One step of n envs, float32 arrays with a leading axis n: the next observations and the step's outcome."""
-
-    obs: np.ndarray  # after any auto-reset
-    reward: np.ndarray
-    done: np.ndarray
-    truncated: np.ndarray
-    final_obs: np.ndarray  # the observation the step reached, before an auto-reset replaced it
-    diverged: np.ndarray  # 1 where the step's simulation diverged (the env's metrics["diverged"]; 0 if it has none)
+if TYPE_CHECKING:
+    from envs.base import State  # a step of n host envs: ``envs.base.State`` with numpy leaves of leading axis n
 
 
 class Evaluation(NamedTuple):
@@ -66,7 +58,7 @@ class HostEnvs(Protocol):
 
     def reset(self, keys: np.ndarray) -> np.ndarray: ...
 
-    def step(self, actions: np.ndarray) -> Stepped: ...
+    def step(self, actions: np.ndarray) -> State: ...
 
     def evaluate(self, policies: Sequence[Any], episodes: Sequence[tuple[int, np.ndarray]],
                  on_episode: Callable[[int, int], None] | None = None,
@@ -85,10 +77,15 @@ def _f32(x) -> np.ndarray:
     return np.asarray(x, np.float32)
 
 
-def _stack(states) -> Stepped:
-    return Stepped(*(np.stack([_f32(f(s)) for s in states]) for f in (
-        lambda s: s.obs, lambda s: s.reward, lambda s: s.done, lambda s: s.truncated,
-        lambda s: s.info["final_obs"], lambda s: s.metrics.get("diverged", 0.0))))
+def _stack(states) -> State:
+    """n envs' States as one of the batch (float32): what the learner reads of a step, no ``pipeline_state``."""
+    from envs.base import State  # here: a worker imports JAX only once it has put it on the CPU (``_serve``)
+
+    stack = lambda f: np.stack([_f32(f(s)) for s in states])  # noqa: E731
+    return State(pipeline_state=None, obs=stack(lambda s: s.obs), reward=stack(lambda s: s.reward),
+                 done=stack(lambda s: s.done), truncated=stack(lambda s: s.truncated),
+                 info={"final_obs": stack(lambda s: s.info["final_obs"])},
+                 metrics={"diverged": stack(lambda s: s.metrics.get("diverged", 0.0))})
 
 
 def play_episode(env, act: Callable[[Any], Any], key, step: Callable | None = None
@@ -136,7 +133,7 @@ class LocalEnvs:
         self.states = [env.reset(key) for env, key in zip(self.envs, keys)]
         return np.stack([_f32(s.obs) for s in self.states])
 
-    def step(self, actions: np.ndarray) -> Stepped:
+    def step(self, actions: np.ndarray) -> State:
         self.states = [env.step(s, a) for env, s, a in zip(self.envs, self.states, actions)]
         return _stack(self.states)
 
@@ -175,7 +172,7 @@ class LocalEnvs:
 
 class BatchedEnvs(LocalEnvs):
     """``n`` envs as one batched env, ``make_env.make_batch(n)`` (its ``reset(keys[n]) -> obs[n]`` and
-    ``step(actions[n]) -> Stepped``), with ``LocalEnvs``' evaluation on a single env from ``make_env()``."""
+    ``step(actions[n]) -> State``), with ``LocalEnvs``' evaluation on a single env from ``make_env()``."""
 
     def __init__(self, make_env: Callable[[], Any], n: int):
         super().__init__(make_env, 0)
@@ -184,7 +181,7 @@ class BatchedEnvs(LocalEnvs):
     def reset(self, keys: np.ndarray) -> np.ndarray:
         return self.batch.reset(keys)
 
-    def step(self, actions: np.ndarray) -> Stepped:
+    def step(self, actions: np.ndarray) -> State:
         return self.batch.step(actions)
 
     def get_state(self) -> list:
@@ -340,8 +337,10 @@ class WorkerPool(_Closing):
     def reset(self, group: int, keys: np.ndarray) -> np.ndarray:
         return np.concatenate(self._scatter(group, "reset", np.asarray(keys)))
 
-    def step(self, group: int, actions: np.ndarray) -> Stepped:
-        return Stepped(*(np.concatenate(field) for field in zip(*self._scatter(group, "step", actions))))
+    def step(self, group: int, actions: np.ndarray) -> State:
+        import jax  # the host's, already loaded: joins the workers' States leaf by leaf
+
+        return jax.tree.map(lambda *parts: np.concatenate(parts), *self._scatter(group, "step", actions))
 
     def get_state(self, group: int) -> list:
         return [state for part in self._scatter(group, "get_state", None) for state in part]

@@ -1,5 +1,5 @@
 """The single run: its config, state and logs, and the pure pieces of one run's training program. This module owns
-``TrainConfig``, ``RunState``, ``ChunkLog``, ``Outcome``, the ``Env`` protocol and ``make_train``; everything that
+``TrainConfig``, ``RunState``, ``ChunkLog`` and ``make_train``; everything that
 runs many of them is built on it: ``dspear_jax.group`` (several algorithms' batches of runs as one compiled program,
 chunk by chunk, evaluations in ``dspear_jax.lanes``), ``dspear_jax.host_loop`` (environments stepped on the host)
 and ``dspear_jax.runner`` (the loop that trains, checkpoints and logs them). Nothing here imports those.
@@ -19,17 +19,17 @@ only between chunks (``loop.train`` drives them).
 With ``envs_per_seed`` K > 1 an iteration steps K environments, stores K transitions and does K updates: the
 update-to-data ratio stays 1 and the step budget is unchanged.
 
-The environment is any object with ``reset(key)``, ``step(state, action)``, ``observation_size``,
-``action_size`` and ``horizon`` whose states carry ``obs``, ``reward``, ``done``, ``truncated`` and
-``info["final_obs"]`` (the observation that ended the step, before an auto-reset replaced ``obs``); see ``Env``. A
-state's ``metrics["diverged"]``, where the env reports it, counts the training envs whose simulation diverged (and
-restarted) in each chunk: ``ChunkLog.train_diverged``.
-``dspear_jax`` imports no environment package.
+The environment is any object of the contract ``envs.base.Env``: ``reset(key)``, ``step(state, action)``,
+``observation_size``, ``action_size`` and ``horizon``, whose states carry ``obs``, ``reward``, ``done``,
+``truncated`` and ``info["final_obs"]`` (the observation that ended the step, before an auto-reset replaced
+``obs``). A state's ``metrics["diverged"]``, where the env reports it, counts the training envs whose simulation
+diverged (and restarted) in each chunk: ``ChunkLog.train_diverged``.
+``dspear_jax`` imports only that contract of ``envs`` (``envs.base``), no environment.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -37,27 +37,7 @@ from flax import struct
 
 from dspear_jax import lanes as eval_lanes, learners, replay
 from dspear_jax.transition import Transition
-
-
-class EnvState(Protocol):
-    obs: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
-    info: dict[str, Any]
-    metrics: dict[str, jax.Array]  # may hold "diverged" (1.0: the step's simulation diverged; the env restarted)
-
-
-class Env(Protocol):
-    """A pure-JAX environment with auto-reset inside ``step`` (MJX Lift/Door, or any jittable task)."""
-
-    observation_size: int
-    action_size: int
-    horizon: int
-
-    def reset(self, key: jax.Array) -> EnvState: ...
-
-    def step(self, state: EnvState, action: jax.Array) -> EnvState: ...
+from envs.base import Env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,24 +113,6 @@ class ChunkLog:
     finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
 
 
-@struct.dataclass
-class Outcome:
-    """What one environment step reports to the learner (leading axis K)."""
-
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
-    final_obs: jax.Array  # the observation the step reached, before an auto-reset replaced it
-    diverged: jax.Array  # 1.0 where the step's simulation diverged and the env restarted (0 if it never reports it)
-
-    @classmethod
-    def of(cls, env_state) -> "Outcome":
-        metrics = getattr(env_state, "metrics", None) or {}
-        return cls(reward=env_state.reward, done=env_state.done, truncated=env_state.truncated,
-                   final_obs=env_state.info["final_obs"],
-                   diverged=metrics.get("diverged", jnp.zeros_like(env_state.reward)))
-
-
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """The pure pieces of one run's training program; see the module docstring."""
@@ -160,7 +122,7 @@ class Trainer:
     env: Env
     init: Callable[[jax.Array], RunState]
     choose_action: Callable[..., tuple[RunState, jax.Array]]  # (run, obs, step) -> (run, K actions)
-    record: Callable[..., tuple[RunState, tuple]]  # (run, action, Outcome, step): store K transitions, K updates
+    record: Callable[..., tuple[RunState, tuple]]  # (run, action, K env States, step): store K transitions, K updates
     act: Callable[..., jax.Array]  # (learner, obs, key, deterministic) -> actions
     lanes: int  # evaluation lanes L a fused program needs (``lanes.EvalLanes``)
 
@@ -170,7 +132,7 @@ def _check_env(env) -> None:
                if not hasattr(env, name)]
     if missing:
         raise TypeError(f"make_train: the environment lacks {missing}; it needs reset(key), step(state, action), "
-                        "observation_size, action_size and horizon (see dspear_jax.train.Env)")
+                        "observation_size, action_size and horizon (see envs.base.Env)")
 
 
 def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig, env: Env,
@@ -249,8 +211,8 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
     def record(run: RunState, action, outcome, step: jax.Array):
         """Store the K transitions from ``run``'s current observations and do K updates (none during warm-up).
 
-        ``outcome`` holds the step's ``reward``, ``done``, ``truncated``, ``final_obs`` and ``diverged`` (leading
-        axis K).
+        ``outcome`` is the step's env state (leading axis K): its ``reward``, ``done``, ``truncated``,
+        ``info["final_obs"]`` and ``metrics["diverged"]`` (0 where the env does not report it) are read.
         The observations are read from ``run`` rather than passed in, so a caller that donates ``run`` never
         hands the same buffer in twice.
         """
@@ -259,14 +221,16 @@ def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig
         warm = step < cfg.warmup_steps
         truncated = outcome.truncated.astype(jnp.float32)
         done = outcome.done.astype(jnp.float32)
+        diverged = outcome.metrics.get("diverged", jnp.zeros_like(outcome.reward))
         transition = Transition(obs=obs, action=action, reward=outcome.reward.astype(jnp.float32),
-                                next_obs=outcome.final_obs, terminal=done * (1.0 - truncated), truncated=truncated)
+                                next_obs=outcome.info["final_obs"], terminal=done * (1.0 - truncated),
+                                truncated=truncated)
         rs = replay.add(run.buffer, transition)
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         ts, rs, metrics = jax.lax.cond(warm, lambda: (run.learner, rs, zeros),
                                        lambda: learn(run.learner, rs, k_learn))
         episode_return = run.episode_return + transition.reward
-        finished = (jnp.sum(episode_return * done), jnp.sum(done), jnp.sum(outcome.diverged.astype(jnp.float32)))
+        finished = (jnp.sum(episode_return * done), jnp.sum(done), jnp.sum(diverged.astype(jnp.float32)))
         run = run.replace(learner=ts, buffer=rs, key=k_next, step=run.step + k_envs,
                           episode_return=episode_return * (1.0 - done))
         return run, (metrics, ~warm, finished)

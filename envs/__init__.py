@@ -2,7 +2,8 @@
 
 Imports are lazy: ``backend="robosuite"`` never imports MJX, and ``backend="mjx"`` never imports the
 check path (``envs.robosuite_env``); the MJX scene still reads its MJCF from the robosuite package.
-``backend="mujoco"`` (``envs.native``) steps the MJX task's model and functions in C MuJoCo, a batch of ``n``.
+A task (``envs.task``: its layout and pure functions) is stepped by an engine: ``backend="mjx"`` by
+``envs.mjx_env.MjxEnv``, ``backend="mujoco"`` by ``envs.native.NativeEnv`` (C MuJoCo, a batch of ``n``).
 
 Importing ``envs`` also registers ``dspear/Lift-v0`` and ``dspear/Door-v0`` with gymnasium (``envs.gym``,
 docs/gymnasium.md); that imports gymnasium only, ``envs.gym`` loads at the first ``gymnasium.make``. It also drops
@@ -25,7 +26,7 @@ def make(name: str, backend: str = "mjx", **config):
     """The environment ``name`` ("Lift" | "Door") on ``backend`` ("mjx" | "mujoco" | "robosuite").
 
     ``config`` holds the backend's config fields: ``envs.robosuite_env.RobosuiteConfig`` for
-    robosuite, the task's MJX config (``envs.mjx_env.EnvConfig``) for mjx and mujoco. mujoco also takes
+    robosuite, the task's config (``envs.task.EnvConfig``) for mjx and mujoco. mujoco also takes
     ``n``, the envs of its batch (default 1): an ``envs.native.NativeEnv`` (``.single()``: one env's State API).
     """
     if name not in NAMES:
@@ -41,8 +42,8 @@ def make(name: str, backend: str = "mjx", **config):
             from envs.door import Door as task
         return task(**config)
     if backend == "mujoco":
-        from envs.mjx_env import EnvConfig
         from envs.native import NativeEnv, shared_task
+        from envs.task import EnvConfig
 
         n = config.pop("n", 1)
         return NativeEnv(shared_task(name, EnvConfig(**config)), n)

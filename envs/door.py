@@ -4,16 +4,63 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
-from envs.mjx_env import EnvConfig, MjxEnv
+from envs.mjx_env import MjxEnv
+from envs.task import EnvConfig, Sampler, Task
+
+
+class DoorTask(Task):
+    """Door's layout (its root, door and handle, hinge and latch joints) and functions (``envs.task``)."""
+
+    name = "Door"
+    observation_size = 57
+
+    def __init__(self, config: EnvConfig):
+        super().__init__(config)
+        rs = self.robosuite_env
+        sampler = rs.placement_initializer
+        if sampler.rotation_axis != "z" or sampler.ensure_object_boundary_in_range or not rs.use_latch:
+            raise ValueError("robosuite's Door sampler changed (expected a z rotation range, latch on)")
+        self.sampler = Sampler.of(sampler, rotation=(min(sampler.rotation), max(sampler.rotation)))
+        self.door_z = self.sampler.z - rs.door.bottom_offset[2]
+        m = self.mj_model
+        self.root_body = m.body(rs.door.root_body).id
+        self.door_body = m.body(rs.door.door_body).id
+        self.handle_site = m.site(rs.door.important_sites["handle"]).id
+        self.hinge_qpos = m.joint(rs.door.joints[0]).qposadr[0]
+        self.latch_qpos = m.joint(rs.door.joints[1]).qposadr[0]
+
+    def place(self, key, qpos):
+        x, y, angle = self.sampler.sample(key)
+        placement = {"door_pos": jnp.array([x, y, self.door_z]),
+                     "door_quat": jnp.array([jnp.cos(angle / 2), 0.0, 0.0, jnp.sin(angle / 2)])}
+        return qpos, placement
+
+    def model_overrides(self, placement):
+        # robosuite moves the door by editing the model, so each episode steps its own copy of two fields.
+        return {"body_pos": (self.root_body, placement["door_pos"]),
+                "body_quat": (self.root_body, placement["door_quat"])}
+
+    def object_obs(self, data) -> jax.Array:
+        door_pos, handle_pos = data.xpos[self.door_body], data.site_xpos[self.handle_site]
+        eef = data.site_xpos[self.eef_site]
+        return jnp.concatenate([door_pos, handle_pos, data.qpos[self.hinge_qpos, None], door_pos - eef,
+                                handle_pos - eef, data.qpos[self.latch_qpos, None]])
+
+    def reward(self, data, contact):
+        dist = jnp.linalg.norm(data.site_xpos[self.handle_site] - data.site_xpos[self.eef_site])
+        reach = 1.0 - jnp.tanh(10.0 * dist)
+        handle = jnp.minimum(jnp.abs(data.qpos[self.latch_qpos]) / (0.5 * jnp.pi), 1.0)
+        opened = (data.qpos[self.hinge_qpos] > 0.3).astype(jnp.float32)
+        reward = jnp.where(opened > 0, 1.0, 0.25 * reach + 0.25 * handle)
+        return reward, {"reach": reach, "handle": handle, "open": opened, "success": opened}
 
 
 class Door(MjxEnv):
     """Open the latched door: pure JAX, jit/vmap over any batch, auto-reset inside ``step``.
 
     Construct with keyword settings, ``Door(horizon=500, init_noise=0.02, physics=PhysicsConfig(...),
-    osc=OscConfig(...))`` (fields of ``envs.mjx_env.EnvConfig``; defaults are the paper's protocol).
+    osc=OscConfig(...))`` (fields of ``envs.task.EnvConfig``; defaults are the paper's protocol).
 
     Contract (shared with the robosuite backend):
       reset(key) -> State; step(state, action[4] in [-1, 1]) -> State;
@@ -33,50 +80,5 @@ class Door(MjxEnv):
       Reward: 1 if open, else 0.25 reach + 0.25 handle (robosuite's shaped reward, reward_scale 1).
     """
 
-    task = "Door"
-    observation_size = 57
-
     def __init__(self, **config):
-        super().__init__(EnvConfig(**config))
-        rs = self.robosuite_env
-        sampler = rs.placement_initializer
-        if sampler.rotation_axis != "z" or sampler.ensure_object_boundary_in_range or not rs.use_latch:
-            raise ValueError("robosuite's Door sampler changed (expected a z rotation range, latch on)")
-        self._x_range = np.asarray(sampler.x_range) + sampler.reference_pos[0]
-        self._y_range = np.asarray(sampler.y_range) + sampler.reference_pos[1]
-        self._rot_range = (min(sampler.rotation), max(sampler.rotation))
-        self._door_z = sampler.reference_pos[2] + sampler.z_offset - rs.door.bottom_offset[2]
-        m = self.mj_model
-        self._root_body = m.body(rs.door.root_body).id
-        self._door_body = m.body(rs.door.door_body).id
-        self._handle_site = m.site(rs.door.important_sites["handle"]).id
-        self._hinge_qpos = m.joint(rs.door.joints[0]).qposadr[0]
-        self._latch_qpos = m.joint(rs.door.joints[1]).qposadr[0]
-
-    def _place(self, key, qpos):
-        kx, ky, kr = jax.random.split(key, 3)
-        x = jax.random.uniform(kx, (), minval=self._x_range[0], maxval=self._x_range[1])
-        y = jax.random.uniform(ky, (), minval=self._y_range[0], maxval=self._y_range[1])
-        angle = jax.random.uniform(kr, (), minval=self._rot_range[0], maxval=self._rot_range[1])
-        placement = {"door_pos": jnp.array([x, y, self._door_z]),
-                     "door_quat": jnp.array([jnp.cos(angle / 2), 0.0, 0.0, jnp.sin(angle / 2)])}
-        return qpos, placement
-
-    def model_overrides(self, placement):
-        # robosuite moves the door by editing the model, so each episode steps its own copy of two fields.
-        return {"body_pos": (self._root_body, placement["door_pos"]),
-                "body_quat": (self._root_body, placement["door_quat"])}
-
-    def _object_obs(self, data: mjx.Data) -> jax.Array:
-        door_pos, handle_pos = data.xpos[self._door_body], data.site_xpos[self._handle_site]
-        eef = data.site_xpos[self._eef_site]
-        return jnp.concatenate([door_pos, handle_pos, data.qpos[self._hinge_qpos, None], door_pos - eef,
-                                handle_pos - eef, data.qpos[self._latch_qpos, None]])
-
-    def _reward(self, data: mjx.Data):
-        dist = jnp.linalg.norm(data.site_xpos[self._handle_site] - data.site_xpos[self._eef_site])
-        reach = 1.0 - jnp.tanh(10.0 * dist)
-        handle = jnp.minimum(jnp.abs(data.qpos[self._latch_qpos]) / (0.5 * jnp.pi), 1.0)
-        opened = (data.qpos[self._hinge_qpos] > 0.3).astype(jnp.float32)
-        reward = jnp.where(opened > 0, 1.0, 0.25 * reach + 0.25 * handle)
-        return reward, {"reach": reach, "handle": handle, "open": opened, "success": opened}
+        super().__init__(DoorTask(EnvConfig(**config)))

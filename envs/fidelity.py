@@ -92,11 +92,11 @@ def push_off(obs: jax.Array, t: jax.Array) -> jax.Array:
     to_cube = obs[7:10]  # cube - eef
     behind = to_cube - jnp.array([0.0, 0.06, 0.0])
     aligned = jnp.linalg.norm(behind[:2]) < 0.01
-    approach = scripted._move(jnp.where(aligned, behind, behind + jnp.array([0.0, 0.0, 0.08])))
+    approach = scripted.move_by(jnp.where(aligned, behind, behind + jnp.array([0.0, 0.0, 0.08])))
     # behind the cube in line with it, at its height, up to touching it: push (the phase needs no memory)
     pushing = (jnp.abs(to_cube[0]) < 0.015) & (jnp.abs(to_cube[2]) < 0.015) & (to_cube[1] > 0.02) & (
         to_cube[1] < 0.07)
-    push = jnp.array([scripted._move(to_cube[0]), 1.0, scripted._move(to_cube[2])])
+    push = jnp.array([scripted.move_by(to_cube[0]), 1.0, scripted.move_by(to_cube[2])])
     fallen = obs[2] < TABLE_TOP - 0.1
     move = jnp.where(fallen, jnp.zeros(3), jnp.where(pushing, push, approach))
     return jnp.concatenate([move, jnp.ones(1)])

@@ -1,20 +1,20 @@
-"""Lift and Door on C MuJoCo: the MJX task's own model and JAX functions, stepped by MuJoCo's C engine on the CPU.
+"""Lift and Door on C MuJoCo: the task's own model and JAX functions (``envs.task``), stepped by MuJoCo's C engine.
 
 ``NativeEnv`` (``envs.make(name, backend="mujoco", n=N, **EnvConfig fields)``) holds N ``mujoco.MjData`` of ONE
-``mujoco.MjModel``, the MJX task's ``mj_model`` (the dieted scene and its solver settings). A control step runs
-the task's substeps in robosuite's ``lite_physics`` order, as ``MjxEnv._step`` does: per substep ``mj_step1`` of
+``mujoco.MjModel``, the task's ``mj_model`` (the dieted scene and its solver settings). A control step runs the
+task's substeps in robosuite's ``lite_physics`` order, as ``envs.mjx_env.MjxEnv.step`` does: per substep ``mj_step1`` of
 every env (position and velocity stages), then one jitted, vmapped call computes the batch's OSC torques from each
 env's ``mj_fullM``, ``mj_jacSite`` and ``qfrc_bias`` (the goal and grip are set once per control step, after the
 first substep's position stage), then ``mj_step2`` of every env (actuation, constraint solve, Euler). After the last
-substep one jitted, vmapped call of the task's ``outcome`` and ``diverged`` reads a ``Snapshot`` of the C state.
-So the placement (``sample_initial``), observation, reward (with the grasp contact test), OSC and divergence rule
-are the MJX task's functions called on C MuJoCo's state, not ports of them.
+substep one jitted, vmapped call of the task's ``outcome`` and ``diverged`` reads a ``Snapshot`` of the C state
+and its padded ``Contacts``. So the placement (``sample_initial``), observation, reward (with the grasp contact
+test), OSC and divergence rule are the task's functions called on C MuJoCo's state, the same ones MJX calls.
 
-Door's placement lives in the model (``MjxEnv.model_overrides``: the door root's body_pos/body_quat). The envs
+Door's placement lives in the model (``Task.model_overrides``: the door root's body_pos/body_quat). The envs
 share one model, so each env writes its rows into it before each of its position stages (``mj_step1``,
 ``mj_fwdPosition``), the only stages that read them: two 3- and 4-float writes per env and substep.
 
-A step ends an episode at the horizon or where it diverged (``MjxEnv.outcome``: non-finite or |qvel| above
+A step ends an episode at the horizon or where it diverged (``Task.outcome``: non-finite or |qvel| above
 ``physics.max_speed``, and also where C MuJoCo reset a bad state itself, as ``RobosuiteEnv`` reports); the env then
 restarts from ``sample_initial`` of its episode key, as MJX's auto-reset does.
 
@@ -36,9 +36,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from dspear_jax.host_workers import Stepped
 from envs.base import State
-from envs.mjx_env import EnvConfig, MjxEnv
+from envs.task import EnvConfig, Task
 
 # C MuJoCo's own resets of a bad state (non-finite or beyond 1e10 qpos, qvel or qacc) within mj_step1/mj_step2.
 C_RESETS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
@@ -53,17 +52,13 @@ PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads 
 
 @struct.dataclass
 class Contacts:
-    """C MuJoCo's contact list, padded with non-touching slots (geoms -1, dist 1 > includemargin 0)."""
+    """C MuJoCo's contact list as the task's contact test reads it, padded with non-touching slots (geoms -1,
+    dist 1 > includemargin 0)."""
 
     geom1: jax.Array
     geom2: jax.Array
     dist: jax.Array
     includemargin: jax.Array
-
-
-@struct.dataclass
-class Contact:
-    contact: Contacts  # where mjx.Data keeps it (``data._impl.contact``)
 
 
 @struct.dataclass
@@ -78,7 +73,6 @@ class Snapshot:
     qfrc_bias: jax.Array | None = None
     xpos: jax.Array | None = None
     xquat: jax.Array | None = None
-    _impl: Contact | None = None
 
 
 def _raw_keys(keys) -> np.ndarray:
@@ -89,19 +83,21 @@ def _raw_keys(keys) -> np.ndarray:
 
 
 class NativeEnv:
-    """``n`` envs of one MJX task on C MuJoCo, stepped as a batch (module doc).
+    """``n`` envs of one task on C MuJoCo, stepped as a batch (module doc).
 
     Batch contract (the host envs' ``dspear_jax.host_workers.HostEnvs``): ``reset(keys[n]) -> obs[n, obs]``;
-    ``step(actions[n, 4]) -> Stepped`` (obs after auto-reset, reward, done, truncated, final_obs, diverged), with
-    the step's metrics in ``metrics`` ({name: float32[n]}: the task's terms and ``diverged``); ``reset_to(index,
-    qpos, qvel, key, placement=None)`` starts env ``index`` from a physics state as ``MjxEnv.reset_to`` does;
+    ``step(actions[n, 4]) -> State`` (``envs.base.State`` of the batch: obs after auto-reset, reward, done,
+    truncated, ``info["final_obs"]``, ``metrics``: {name: float32[n]}, the task's terms and ``diverged``; no
+    ``pipeline_state``), the metrics also kept in ``metrics``; ``reset_to(index, qpos, qvel, key, placement=None)``
+    starts env ``index`` from a physics state as ``MjxEnv.reset_to`` does;
     ``get_state()`` is each env's whole state (a picklable dict per env) and ``set_state`` puts such a list back.
     ``single()`` is the State-contract view of a batch of one (``envs.base``: parity harness, evaluation).
     Episode bookkeeping per env: ``steps``, ``rng`` (raw key of the next episode), ``grip``, ``initial_joint``,
-    ``placement`` ({name: [n, ...]}).
+    ``placement`` ({name: [n, ...]}). ``start`` and ``position_stage`` are the steps' own stages, which
+    benchmarks/ wrap to read the C state where a step restarts an env or between substeps.
     """
 
-    def __init__(self, task: MjxEnv, n: int):
+    def __init__(self, task: Task, n: int):
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"NativeEnv: n is the number of envs in the batch, an int >= 1; got {n!r}")
         self.task, self.n, self.config = task, int(n), task.config
@@ -117,7 +113,7 @@ class NativeEnv:
         self.steps = np.zeros(self.n, np.int32)
         self.rng = np.zeros((self.n, 2), np.uint32)
         self.grip = np.zeros((self.n, 2), np.float32)
-        self.initial_joint = np.zeros((self.n, len(task._arm_qpos)), np.float32)
+        self.initial_joint = np.zeros((self.n, len(task.arm_qpos)), np.float32)
         self.placement: dict[str, np.ndarray] = {}
         self.obs: np.ndarray | None = None
         self.metrics: dict[str, np.ndarray] = {}
@@ -142,7 +138,7 @@ class NativeEnv:
         self.placement = {k: np.array(v) for k, v in placement.items()}
         qpos, rng = np.asarray(qpos), np.asarray(rng)
         for e in range(self.n):
-            self._start(e, qpos[e], np.zeros(self.model.nv), rng[e])
+            self.start(e, qpos[e], np.zeros(self.model.nv), rng[e])
         self.obs, self.metrics = self._observe_starts()
         return self.obs.copy()
 
@@ -158,14 +154,14 @@ class NativeEnv:
         placement, rng = self.task.placement_for(qpos, _raw_keys(key), placement)
         for name, value in placement.items():
             self.placement[name][index] = np.asarray(value)
-        self._start(index, qpos, qvel, np.asarray(rng))
+        self.start(index, qpos, qvel, np.asarray(rng))
         obs, metrics = self._observe_starts()
         self.obs[index] = obs[index]
         for name, value in metrics.items():
             self.metrics[name][index] = value[index]
         return self.obs[index].copy()
 
-    def step(self, actions) -> Stepped:
+    def step(self, actions) -> State:
         """One control step of every env (``MjxEnv.step``'s semantics, auto-reset included)."""
         if self.obs is None:
             raise ValueError("NativeEnv.step: reset(keys) first")
@@ -176,7 +172,7 @@ class NativeEnv:
         p = self._programs
         c_resets = self._c_resets()
         for substep in range(self.config.physics.substeps):
-            self._position_stage()
+            self.position_stage()
             snapshot = self._snapshot(CONTROL_FIELDS)
             if substep == 0:  # robosuite sets the goal once per control step, after the first position stage
                 goal_pos, goal_mat, grip, grip_ctrl = p.control(snapshot, actions, self.grip)
@@ -186,7 +182,7 @@ class NativeEnv:
                 view[:] = row
                 mujoco.mj_step2(self.model, data)
         c_reset = self._c_resets() > c_resets
-        obs, reward, metrics, diverged = jax.device_get(p.outcome(self._snapshot(OUTCOME_FIELDS, contacts=True),
+        obs, reward, metrics, diverged = jax.device_get(p.outcome(self._snapshot(OUTCOME_FIELDS), self._contacts(),
                                                                   self.obs, c_reset))
         self.grip = np.array(grip)
         self.steps += 1
@@ -198,12 +194,13 @@ class NativeEnv:
             for e in ended:
                 for name, value in placement.items():
                     self.placement[name][e] = value[e]
-                self._start(e, qpos[e], np.zeros(self.model.nv), rng[e])
+                self.start(e, qpos[e], np.zeros(self.model.nv), rng[e])
             obs[ended] = self._observe_starts()[0][ended]
         self.obs, self.metrics = obs, {k: np.array(v) for k, v in metrics.items()}
         flag = truncated.astype(np.float32)
-        return Stepped(obs=obs.copy(), reward=np.asarray(reward, np.float32), done=flag, truncated=flag,
-                       final_obs=final_obs, diverged=diverged.astype(np.float32))
+        return State(pipeline_state=None, obs=obs.copy(), reward=np.asarray(reward, np.float32), done=flag,
+                     truncated=flag, info={"final_obs": final_obs},
+                     metrics={k: v.copy() for k, v in self.metrics.items()})
 
     def get_state(self) -> list[dict]:
         """Each env's whole state, one picklable dict of numpy arrays per env: MuJoCo's integration state and the
@@ -241,7 +238,7 @@ class NativeEnv:
             self._overrides[e] = self._model_rows(e)
 
     # ----- internals ------------------------------------------------------------------------------
-    def _start(self, e: int, qpos: np.ndarray, qvel: np.ndarray, rng: np.ndarray) -> None:
+    def start(self, e: int, qpos: np.ndarray, qvel: np.ndarray, rng: np.ndarray) -> None:
         """Env ``e`` at a new episode's state (its placement already in ``self.placement``): fresh data (the solver
         warm-starts from zero, as after robosuite's reset), then the position and velocity stages."""
         data, m = self.datas[e], self.model
@@ -253,7 +250,7 @@ class NativeEnv:
         mujoco.mj_fwdPosition(m, data)
         mujoco.mj_fwdVelocity(m, data)
         self.steps[e], self.rng[e], self.grip[e] = 0, rng, 0.0
-        self.initial_joint[e] = np.asarray(qpos, np.float32)[self.task._arm_qpos]
+        self.initial_joint[e] = np.asarray(qpos, np.float32)[self.task.arm_qpos]
 
     def _model_rows(self, e: int) -> list:
         """Env ``e``'s placement as the model rows its position stages write: (model array, row, value)."""
@@ -263,12 +260,12 @@ class NativeEnv:
 
     def _observe_starts(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Every env's observation and metrics (diverged 0) of its current state, as an episode start reports."""
-        obs, metrics = jax.device_get(self._programs.start(self._snapshot(OUTCOME_FIELDS, contacts=True)))
+        obs, metrics = jax.device_get(self._programs.start(self._snapshot(OUTCOME_FIELDS), self._contacts()))
         return np.array(obs), {k: np.array(v) for k, v in metrics.items()}
 
-    def _position_stage(self) -> None:
+    def position_stage(self) -> None:
         """Every env's mj_step1 (its model rows written first), then the mass matrix and Jacobians the OSC reads."""
-        m, site = self.model, self.task._eef_site
+        m, site = self.model, self.task.eef_site
         for e, (data, qm) in enumerate(zip(self.datas, self._views["qM"])):
             for array, row, value in self._overrides[e]:
                 array[row] = value
@@ -276,10 +273,10 @@ class NativeEnv:
             mujoco.mj_fullM(m, self._mass[e], qm)
             mujoco.mj_jacSite(m, data, self._jac_pos[e], self._jac_ori[e], site)
 
-    def _snapshot(self, fields: tuple[str, ...], contacts: bool = False) -> Snapshot:
+    def _snapshot(self, fields: tuple[str, ...]) -> Snapshot:
         arrays = {f: np.stack(self._views[f]) for f in fields}
         arrays["site_xmat"] = arrays["site_xmat"].reshape(self.n, -1, 3, 3)
-        return Snapshot(**arrays, _impl=Contact(self._contacts()) if contacts else None)
+        return Snapshot(**arrays)
 
     def _contacts(self) -> Contacts:
         most = max(data.ncon for data in self.datas)
@@ -303,16 +300,22 @@ class _Programs:
     """The task's functions, jitted and vmapped over a batch (traced at ``physics.matmul_precision``)."""
 
     sample: callable  # keys [n, 2] -> (qpos, placement, next keys)
-    start: callable  # Snapshot -> (obs, metrics)
+    start: callable  # (Snapshot, Contacts) -> (obs, metrics)
     control: callable  # (Snapshot, actions, grip) -> (goal_pos, goal_mat, grip, grip_ctrl)
     torques: callable  # (Snapshot, mass, jac_pos, jac_ori, goal_pos, goal_mat, initial_joint, grip_ctrl) -> ctrl
-    outcome: callable  # (Snapshot, previous obs, C reset) -> (obs, reward, metrics, diverged)
+    outcome: callable  # (Snapshot, Contacts, previous obs, C reset) -> (obs, reward, metrics, diverged)
 
 
 _PROGRAMS: dict = {}
 
 
-def _programs(task: MjxEnv) -> _Programs:
+def clear_programs() -> None:
+    """Forget the traced programs: the next batch traces its task's functions afresh (benchmarks/ that change a
+    module constant the functions read, such as ``osc.CONDITIONING``)."""
+    _PROGRAMS.clear()
+
+
+def _programs(task: Task) -> _Programs:
     """One set per task class and config up to the horizon (which no program reads), so batches, their
     evaluation envs and tasks of other horizons share the traced and compiled functions."""
     key = (type(task), dataclasses.replace(task.config, horizon=1))
@@ -321,7 +324,7 @@ def _programs(task: MjxEnv) -> _Programs:
     return _PROGRAMS[key]
 
 
-def _build_programs(task: MjxEnv) -> _Programs:
+def _build_programs(task: Task) -> _Programs:
     precision = task.config.physics.matmul_precision
     nu = task.mj_model.nu
 
@@ -331,23 +334,19 @@ def _build_programs(task: MjxEnv) -> _Programs:
                 return f(*args)
         return jax.jit(jax.vmap(at_precision), compiler_options=XLA_OPTIONS)
 
-    def start(snapshot):
-        _, metrics = task._reward(snapshot)
-        return task._observe(snapshot), {**metrics, "diverged": jnp.zeros(())}
-
     def control(snapshot, action, grip):
         goal_pos, goal_mat = task.goal(snapshot, action)
         return goal_pos, goal_mat, *task.grip(grip, action)
 
     def torques(snapshot, mass, jac_pos, jac_ori, goal_pos, goal_mat, initial_joint, grip_ctrl):
         arm = task.osc_torques(mass, jac_pos, jac_ori, snapshot, goal_pos, goal_mat, initial_joint)
-        return jnp.zeros(nu).at[task._arm_act].set(arm).at[task._grip_act].set(grip_ctrl)
+        return task.ctrl(jnp.zeros(nu), arm, grip_ctrl)
 
-    def outcome(snapshot, previous_obs, c_reset):
+    def outcome(snapshot, contacts, previous_obs, c_reset):
         diverged = task.diverged(snapshot) | c_reset
-        return *task.outcome(snapshot, previous_obs, diverged), diverged
+        return *task.outcome(snapshot, contacts, previous_obs, diverged), diverged
 
-    return _Programs(sample=batched(task.sample_initial), start=batched(start), control=batched(control),
+    return _Programs(sample=batched(task.sample_initial), start=batched(task.start), control=batched(control),
                      torques=batched(torques), outcome=batched(outcome))
 
 
@@ -392,7 +391,7 @@ class NativeSingle:
             raise ValueError(f"NativeSingle.step: action has shape {action.shape}, expected ({self.action_size},) "
                              "(one env's action; step a batch with NativeEnv.step)")
         out = self.batch.step(action[None])
-        return self._state(out.reward[0], out.done[0], out.final_obs[0])
+        return self._state(out.reward[0], out.done[0], out.info["final_obs"][0])
 
     def _state(self, reward, done, final_obs) -> State:
         b = self.batch
@@ -409,12 +408,12 @@ class NativeSingle:
 class Factory:
     """Picklable maker of native envs for ``dspear_jax.host_workers.open_envs`` and ``runner.HostSteppedRunner``:
     ``Factory("Lift")()`` is a single env (what the trainer reads sizes from and evaluation plays),
-    ``make_batch(n)`` a batch of n. All of one task and config share one MJX task (model, traced functions) per
+    ``make_batch(n)`` a batch of n. All of one task and config share one task (model, traced functions) per
     process.
 
     Fields:
       name: "Lift" or "Door".
-      config: the task's ``envs.mjx_env.EnvConfig``.
+      config: the task's ``envs.task.EnvConfig``.
     """
 
     name: str
@@ -428,9 +427,13 @@ class Factory:
 
 
 @functools.lru_cache(maxsize=None)
-def shared_task(name: str, config: EnvConfig = EnvConfig()) -> MjxEnv:
-    """The MJX task ``name`` with ``config``, built once per process (its scene takes seconds) and shared by every
-    native env of that task and config: mutate its ``mj_model`` for all of them or for none."""
-    from envs import make
-
-    return make(name, backend="mjx", **{f.name: getattr(config, f.name) for f in dataclasses.fields(config)})
+def shared_task(name: str, config: EnvConfig = EnvConfig()) -> Task:
+    """The task ``name`` ("Lift" | "Door") with ``config``, built once per process (its scene takes seconds) and
+    shared by every native env of that task and config: mutate its ``mj_model`` for all of them or for none."""
+    if name == "Lift":
+        from envs.lift import LiftTask as task
+    elif name == "Door":
+        from envs.door import DoorTask as task
+    else:
+        raise ValueError(f"unknown task {name!r}; valid: Lift, Door")
+    return task(config)

@@ -47,7 +47,7 @@ COMPARED = ("mjx", "mujoco")  # the backends compared against robosuite
 
 
 def compared_env(task: str, backend: str, mjx_env=None, **config):
-    """(env, reset_to, step) of the compared backend: MJX's jitted once for every run (``mjx_env``: an MJX task
+    """(env, reset_to, step) of the compared backend: MJX's jitted once for every run (``mjx_env``: an MJX env
     already built), the native single env's as they are."""
     if backend == "mjx":
         env = mjx_env or make(task, backend="mjx", **config)
@@ -76,12 +76,15 @@ class Backends:
 
 
 class Twins:
-    """One task on C MuJoCo (the native env: the reference) and on MJX, the same MJX task (model, functions)."""
+    """One task on C MuJoCo (the native env: the reference) and on MJX: both engines step the same ``envs.task``
+    object (model, functions)."""
 
     def __init__(self, task: str, **config):
+        from envs.mjx_env import MjxEnv
+
         self.task, self.names = task, ("mujoco", "mjx")
         self.reference = make(task, backend="mujoco", n=1, **config).single()
-        self.compared, self.reset_to, self.step = compared_env(task, "mjx", mjx_env=self.reference.task)
+        self.compared, self.reset_to, self.step = compared_env(task, "mjx", mjx_env=MjxEnv(self.reference.task))
 
     def start(self, key: jax.Array):
         """The native env's reset from ``key``, and MJX started from its qpos, qvel and placement."""

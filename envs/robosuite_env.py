@@ -27,7 +27,6 @@ import robosuite
 from robosuite.controllers import load_composite_controller_config
 from robosuite.controllers.parts.controller_factory import load_part_controller_config
 
-from dspear_jax import checks
 from envs.base import State
 
 # GymWrapper's default keys for one robot without cameras, in its order.
@@ -240,8 +239,9 @@ class RobosuiteEnv:
         if state is not self._last:
             raise ValueError("robosuite cannot rewind: pass the State returned by the last reset/step")
         action = np.asarray(action, np.float64)
-        checks.expect_shape("RobosuiteEnv.step", "action", action, (self.action_size,),
-                            " (one env's action: robosuite steps one env at a time)")
+        if action.shape != (self.action_size,):
+            raise ValueError(f"RobosuiteEnv.step: action has shape {action.shape}, expected ({self.action_size},) "
+                             "(one env's action: robosuite steps one env at a time)")
         bad_before = self._bad_states()
         self._actions.append(action)
         obs_dict, reward, done, _ = self.raw.step(action)

@@ -26,7 +26,7 @@ OPEN = 0.35  # hinge angle (rad) where pulling stops; robosuite's success is > 0
 UNLATCH = 1.0  # handle angle (rad) at which the Door's latch clears the frame
 
 
-def _move(delta: jax.Array, gain: float = 10.0) -> jax.Array:
+def move_by(delta: jax.Array, gain: float = 10.0) -> jax.Array:
     """OSC input that moves ``delta`` metres, saturated at the controller's +-1."""
     return jnp.clip(gain * delta, -1.0, 1.0)
 
@@ -44,7 +44,7 @@ def lift(obs: jax.Array) -> jax.Array:
     holding = at_cube & (width < 0.065) & (jnp.abs(finger_vel).max() < 0.01)
     hover = jnp.array([to_cube[0], to_cube[1], to_cube[2] + 0.05])
     descend = jnp.where(xy_err < 0.01, to_cube, hover)
-    move = jnp.where(holding, jnp.array([0.0, 0.0, 0.5]), _move(descend))
+    move = jnp.where(holding, jnp.array([0.0, 0.0, 0.5]), move_by(descend))
     grip = jnp.where(at_cube, 1.0, -1.0)
     return jnp.concatenate([move, grip[None]])
 
@@ -68,7 +68,7 @@ def door(obs: jax.Array) -> jax.Array:
     at_handle = (xy_err < 0.01) & (jnp.abs(to_handle[2]) < 0.01)
     unlatched = (handle > UNLATCH) | (hinge > 0.02)
     hover = jnp.array([to_handle[0], to_handle[1], to_handle[2] + 0.06])
-    reach = _move(jnp.where(xy_err < 0.01, to_handle, hover))
+    reach = move_by(jnp.where(xy_err < 0.01, to_handle, hover))
     press = jnp.array([0.0, 0.0, -1.0])
     # pull towards the robot (pressing down keeps the latch open); hold still once open
     pull = jnp.where(hinge < OPEN, 1.0, 0.0) * jnp.array([0.0, 1.0, -0.3])

@@ -205,7 +205,7 @@ class _MjxView:
                 model = copy.deepcopy(self.env.mj_model)  # what MJX simulates (envs.scene's diet)
             else:  # robosuite's full scene: same joints, bodies and sites (envs.scene._check_layout)
                 model = mujoco.MjSpec.from_string(rs.model.get_xml()).compile()
-                if self.env.task == "Lift":  # MJX's cube size (robosuite samples one per hard reset)
+                if self.env.task.name == "Lift":  # MJX's cube size (robosuite samples one per hard reset)
                     half = self.env.config.physics.cube_half_size
                     for name in (*rs.cube.contact_geoms, *rs.cube.visual_geoms):
                         gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)

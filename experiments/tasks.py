@@ -20,8 +20,8 @@ def make_env(name: str, backend: str, physics: str = ""):
 def native_factory(name: str, physics: str = ""):
     """The picklable maker of task ``name``'s native MuJoCo envs (``envs.native.Factory``: a single env when called,
     ``make_batch(n)`` a batch) with the MJX overrides ``physics``, for the host-stepped path and its workers."""
-    from envs.mjx_env import EnvConfig
     from envs.native import Factory
     from envs.scene import PhysicsConfig
+    from envs.task import EnvConfig
 
     return Factory(name, EnvConfig(physics=PhysicsConfig.parse(physics)))

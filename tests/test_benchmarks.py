@@ -100,7 +100,7 @@ def test_diverged_states_reads_a_flung_cube_before_its_restart():
     record = records[0]
     assert (record["step"], record["env"], record["joint"], record["dof"]) == (1, 0, "cube_joint0", cube + 2)
     assert record["max_abs_qvel"] > 100 and record["finite"]
-    assert env._start.__name__ == "_start"  # the env's own restart is back
+    assert env.start.__name__ == "start"  # the env's own restart is back
     # history[t - 1]: the state step t was taken from (the flung one) and its actions; step 2 from env 0's restart
     assert len(history) == 2 and history[0][1][0, cube + 2] == 500.0 and history[1][3].tolist() == [0, 1]
     assert abs(history[1][1][0, cube + 2]) < 1

@@ -35,7 +35,7 @@ def lift():
     np.random.seed(0)
     rs.reset()
     return dict(env=env, rs=rs, qpos=rs.sim.data.qpos.copy(), qvel=rs.sim.data.qvel.copy(), rs_obs=robosuite_obs(rs),
-                reset_to=jax.jit(env.reset_to), step=jax.jit(env.step), reward=jax.jit(env._reward))
+                reset_to=jax.jit(env.reset_to), step=jax.jit(env.step), reward=jax.jit(env.reward))
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def door():
     root = rs.sim.model.body_name2id(rs.door.root_body)
     placement = {"door_pos": rs.sim.model.body_pos[root].copy(), "door_quat": rs.sim.model.body_quat[root].copy()}
     return dict(env=env, qpos=rs.sim.data.qpos.copy(), qvel=rs.sim.data.qvel.copy(), placement=placement,
-                rs_obs=robosuite_obs(rs), reset_to=jax.jit(env.reset_to), reward=jax.jit(env._reward))
+                rs_obs=robosuite_obs(rs), reset_to=jax.jit(env.reset_to), reward=jax.jit(env.reward))
 
 
 # ----- scene (C MuJoCo only) ---------------------------------------------------------------------
@@ -110,25 +110,25 @@ def test_lift_sizes_and_observation_equal_robosuite_at_the_same_state(lift):
 
 def test_lift_reward_terms_on_constructed_states(lift):
     env, reset_to, reward = lift["env"], lift["reset_to"], lift["reward"]
-    key, cube = jax.random.PRNGKey(0), env._cube_qpos
+    key, cube = jax.random.PRNGKey(0), env.task.cube_qpos
     start = reset_to(lift["qpos"], lift["qvel"], key)
     r, m = reward(start.pipeline_state)
     assert float(m["grasp"]) == 0 and float(m["lift"]) == 0 and 0 < float(m["reach"]) < 1
     np.testing.assert_allclose(r, m["reach"] / 2.25, rtol=1e-6)
 
-    eef = np.asarray(start.pipeline_state.site_xpos[env._eef_site])
+    eef = np.asarray(start.pipeline_state.site_xpos[env.task.eef_site])
     at_eef = reset_to(_with(lift["qpos"], cube, eef), lift["qvel"], key)
     _, m = reward(at_eef.pipeline_state)
     np.testing.assert_allclose(m["reach"], 1.0, atol=1e-5)
 
-    lifted = reset_to(_with(lift["qpos"], cube + 2, [env._table_z + 0.1]), lift["qvel"], key)
+    lifted = reset_to(_with(lift["qpos"], cube + 2, [env.task.table_z + 0.1]), lift["qvel"], key)
     r, m = reward(lifted.pipeline_state)
     assert float(r) == 1.0 and float(m["success"]) == 1 and float(m["lift"]) == 1
 
     # Close the fingers a little and centre the cube between the pads: both pads penetrate it.
-    closed = _with(lift["qpos"], env._grip_qpos[0], [0.008])
-    closed = _with(closed, env._grip_qpos[1], [-0.008])
-    pads = reset_to(closed, lift["qvel"], key).pipeline_state.geom_xpos[env._pad_geoms]
+    closed = _with(lift["qpos"], env.task.grip_qpos[0], [0.008])
+    closed = _with(closed, env.task.grip_qpos[1], [-0.008])
+    pads = reset_to(closed, lift["qvel"], key).pipeline_state.geom_xpos[env.task.pad_geoms]
     grasped = reset_to(_with(closed, cube, np.asarray(pads).mean(0)), lift["qvel"], key)
     r, m = reward(grasped.pipeline_state)
     assert float(m["grasp"]) == 1 and float(m["lift"]) == 1 and float(r) == 1.0  # held in the air: lifted
@@ -164,7 +164,7 @@ def test_lift_step_controls_and_auto_reset(lift):
         assert float(end.done) == 1 and float(end.truncated) == 1 and int(end.info["steps"]) == 0
         # a new episode, re-randomised: another cube position, arm near the initial joints, grip reset
         assert np.linalg.norm(end.info["final_obs"][:3] - end.obs[:3]) > 1e-3
-        assert np.abs(np.asarray(end.obs[10:17]) - env._init_arm).max() < 0.1
+        assert np.abs(np.asarray(end.obs[10:17]) - env.task.init_arm).max() < 0.1
         assert float(jnp.abs(end.info["grip"]).max()) == 0
         assert np.all(np.isfinite(end.reward)) and set(end.metrics) == {"reach", "grasp", "lift", "success", "diverged"}
     assert np.linalg.norm(ends[0].obs[:3] - ends[1].obs[:3]) > 1e-3  # different per episode key
@@ -185,7 +185,7 @@ def test_a_diverged_step_restarts_the_env_and_says_so(lift):
     assert float(out.reward) == 0 and all(float(v) == 0 for k, v in out.metrics.items() if k != "diverged")
     np.testing.assert_array_equal(out.info["final_obs"], flung.obs)
     assert int(out.info["steps"]) == 0 and np.all(np.isfinite(out.obs))
-    assert float(env.diverged(out.pipeline_state)) == 0  # the restarted physics is sound
+    assert float(env.task.diverged(out.pipeline_state)) == 0  # the restarted physics is sound
     calm = step(lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(5)), jnp.zeros(4))
     assert float(calm.metrics["diverged"]) == 0 and float(calm.done) == 0
 
@@ -220,10 +220,10 @@ def test_physics_matmuls_are_float32(lift):
 def test_initial_state_distribution_matches_robosuite_samplers(lift, door):
     keys = jax.random.split(jax.random.PRNGKey(3), 400)
     env = lift["env"]
-    qpos, _, _ = jax.jit(jax.vmap(env.sample_initial))(keys)
-    noise = np.asarray(qpos[:, env._arm_qpos]) - env._init_arm
+    qpos, _, _ = jax.jit(jax.vmap(env.task.sample_initial))(keys)
+    noise = np.asarray(qpos[:, env.task.arm_qpos]) - env.task.init_arm
     assert 0.017 < noise.std() < 0.023 and abs(noise.mean()) < 0.005
-    cube = np.asarray(qpos[:, env._cube_qpos:env._cube_qpos + 7])
+    cube = np.asarray(qpos[:, env.task.cube_qpos:env.task.cube_qpos + 7])
     assert np.abs(cube[:, :2]).max() <= 0.03 and np.abs(cube[:, :2]).max() > 0.025
     np.testing.assert_allclose(cube[:, 2], 0.8 + 0.01 + 0.021, atol=1e-6)
     yaw = 2 * np.arctan2(cube[:, 6], cube[:, 3])
@@ -231,7 +231,7 @@ def test_initial_state_distribution_matches_robosuite_samplers(lift, door):
     np.testing.assert_allclose(np.linalg.norm(cube[:, 3:], axis=1), 1, atol=1e-6)
 
     env = door["env"]
-    _, placement, _ = jax.jit(jax.vmap(env.sample_initial))(keys)
+    _, placement, _ = jax.jit(jax.vmap(env.task.sample_initial))(keys)
     pos, quat = np.asarray(placement["door_pos"]), np.asarray(placement["door_quat"])
     assert np.all((pos[:, 0] >= -0.13) & (pos[:, 0] <= -0.11)) and np.all(np.abs(pos[:, 1] + 0.35) <= 0.01)
     np.testing.assert_allclose(pos[:, 2], 1.1, atol=1e-6)
@@ -258,12 +258,12 @@ def test_door_reward_terms_on_constructed_states(door):
     np.testing.assert_allclose(r, 0.25 * m["reach"], rtol=1e-6)
     assert float(m["open"]) == 0 and float(m["handle"]) == 0
 
-    turned = reset_to(_with(door["qpos"], env._latch_qpos, [-np.pi / 4]), door["qvel"], key, placement)
+    turned = reset_to(_with(door["qpos"], env.task.latch_qpos, [-np.pi / 4]), door["qvel"], key, placement)
     r, m = reward(turned.pipeline_state)
     np.testing.assert_allclose(m["handle"], 0.5, rtol=1e-5)
     np.testing.assert_allclose(r, 0.25 * m["reach"] + 0.125, rtol=1e-5)
 
-    opened = reset_to(_with(door["qpos"], env._hinge_qpos, [0.35]), door["qvel"], key, placement)
+    opened = reset_to(_with(door["qpos"], env.task.hinge_qpos, [0.35]), door["qvel"], key, placement)
     r, m = reward(opened.pipeline_state)
     assert float(r) == 1.0 and float(m["open"]) == 1 and float(m["success"]) == 1
 
@@ -314,7 +314,7 @@ def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop(lift, p
 
     from envs import solver
 
-    m = Lift(physics=scene.PhysicsConfig.parse(physics))._model
+    m = Lift(physics=scene.PhysicsConfig.parse(physics)).model
     start = lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(0))
     d = lift["step"](start, jnp.zeros(4)).pipeline_state
     ref, out = jax.jit(mjx.solve)(m, d), jax.jit(solver.solve)(m, d)

@@ -14,6 +14,7 @@ import pytest
 import envs
 from dspear_jax import algorithms, host_loop, host_workers, train
 from envs import native, parity
+from envs.base import State
 from envs.mjx_env import EnvConfig
 from envs.robosuite_env import RobosuiteConfig
 
@@ -39,12 +40,12 @@ def test_batch_contract(lift):
     assert obs.shape == (N, 53) and obs.dtype == np.float32 and np.isfinite(obs).all()
     assert set(lift.metrics) == LIFT_METRICS and all(v.shape == (N,) for v in lift.metrics.values())
     out = lift.step(actions(0, 1)[0])
-    assert isinstance(out, host_workers.Stepped)
-    for name, value in out._asdict().items():
-        assert value.dtype == np.float32 and value.shape[0] == N, name
-    assert out.obs.shape == out.final_obs.shape == (N, 53)
-    np.testing.assert_array_equal(out.obs, out.final_obs)  # no episode ended
-    assert not out.done.any() and not out.diverged.any() and (out.reward > 0).all()
+    assert isinstance(out, State) and out.pipeline_state is None
+    for value in jax.tree.leaves(out):
+        assert value.dtype == np.float32 and value.shape[0] == N
+    assert out.obs.shape == out.info["final_obs"].shape == (N, 53)
+    np.testing.assert_array_equal(out.obs, out.info["final_obs"])  # no episode ended
+    assert not out.done.any() and not out.metrics["diverged"].any() and (out.reward > 0).all()
     np.testing.assert_array_equal(lift.steps, 1)
 
 
@@ -71,8 +72,8 @@ def test_the_horizon_truncates_and_restarts_every_env(lift):
     for t, action in enumerate(actions(1, HORIZON)):
         out = lift.step(action)
         assert out.done.all() == (t == HORIZON - 1) and (out.truncated == out.done).all()
-    assert not out.diverged.any()
-    assert np.abs(out.final_obs - out.obs).max() > 1e-3  # final_obs is the finished episode's, obs the next's
+    assert not out.metrics["diverged"].any()
+    assert np.abs(out.info["final_obs"] - out.obs).max() > 1e-3  # final_obs is the finished episode's, obs the next's
     np.testing.assert_array_equal(lift.steps, 0)
     # the next episodes start from sample_initial of each env's episode key, as MJX's auto-reset does
     assert not np.allclose(out.obs, first)
@@ -99,15 +100,15 @@ def test_a_diverged_step_restarts_the_env_and_says_so(lift):
     qvel[m.jnt_dofadr[m.joint(lift.task.robosuite_env.cube.joints[0]).id]] = 500.0
     flung = lift.reset_to(1, np.array(data.qpos), qvel, jax.random.PRNGKey(5))
     out = lift.step(np.zeros((N, 4)))
-    np.testing.assert_array_equal(out.diverged, [0, 1, 0])
+    np.testing.assert_array_equal(out.metrics["diverged"], [0, 1, 0])
     np.testing.assert_array_equal(out.done, [0, 1, 0])
     np.testing.assert_array_equal(out.truncated, out.done)
     assert out.reward[1] == 0 and all(v[1] == 0 for k, v in lift.metrics.items() if k != "diverged")
     assert lift.metrics["diverged"][1] == 1
-    np.testing.assert_array_equal(out.final_obs[1], flung)
+    np.testing.assert_array_equal(out.info["final_obs"][1], flung)
     assert lift.steps[1] == 0 and np.isfinite(out.obs).all()
     assert np.abs(lift.datas[1].qvel).max() == 0  # restarted at rest
-    assert not lift.step(np.zeros((N, 4))).diverged.any()
+    assert not lift.step(np.zeros((N, 4))).metrics["diverged"].any()
 
 
 def test_an_env_costs_its_mjdata_not_a_model(lift):
@@ -266,7 +267,7 @@ def test_an_arm_stretched_to_a_singular_pose_gets_finite_torques():
                         [0, 0, -1, 1], [1, 1, -1, -1]], np.float32)
     env = envs.make("Lift", backend="mujoco", n=len(actions))
     env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), len(actions))))
-    diverged = sum(int(np.sum(env.step(actions).diverged)) for _ in range(200))
+    diverged = sum(int(np.sum(env.step(actions).metrics["diverged"])) for _ in range(200))
     bad = [int(d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number) for d in env.datas]
     assert bad == [0] * len(actions) and diverged == 0, (bad, diverged)
 
@@ -286,8 +287,7 @@ def test_a_batch_continues_exactly_from_its_saved_state(lift):
     other.set_state(saved)
     for a in moves[3:]:
         mine, theirs = lift.step(a), other.step(a)
-        for name, value in mine._asdict().items():
-            np.testing.assert_array_equal(getattr(theirs, name), value, err_msg=name)
+        jax.tree.map(np.testing.assert_array_equal, theirs, mine)
         for name, value in lift.metrics.items():
             np.testing.assert_array_equal(other.metrics[name], value, err_msg=name)
     with pytest.raises(ValueError, match=r"^NativeEnv.set_state: 2 env states for a batch of 3"):

@@ -147,7 +147,7 @@ def test_mjx_step_lets_one_action_through_alone_and_under_vmap(mjx_lift, monkeyp
     def stop(placement):
         raise PastTheCheck  # stop the trace before the physics (tracing a step takes ~30 s on 2 cores)
 
-    monkeypatch.setattr(env, "_episode_model", stop)
+    monkeypatch.setattr(env, "episode_model", stop)
     with pytest.raises(PastTheCheck):
         jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((ACT,), jnp.float32))
     states = jax.tree.map(lambda x: jax.ShapeDtypeStruct((2,) + x.shape, x.dtype), state)
