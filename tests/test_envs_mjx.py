@@ -72,7 +72,10 @@ def test_diet_keeps_robosuite_layout_and_few_primitive_pairs(task, n_pairs):
     original = scene.robosuite_task(task).sim.model._model
     assert (model.nq, model.nv, model.nu) == (original.nq, original.nv, original.nu)
     np.testing.assert_allclose(model.body_mass[: model.nbody], original.body_mass, atol=0.01)  # cube size only
-    assert mujoco.mjtGeom.mjGEOM_MESH not in model.geom_type
+    # the one mesh: Door's latch tip as a small convex prism (MJX collides it exactly; see the latch test below)
+    meshes = [model.geom(g).name for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+    assert meshes == (["Door_latch_tip"] if task == "Door" else [])
+    assert list(model.mesh_vertnum) == ([2 * scene.LATCH_TIP_SIDES] if task == "Door" else [])
     mjx.put_model(model)  # raises where a candidate pair is one MJX cannot collide (a cylinder with a box)
     assert model.geom("floor").type == mujoco.mjtGeom.mjGEOM_PLANE and model.geom("floor").pos[2] == 0.0
     # robosuite's air is kept: the hand sliding on the door panel needs it to move as in robosuite
