@@ -154,11 +154,14 @@ def test_a_budget_stop_with_drain_on_stop_logs_every_chunk_run_and_resumes_as_un
 
 def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, monkeypatch):
     """K=8: 50 iterations a chunk, so an evaluation (horizon 100) spans 2 chunks; a run killed after its second
-    checkpoint (one chunk logged) and resumed logs what the uninterrupted run logs, every chunk included."""
-    flags = ["--seeds", "2", "--algo", "sac", "--envs-per-seed", "8", *SMALL]
+    checkpoint (one chunk logged) and resumed logs what the uninterrupted run logs, every chunk included. The
+    uninterrupted run also shows K > 1 keeping the step budget with two algorithms side by side (one program
+    for both facts: its compile is most of this test)."""
+    flags = ["--seeds", "2", "--algo", "sac,ddpg", "--envs-per-seed", "8", *SMALL]
     whole, resumed = str(tmp_path / "whole"), str(tmp_path / "resumed")
     assert cli.main(["--out", whole, *flags]) == 0
-    assert [int(r["step"]) for r in rows(whole)] == [400, 400, 800, 800, 1200, 1200]
+    assert sorted({r["algo"] for r in rows(whole)}) == ["ddpg", "sac"]
+    assert [int(r["step"]) for r in rows(whole) if r["algo"] == "sac"] == [400, 400, 800, 800, 1200, 1200]
     kill_on_third_chunk_then_resume(resumed, flags, monkeypatch)
     assert rows(resumed) == rows(whole)
     assert rows(resumed, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
@@ -241,14 +244,6 @@ def test_one_seed_alone_equals_same_seed_in_batch(tmp_path):
     np.testing.assert_allclose(float(a["eval_return"]), float(b["eval_return"]), rtol=1e-3)
     other = [r for r in rows(batched) if r["seed"] == "4"][0]
     assert other["train_return"] != b["train_return"]
-
-
-def test_envs_per_seed_keeps_budget_and_algorithms_run_side_by_side(tmp_path):
-    out = str(tmp_path / "k4")
-    assert cli.main(["--seeds", "1", "--algo", "sac,ddpg", "--envs-per-seed", "4", "--out", out, *SMALL]) == 0
-    metrics = rows(out)
-    assert sorted({r["algo"] for r in metrics}) == ["ddpg", "sac"]
-    assert [int(r["step"]) for r in metrics if r["algo"] == "sac"] == [400, 800, 1200]
 
 
 # slow: tests/test_stop_resume.py resumes the host path exactly through the CLI, killed at three moments
@@ -429,12 +424,14 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_then_overwritten(ref
     shutil.copytree(reference_run, out)
     (tmp_path / "taken" / "notes.txt").write_text("mine")
     before = open(os.path.join(out, "metrics.csv")).read()
-    assert cli_main_on_pendulum(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL]) == 2
+    # The reference run's program (compiled already) on other seeds: the new run's rows are told apart by them.
+    flags = ["--seeds", "2", "--seed", "5", "--algo", "dspear", "--out", out, *SMALL]
+    assert cli_main_on_pendulum(flags) == 2
     err = capsys.readouterr().err
     assert f"{out} already holds a run" in err and "--resume" in err and "--overwrite" in err
     assert len(err.strip().splitlines()) == 1 and open(os.path.join(out, "metrics.csv")).read() == before
-    assert cli_main_on_pendulum(["--seeds", "1", "--algo", "sac", "--out", out, "--overwrite", *SMALL]) == 0
-    assert {r["algo"] for r in rows(out)} == {"sac"}
+    assert cli_main_on_pendulum([*flags, "--overwrite"]) == 0
+    assert {r["seed"] for r in rows(out)} == {"5", "6"}
     assert (tmp_path / "taken" / "notes.txt").read_text() == "mine"  # not the run's: kept
 
 
