@@ -150,8 +150,8 @@ def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_pa
     terminal's Ctrl-C signals it, the whole process group, each time just after a checkpoint in a chunk's first half:
     SIGTERM with 2 env workers (exit 143; the workers ignore it and hand over their envs' states), then, resumed
     in this process, SIGINT (exit 130). Each stop prints one line (the step, what was kept, the --resume command),
-    no traceback, and writes the report once there is an evaluation; the run resumed to its end logs the
-    uninterrupted run's rows."""
+    no traceback, and writes the report once there is an evaluation; the run resumed to its end (in this process)
+    logs the uninterrupted run's rows."""
     import jax
 
     whole = str(tmp_path / "whole")
@@ -169,11 +169,11 @@ def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_pa
 
     resume = ["--resume", out, "--checkpoint-minutes", "0.005", "--workers", "0"]
     for sig, argv in ((signal.SIGTERM, [*PENDULUM_HOST, "--workers", "2", "--checkpoint-minutes", "0.005", "--out",
-                                        out]), (signal.SIGINT, resume), (None, resume)):
+                                        out]), (signal.SIGINT, resume)):
         before = where()
         proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, start_new_session=True)
-        while sig is not None and proc.poll() is None:
+        while proc.poll() is None:
             now = where()
             if now not in (before, None) and now[1] is not None and now[1] <= 200 and (
                     sig != signal.SIGINT or os.path.exists(os.path.join(out, "metrics.csv"))):
@@ -182,9 +182,6 @@ def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_pa
                 break
             time.sleep(0.01)
         stdout, stderr = proc.communicate(timeout=300)
-        if sig is None:
-            assert proc.returncode == 0, stderr[-3000:]
-            break
         assert proc.returncode == 128 + sig, stderr[-3000:]
         assert time.monotonic() - signalled < 60  # seconds, here; the machine is shared
         assert "Traceback" not in stdout + stderr, stderr[-3000:]
@@ -199,6 +196,7 @@ def test_sigterm_and_ctrl_c_stop_a_cli_run_cleanly_and_it_resumes_exactly(tmp_pa
             assert "report written" in stopped[0]
             for name in ("table.md", "curves.png"):
                 assert os.path.getsize(os.path.join(out, name)) > 0, name
+    assert cli_main_on_pendulum(resume) == 0  # to its end in this process: one Python start-up fewer
     assert rows(out) == rows(whole)
     assert rows(out, "eval_episodes.csv") == rows(whole, "eval_episodes.csv")
 
