@@ -41,10 +41,10 @@ import pytest  # noqa: E402
 SHARED_WORKER = {"test_envs_mjx.py": "mjx_envs", "test_parity.py": "mjx_envs",
                  "test_evaluate.py": "read_run", "test_policy.py": "read_run"}
 
-# The longest groups first (benchmarks/results/suite_cpu_durations_session31.txt), so that the two workers end
+# The longest groups first (quiet: benchmarks/results/suite_cpu_durations_session30.txt), so the two workers end
 # together: a worker nearly done with its groups takes the next in this order (pyproject.toml's
 # --no-loadscope-reorder keeps it; xdist's own order is by number of tests, which put the three-test, four-minute
-# test_stop_resume last). The groups not named follow in collection order.
+# test_stop_resume late). The groups not named follow in collection order.
 LONGEST_FIRST = ("test_train.py", "mjx_envs", "test_group.py", "test_stop_resume.py", "test_runner.py",
                  "test_learners.py", "test_native.py", "read_run", "test_benchmarks.py", "test_replay.py",
                  "test_fidelity.py", "test_snippets.py", "test_host_workers.py")
