@@ -586,12 +586,23 @@ def print_summary(args: RunArgs, done_chunks: int) -> None:
         flush=True)
 
 
-def mjx_on_cpu_note(args: RunArgs) -> None:
-    """Before MJX compiles on a machine without an accelerator: that it takes minutes, and the fast CPU path."""
-    if args.resolved_backend() == "mjx" and jax.default_backend() == "cpu":
-        print("note: --backend mjx on a CPU compiles its program for many minutes (several GB of memory) before the "
-              "first step and then steps slower than robosuite; --backend mujoco is the fast CPU path (the same MJX "
-              "scene in C MuJoCo)", file=sys.stderr, flush=True)
+def mjx_on_cpu_note(args: RunArgs) -> str | None:
+    """Before MJX compiles (or a dry run lowers) on a machine without an accelerator: that it takes minutes, and
+    the way round it; None where nothing of the kind happens."""
+    if args.resolved_backend() != "mjx" or jax.default_backend() != "cpu" or (args.dry_run and not args.lower):
+        return None
+    if args.dry_run:
+        return "note: --dry-run traces and lowers the MJX program, minutes on a CPU; --no-lower prints the plan in seconds"
+    return ("note: --backend mjx on a CPU compiles its program for many minutes (several GB of memory) before the "
+            "first step and then steps slower than robosuite; --backend mujoco is the fast CPU path (the same MJX "
+            "scene in C MuJoCo)")
+
+
+def print_note(args: RunArgs) -> None:
+    """``mjx_on_cpu_note`` on stderr, from the process that writes the outputs."""
+    note = mjx_on_cpu_note(args) if multihost.is_writer() else None
+    if note:
+        print(note, file=sys.stderr, flush=True)
 
 
 def print_plan(program: runner.Runner, args: RunArgs) -> None:
@@ -628,8 +639,7 @@ def main(argv=None, env: str | None = None) -> int:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
         if args.dry_run:
-            if multihost.is_writer():
-                mjx_on_cpu_note(args)
+            print_note(args)
             print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
                        else build_runner(args), args)
             return 0
@@ -637,8 +647,7 @@ def main(argv=None, env: str | None = None) -> int:
         with rundir.exclusive(args.out_dir()) if multihost.is_writer() else contextlib.nullcontext():
             if not args.resume and multihost.is_writer():
                 claim_out_dir(args)
-            if multihost.is_writer():
-                mjx_on_cpu_note(args)
+            print_note(args)
             with StopSignals() as stop:
                 out, result, checkpointed = run(args, stop)
     except (UsageError, rundir.Busy, FloatingPointError, FileNotFoundError, multihost.JoinError,

@@ -5,6 +5,7 @@ import os
 import re
 
 import pytest
+import tyro
 
 from experiments import cli, logs, rundir, sweep
 from tests import pendulum_env
@@ -82,10 +83,14 @@ def test_the_bar_says_it_is_preparing_until_the_first_report_then_gives_the_eta(
 
 
 def test_mjx_on_a_cpu_says_before_compiling_that_it_takes_minutes_and_names_the_fast_path(tmp_path, capsys):
-    assert cli.main(["--backend", "mjx", "--dry-run", "--no-lower", "--out", str(tmp_path / "r"), *TINY]) == 0
-    err = capsys.readouterr().err
-    assert "note: --backend mjx on a CPU compiles its program for many minutes" in err
-    assert "--backend mujoco is the fast CPU path" in err
+    assert cli.main(["--backend", "mjx", "--dry-run", "--out", str(tmp_path / "r"), *TINY, "--no-lower"]) == 0
+    assert "note:" not in capsys.readouterr().err  # nothing compiled or lowered
+    flags = ["--backend", "mjx", "--out", str(tmp_path / "r"), *TINY]
+    training = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags))
+    assert "compiles its program for many minutes" in training and "--backend mujoco is the fast CPU path" in training
+    lowering = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=[*flags, "--dry-run"]))
+    assert "--dry-run traces and lowers the MJX program" in lowering and "--no-lower" in lowering
+    assert cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
 
 
 def launched_and_interrupted(out: str, monkeypatch) -> None:
