@@ -87,14 +87,21 @@ class HostRunner:
         key, action = self._choose(runs, obs, step)
         return runs.replace(key=key), action
 
-    def _per_run(self, x: np.ndarray) -> jax.Array:
-        """[n_runs * K, ...] -> [n_runs, K, ...] on the device."""
-        return jnp.asarray(x.reshape((self.n_runs, self.k) + x.shape[1:]))
+    @staticmethod
+    def _placed(x, runs: RunState) -> jax.Array:
+        """``x`` on the runs' device(s), committed as the runs are: the jitted steps see one placement for every
+        argument whether they come fresh from the envs, from a program or from a checkpoint (each mix of
+        committed and uncommitted arrays compiled ``record`` once more)."""
+        return jax.device_put(x, runs.step.sharding)
+
+    def _per_run(self, x: np.ndarray, runs: RunState) -> jax.Array:
+        """[n_runs * K, ...] -> [n_runs, K, ...] on the runs' device."""
+        return self._placed(x.reshape((self.n_runs, self.k) + x.shape[1:]), runs)
 
     def start(self, runs: RunState, key: jax.Array) -> RunState:
         """Reset every host environment (seeded from ``key``) and put their observations into ``runs``."""
         obs = self.envs.reset(np.asarray(jax.random.split(key, self.n_runs * self.k)))
-        return runs.replace(env_state=self._per_run(obs))
+        return runs.replace(env_state=self._per_run(obs, runs))
 
     def train_steps(self, runs: RunState, start_step: int, n_steps: int,
                     on_steps: Callable[[int], None] | None = None):
@@ -121,11 +128,11 @@ class HostRunner:
         if progress.action is None:
             runs, action = self._chosen(runs, runs.env_state, jnp.int32(start_step + progress.iterations * self.k))
         else:
-            action = jnp.asarray(progress.action)
+            action = self._placed(progress.action, runs)
         for i in range(progress.iterations, n_iterations):
             step = start_step + i * self.k
             stepped = self.envs.step(np.asarray(action).reshape(self.n_runs * self.k, -1))
-            outcome = jax.tree.map(self._per_run, stepped)
+            outcome = jax.tree.map(lambda x: self._per_run(x, runs), stepped)
             next_obs = outcome.obs
             more = i + 1 < n_iterations
             if more and self.act_ahead:

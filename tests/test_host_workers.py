@@ -134,3 +134,31 @@ def test_env_states_move_between_this_process_and_workers_whatever_their_count()
             np.testing.assert_array_equal(back.step(a).obs, expected)
             np.testing.assert_array_equal(there.step(a).obs, expected)
     no_children_left()
+
+
+def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_programs(tmp_path):
+    """A chunk stopped at a safe point and continued from what a checkpoint gives back (the runs restored, the
+    pending action as numpy) lowers no program again: every argument keeps the runs' placement. It lowered two
+    (``record`` among them: a learner compile per resume), the restored observations committed to the device and
+    the action not, where a fresh chunk passes the reverse."""
+    from jax import monitoring
+
+    from dspear_jax import checkpoint, host_loop
+
+    lowered = []
+    monitoring.register_event_duration_secs_listener(
+        lambda name, secs, **kw: lowered.append(name) if "jaxpr_to_mlir_module" in name else None)
+    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
+    try:
+        runs, host = program.init()["sac"], program.host.runners["sac"]
+        host.envs = host_workers.open_envs(PendulumEnv, [2], workers=0).groups[0]
+        runs = host.start(runs, jax.random.PRNGKey(0))
+        runs, progress = host.train_from(runs, 0, 100, host_loop.Progress(), safe_point=lambda r, p: p.iterations == 3)
+        assert progress.iterations == 3 and lowered  # the fresh chunk lowered its programs
+        checkpoint.save(str(tmp_path / "ckpt"), runs, {})
+        restored, _ = checkpoint.restore(str(tmp_path / "ckpt"), runs)
+        lowered.clear()
+        host.train_from(restored, 0, 100, jax.device_get(progress))
+        assert lowered == []
+    finally:
+        program.close()
