@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import write_report
@@ -42,10 +41,10 @@ def main(argv=None) -> None:
     print(f"{'policy':<60} {'starts':>6} {'robosuite':>9} {'nudged':>8} {'gap':>7} {'mujoco':>8} {'gap':>7}")
     for path in args.policy:
         act = fidelity.learned_act(policy.load(path))
-        nudged = lambda obs, t, act=act: act(obs, t) + jnp.where(t == 0, args.nudge, 0.0)  # noqa: E731
         t0 = time.perf_counter()
         plays = {"robosuite": reference.play(starts, act, fidelity.TRANSFER_STEPS),
-                 "robosuite_nudged": reference.play(starts, nudged, fidelity.TRANSFER_STEPS),
+                 "robosuite_nudged": reference.play(starts, fidelity.nudged(act, 0, args.nudge),
+                                                    fidelity.TRANSFER_STEPS),
                  "mujoco": compared.play([reference.start_state(i) for i in starts], act, fidelity.TRANSFER_STEPS)}
         returns = {name: play.returns for name, play in plays.items()}
         results[path] = {**{name: r.tolist() for name, r in returns.items()},

@@ -10,7 +10,11 @@ plays whole behaviours from the *same starts* on robosuite (the reference) and o
 ``reset_to``'s the state it reached (joints, object, Door's placement), as the parity harness does.
 
 - ``transfer``: a learned policy's deterministic return over one episode from each start; the compared mean must
-  be within ``TRANSFER_TOLERANCE`` (10%) of robosuite's.
+  be within ``TRANSFER_TOLERANCE`` (10%) of robosuite's, or within the policy's own noise floor where that is
+  wider: robosuite is played again with the action at one step nudged by a hair (``TRANSFER_NUDGES``), and where
+  a policy's episodes are chaotic (a slip on the handle decides the return) robosuite's own mean moves by more
+  than 10%. The tolerance is ``FLOOR_Z`` times the root mean square of those nudged gaps, at least 10% and at most
+  ``TRANSFER_CAP`` (30%), so a broken scene (a thrown cube: -86%) fails whatever the policy.
 - ``scripted``: ``envs.scripted``'s policy; it must succeed on the compared backend at every start where it
   succeeds in robosuite.
 - ``stress``: probes that press on the contacts (grasp and shake the cube, push it off the table, yank the door's
@@ -42,6 +46,10 @@ from envs.scene import CONTROL_DT, PhysicsConfig
 GATES = ("transfer", "scripted", "stress")
 COMPARED = ("mujoco", "mjx")
 TRANSFER_TOLERANCE = 0.10  # relative difference of mean returns
+# (step, size): robosuite replayed with ``size`` added to every dimension of the action at ``step``; the spread of
+# those means is the policy's noise floor (Door's seed-0 policy: -13.7% for +1e-4 at step 0, over 10 starts)
+TRANSFER_NUDGES = ((0, 1e-4), (0, -1e-4), (1, 1e-4))
+FLOOR_Z, TRANSFER_CAP = 2.0, 0.30  # tolerance = FLOOR_Z x the nudged gaps' RMS, within [TOLERANCE, CAP]
 SPEED_FACTOR, SPEED_SLACK = 2.0, 0.05  # compared max speed <= factor * robosuite's + slack (m/s or rad/s)
 SCRIPTED_STEPS = 300
 TRANSFER_STEPS = 500  # one whole episode (the paper's horizon)
@@ -124,6 +132,11 @@ def scripted_act(task: str):
 def learned_act(pi):
     """A policy file's deterministic actor as ``act(obs, t)``."""
     return lambda obs, t: pi.apply(pi.params, obs)
+
+
+def nudged(act, step: int, size: float):
+    """``act`` with ``size`` added to every dimension of its action at ``step``."""
+    return lambda obs, t: act(obs, t) + jnp.where(t == step, size, 0.0)
 
 
 # ----- playing the same starts on each backend ------------------------------------------------------------------
@@ -268,11 +281,20 @@ def _mjx_play(task: str, env, states, act, steps: int) -> Play:
 
 
 # ----- the gates ------------------------------------------------------------------------------------------------
-def transfer_gate(reference: Play, compared: Play) -> dict:
-    """Mean returns within TRANSFER_TOLERANCE of robosuite's, and no diverged step on either."""
-    ref, got = float(reference.returns.mean()), float(compared.returns.mean())
-    gap = abs(got - ref) / max(abs(ref), 1e-9)
-    return dict(passed=bool(gap <= TRANSFER_TOLERANCE and not compared.diverged.any()), gap=gap)
+def _gap(reference: Play, other: Play) -> float:
+    ref = float(reference.returns.mean())
+    return (float(other.returns.mean()) - ref) / max(abs(ref), 1e-9)
+
+
+def transfer_gate(reference: Play, compared: Play, nudged_plays=()) -> dict:
+    """The compared mean return within the tolerance of robosuite's, no diverged step. The tolerance is
+    TRANSFER_TOLERANCE, widened to FLOOR_Z x the RMS of robosuite's own gaps under ``nudged_plays`` (robosuite
+    played again with ``TRANSFER_NUDGES``) up to TRANSFER_CAP: a gap robosuite makes against itself is noise."""
+    floor = float(np.sqrt(np.mean([_gap(reference, p) ** 2 for p in nudged_plays]))) if nudged_plays else 0.0
+    tolerance = min(max(TRANSFER_TOLERANCE, FLOOR_Z * floor), TRANSFER_CAP)
+    gap = abs(_gap(reference, compared))
+    return dict(passed=bool(gap <= tolerance and not compared.diverged.any()), gap=gap, floor=floor,
+                tolerance=tolerance)
 
 
 def scripted_gate(reference: Play, compared: Play) -> dict:
@@ -311,9 +333,9 @@ def cases(task: str, policies=(), gates=GATES) -> list[tuple]:
     return out
 
 
-def verdict(task: str, name: str, kind: str, reference: Play, compared: Play) -> dict:
+def verdict(task: str, name: str, kind: str, reference: Play, compared: Play, nudged_plays=()) -> dict:
     if kind == "transfer":
-        return transfer_gate(reference, compared)
+        return transfer_gate(reference, compared, nudged_plays)
     if kind == "scripted":
         return scripted_gate(reference, compared)
     return stress_gate(task, name.split(":")[1], reference, compared)
@@ -328,19 +350,26 @@ def run_gates(task: str, backend: str, physics=("",), starts: int = 10, policies
     plays = []
     for name, act, steps, kind in cases(task, policies, gates):
         t0 = time.time()
-        plays.append((name, act, steps, kind, reference.play(range(starts), act, steps), time.time() - t0))
+        ref = reference.play(range(starts), act, steps)
+        moved = [reference.play(range(starts), nudged(act, *nudge), steps) for nudge in TRANSFER_NUDGES] \
+            if kind == "transfer" else []
+        plays.append((name, act, steps, kind, ref, moved, time.time() - t0))
     reports = []
     for overrides in physics:
         compared = Compared(task, backend, overrides)
         report = dict(task=task, backend=backend, physics=dataclasses.asdict(compared.physics), starts=starts,
                       gates={})
-        for name, act, steps, kind, ref, ref_s in plays:
+        for name, act, steps, kind, ref, moved, ref_s in plays:
             t0 = time.time()
             got = compared.play(states, act, steps)
-            result = verdict(task, name, kind, ref, got)
+            result = verdict(task, name, kind, ref, got, moved)
             report["gates"][name] = dict(result, robosuite=ref.summary(), compared=got.summary(),
                                          seconds=dict(robosuite=round(ref_s, 1), compared=round(time.time() - t0, 1)))
-            log(f"{task} {backend} [{overrides}] {name}: {'pass' if result['passed'] else 'FAIL'} "
+            if moved:
+                report["gates"][name]["robosuite_nudged"] = [dict(p.summary(), step=step, size=size)
+                                                             for p, (step, size) in zip(moved, TRANSFER_NUDGES)]
+            within = f"; gap {result['gap']:.1%} of {result['tolerance']:.1%}" if kind == "transfer" else ""
+            log(f"{task} {backend} [{overrides}] {name}: {'pass' if result['passed'] else 'FAIL'}{within} "
                 f"(robosuite mean {ref.returns.mean():.1f}, {backend} {got.returns.mean():.1f}; "
                 f"success {ref.success.sum()}/{starts} vs {got.success.sum()}/{starts}; "
                 f"diverged {int(got.diverged.sum())}; max speed {ref.max_speed.max():.2f} vs "

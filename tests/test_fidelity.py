@@ -32,6 +32,12 @@ def _robosuite(task: str, case: str, starts=None) -> fidelity.Play:
     return play if starts is None else play.take(starts)
 
 
+def _robosuite_nudged(task: str, case: str, starts) -> list[fidelity.Play]:
+    """robosuite's committed plays of a transfer ``case`` under each of ``fidelity.TRANSFER_NUDGES``."""
+    report = json.loads(REPORTS[task].read_text())[0]
+    return [fidelity.Play.from_summary(play).take(starts) for play in report["gates"][case]["robosuite_nudged"]]
+
+
 @pytest.fixture(scope="module")
 def native():
     """The compared side at the default physics, with robosuite's starts (robosuite only resets here)."""
@@ -95,8 +101,31 @@ def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, po
     starts = [0, 1, 2]
     path, pi = _policies(task)[policy]
     got = _play(native, task, starts, fidelity.learned_act(pi), fidelity.TRANSFER_STEPS)
-    verdict = fidelity.transfer_gate(_robosuite(task, f"transfer:{path}", starts), got)
+    case = f"transfer:{path}"
+    verdict = fidelity.transfer_gate(_robosuite(task, case, starts), got, _robosuite_nudged(task, case, starts))
     assert verdict["passed"], (verdict, got.summary())
+
+
+def _returns(*values) -> fidelity.Play:
+    n = len(values)
+    return fidelity.Play(np.array(values, float), np.zeros(n, bool), np.zeros(n, int), np.ones(n), np.zeros((n, 53)))
+
+
+def test_the_transfer_tolerance_widens_to_robosuites_own_noise_floor_and_no_further():
+    """A gap robosuite makes against itself under a nudge is noise: the tolerance is 2x the nudged gaps' RMS,
+    never below 10% (a steady policy) nor above 30% (a broken scene fails whatever the policy)."""
+    reference = _returns(100.0, 100.0)
+    steady = [_returns(100.0, 101.0), _returns(99.0, 100.0), _returns(100.0, 100.0)]
+    chaotic = [_returns(80.0, 100.0), _returns(120.0, 100.0), _returns(90.0, 110.0)]  # gaps -10%, +10%, 0%
+    wild = [_returns(40.0, 100.0), _returns(160.0, 100.0)]  # gaps -30%, +30%
+    plus_15, minus_40 = _returns(115.0, 115.0), _returns(60.0, 60.0)
+    assert not fidelity.transfer_gate(reference, plus_15)["passed"]  # no nudges: 10%
+    assert not fidelity.transfer_gate(reference, plus_15, steady)["passed"]  # floor 0.4%: still 10%
+    verdict = fidelity.transfer_gate(reference, plus_15, chaotic)
+    assert verdict["passed"] and verdict["floor"] == pytest.approx(np.sqrt(2 / 3) * 0.1)
+    assert verdict["tolerance"] == pytest.approx(2 * np.sqrt(2 / 3) * 0.1)
+    verdict = fidelity.transfer_gate(reference, minus_40, wild)
+    assert not verdict["passed"] and verdict["tolerance"] == fidelity.TRANSFER_CAP
 
 
 def test_a_diverged_step_fails_a_gate_whatever_the_return():
@@ -124,10 +153,12 @@ def _policies(task: str) -> list:
     return [(path, policy_lib.load(str(ROOT / path))) for path in POLICIES[task]]
 
 
-# Door's seed-0 policy scores 104.9 on C MuJoCo against 88.5 in robosuite (+18.5%; seed 1: 98.2 against 100.4):
-# a known failure, kept strict so that a fix shows. robosuite itself moves this policy's mean by -13.7% when each
-# episode's first action is nudged by 1e-4 (benchmarks/transfer_floor.py, NOTES §29): below the gate's resolution.
-DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy transfers 18.5% high on the diet")
+# Door's seed-0 policy scores 113.5 on C MuJoCo against 88.5 in robosuite (+28.3%; seed 1: 98.3 against 100.4): a
+# known failure, kept strict so that a fix shows. Its episodes are chaotic: robosuite itself, replayed with the
+# gate's nudges, moves single starts from 153 to 88 and its mean to 76-84, so the gate allows it 19.3% (2x the
+# nudged gaps' RMS), and a nudge of 1e-4 is a smaller push than a change of engine (benchmarks/NOTES.md §31).
+DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy transfers 28.3% high on the diet "
+                                                      "(its noise floor allows 19.3%)")
 
 
 @pytest.mark.slow
