@@ -17,6 +17,7 @@ import pytest
 
 from dspear_jax import checkpoint, host_loop, host_workers
 from experiments import cli
+from tests import sigkill
 from tests.pendulum_env import cli_main_on_pendulum
 
 HORIZON = 20
@@ -173,28 +174,12 @@ def test_the_default_cpu_job_sigkilled_at_several_moments_resumes_to_the_uninter
     import jax
 
     out = str(tmp_path / "killed")
-    launch = [sys.executable, "-c", "import sys; from tests.test_stop_resume import cli_main_with_short_episodes; "
-              "sys.exit(cli_main_with_short_episodes(sys.argv[1:]))"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     every = ["--checkpoint-minutes", "0.003"]  # a checkpoint at every safe point 0.2 s after the last
-    killed = []
-    for name, reached in [*SIGKILL_MOMENTS.items(), ("never", None)]:
-        argv = ["--resume", out, "--no-progress", "--workers", "0", *every] if os.path.exists(
-            os.path.join(out, "config.json")) else [*TINY, *BACKEND_FLAGS["robosuite"], *every, "--out", out]
-        proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        while proc.poll() is None:
-            if reached and reached(out):
-                proc.send_signal(signal.SIGKILL)
-                proc.wait()
-                killed.append(name)
-                break
-            time.sleep(0.002)
-        if proc.returncode != -signal.SIGKILL:
-            assert proc.returncode == 0, proc.stderr.read().decode()[-3000:]
-            if name == "never" or not os.path.exists(os.path.join(out, "table.md")):
-                continue
-            break  # it finished before this moment came (a fast machine): what was killed so far is checked
+    killed = sigkill.kill_at_moments_and_resume(
+        "tests.test_stop_resume:cli_main_with_short_episodes", out, [*TINY, *BACKEND_FLAGS["robosuite"], *every,
+                                                                     "--out", out],
+        ["--resume", out, "--no-progress", "--workers", "0", *every], SIGKILL_MOMENTS, env)
     assert killed[:2] == ["after a checkpoint within a chunk", "mid checkpoint save"], killed
     whole = uninterrupted("robosuite")
     assert rows(out) == rows(whole)

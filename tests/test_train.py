@@ -13,7 +13,7 @@ import pytest
 from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
 from envs.scene import PhysicsConfig
 from experiments import cli, evaluate, report, rundir
-from tests import pendulum_env
+from tests import pendulum_env, sigkill
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
@@ -526,34 +526,12 @@ def test_the_cli_killed_with_sigkill_at_any_moment_resumes_to_the_uninterrupted_
     """The whole CLI in a process of its own, killed with SIGKILL the first time its folder shows each moment of
     KILL_POINTS (no cleanup runs), then resumed each time: the finished run's logs and policies are the
     uninterrupted run's."""
-    import signal
-    import time
-
     out = str(tmp_path / "killed")
-    flags = ["--seeds", "2", "--algo", "dspear", *SMALL]
-    launch = [sys.executable, "-c", "import sys; from tests.pendulum_env import cli_main_on_pendulum; "
-              "sys.exit(cli_main_on_pendulum(sys.argv[1:]))"]
-    cache = jax_cache_dir()
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": cache,
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache_dir(),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    killed = []
-    for name, reached in [*KILL_POINTS.items(), ("never", None)]:
-        argv = ["--resume", out, "--no-progress"] if os.path.exists(os.path.join(out, "config.json")) else \
-            ["--out", out, *flags]
-        proc = subprocess.Popen(launch + argv, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        while proc.poll() is None:
-            if reached and reached(out):
-                proc.send_signal(signal.SIGKILL)
-                proc.wait()
-                killed.append(name)
-                break
-            time.sleep(0.002)
-        if proc.returncode != -signal.SIGKILL:
-            assert proc.returncode == 0, proc.stderr.read().decode()[-2000:]
-            if name == "never" or not os.path.exists(os.path.join(out, "table.md")):
-                continue
-            break  # it finished before this moment came (a fast machine): what was killed so far is checked
+    killed = sigkill.kill_at_moments_and_resume(
+        "tests.pendulum_env:cli_main_on_pendulum", out, ["--out", out, "--seeds", "2", "--algo", "dspear", *SMALL],
+        ["--resume", out, "--no-progress"], KILL_POINTS, env)
     assert killed[:2] == ["before the first checkpoint", "mid checkpoint save"], killed  # at least these were hit
     assert rows(out) == rows(reference_run)
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")
