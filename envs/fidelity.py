@@ -1,7 +1,8 @@
 """Task-level fidelity gates: does a backend step robosuite's task as a policy meets it?
 
     python -m envs.fidelity --task Lift --backend mujoco [--physics OVERRIDES] [--starts 10]
-                            [--policy FILE ...] [--gates transfer,scripted,stress] [--out FILE.json]
+                            [--policy FILE ...] [--gates transfer,scripted,stress] [--reference REPORT.json]
+                            [--out FILE.json]
 
 A few random steps can agree while the task does not: uniform random actions almost never touch the objects,
 and a scene can throw a cube at the gripper's first squeeze or jam a latch that robosuite's opens. So each gate
@@ -25,7 +26,9 @@ plays whole behaviours from the *same starts* on robosuite (the reference) and o
 
 Every play records, per start, the return, success, diverged steps and the largest object speed (Lift: the cube's
 linear and angular speed; Door: the hinge's and the handle's angular speed), all read from observations, so the
-three backends are measured by one rule.
+three backends are measured by one rule. ``--reference REPORT.json`` takes robosuite's plays from an earlier report
+of the task instead of playing robosuite again (most of a Door report's time); the slow tests check that robosuite
+still plays the committed reports' plays.
 """
 from __future__ import annotations
 
@@ -233,6 +236,23 @@ class Reference:
         return _host_play(self.task, self.env, starts, lambda i: self.env.reset(start_key(i)), act, steps)
 
 
+def recorded(report: dict, name: str, starts=None) -> tuple[Play, list[Play]]:
+    """robosuite's play of case ``name`` in a report of ``run_gates`` and its plays under ``TRANSFER_NUDGES`` (none
+    for a case without them), at ``starts`` (None: all of the report's): robosuite's plays without playing
+    robosuite again (the slow tests check that robosuite still plays a committed report's plays)."""
+    gate = report["gates"].get(name)
+    starts = range(report["starts"]) if starts is None else starts
+    if gate is None or max(starts) >= report["starts"]:
+        raise ValueError(f"the reference report of {report['task']} has no robosuite play of {name!r} on starts "
+                         f"{min(starts)}-{max(starts)}; play robosuite (no reference report)")
+    nudges = [(p["step"], p["size"]) for p in gate.get("robosuite_nudged", [])]
+    if nudges and nudges != list(TRANSFER_NUDGES):
+        raise ValueError(f"the reference report's nudges {nudges} are not TRANSFER_NUDGES {TRANSFER_NUDGES}; "
+                         "play robosuite (no reference report)")
+    return (Play.from_summary(gate["robosuite"]).take(starts),
+            [Play.from_summary(p).take(starts) for p in gate.get("robosuite_nudged", [])])
+
+
 class Compared:
     """The task on ``backend`` ("mujoco" or "mjx") with ``physics`` overrides, started from robosuite's states."""
 
@@ -246,38 +266,35 @@ class Compared:
             self.env = make(task, backend="mujoco", n=1, physics=self.physics).single()
         else:
             self.env = make(task, backend="mjx", physics=self.physics)
+            # one compiled batched step for every play: MJX's step is what takes minutes to compile on a CPU,
+            # the behaviours beside it are small
+            self._step, self._reset_to = jax.jit(jax.vmap(self.env.step)), jax.jit(jax.vmap(self.env.reset_to))
 
     def play(self, states: list[tuple], act, steps: int) -> Play:
-        """``act`` from each of robosuite's ``states`` (MJX: all at once, one compiled scan)."""
+        """``act`` from each of robosuite's ``states`` (MJX: all of them as one batch)."""
         if self.backend == "mujoco":
             return _host_play(self.task, self.env, range(len(states)), lambda j: self.env.reset_to(*states[j]),
                               act, steps)
-        return _mjx_play(self.task, self.env, states, act, steps)
+        return self._mjx_play(states, act, steps)
 
-
-def _mjx_play(task: str, env, states, act, steps: int) -> Play:
-    reset_to = jax.vmap(env.reset_to)
-    placements = [s[3] for s in states]
-    placement = ({k: jnp.stack([jnp.asarray(p[k], jnp.float32) for p in placements]) for k in placements[0]}
-                 if placements[0] else None)
-    start = reset_to(jnp.stack([jnp.asarray(s[0], jnp.float32) for s in states]),
-                     jnp.stack([jnp.asarray(s[1], jnp.float32) for s in states]),
-                     jnp.stack([s[2] for s in states]), placement)
-
-    @jax.jit
-    def rollout(state):
-        def step(state, t):
-            action = jax.vmap(act, in_axes=(0, None))(state.obs, t)
-            state = jax.vmap(env.step)(state, action)
-            return state, (state.info["final_obs"], state.reward, state.metrics["success"],
-                           state.metrics["diverged"], state.done)
-        return jax.lax.scan(step, state, jnp.arange(steps))[1]
-
-    obs, rewards, successes, diverged, dones = map(np.asarray, rollout(start))
-    first = np.asarray(start.obs)
-    rows = [_play_rows(task, [first[e], *obs[:, e]], rewards[:, e], successes[:, e], diverged[:, e], dones[:, e])
-            for e in range(len(states))]
-    return _collect(rows)
+    def _mjx_play(self, states, act, steps: int) -> Play:
+        placements = [s[3] for s in states]
+        placement = ({k: jnp.stack([jnp.asarray(p[k], jnp.float32) for p in placements]) for k in placements[0]}
+                     if placements[0] else None)
+        state = self._reset_to(jnp.stack([jnp.asarray(s[0], jnp.float32) for s in states]),
+                               jnp.stack([jnp.asarray(s[1], jnp.float32) for s in states]),
+                               jnp.stack([s[2] for s in states]), placement)
+        actions = jax.jit(jax.vmap(act, in_axes=(0, None)))
+        first, records = np.asarray(state.obs), []
+        for t in range(steps):
+            state = self._step(state, actions(state.obs, t))
+            records.append([np.asarray(x) for x in (state.info["final_obs"], state.reward,
+                                                     state.metrics["success"], state.metrics["diverged"],
+                                                     state.done)])
+        obs, rewards, successes, diverged, dones = (np.stack(column) for column in zip(*records))
+        rows = [_play_rows(self.task, [first[e], *obs[:, e]], rewards[:, e], successes[:, e], diverged[:, e],
+                           dones[:, e]) for e in range(len(states))]
+        return _collect(rows)
 
 
 # ----- the gates ------------------------------------------------------------------------------------------------
@@ -342,17 +359,23 @@ def verdict(task: str, name: str, kind: str, reference: Play, compared: Play, nu
 
 
 def run_gates(task: str, backend: str, physics=("",), starts: int = 10, policies=(), gates=GATES,
-              log=print) -> list[dict]:
-    """Every gate asked for on ``starts`` starts, robosuite played once and the compared backend at each of the
-    ``physics`` overrides; one JSON-ready report per setting, ``passed`` overall."""
-    reference = Reference(task)
-    states = [reference.start_state(i) for i in range(starts)]
+              reference: dict | None = None, log=print) -> list[dict]:
+    """Every gate asked for on ``starts`` starts, robosuite played once (or its plays read from ``reference``, a
+    report of this task, ``recorded``) and the compared backend at each of the ``physics`` overrides; one
+    JSON-ready report per setting, ``passed`` overall."""
+    if reference is not None and reference["task"] != task:
+        raise ValueError(f"the reference report is of {reference['task']}, not {task}")
+    robosuite = Reference(task)
+    states = [robosuite.start_state(i) for i in range(starts)]
     plays = []
     for name, act, steps, kind in cases(task, policies, gates):
         t0 = time.time()
-        ref = reference.play(range(starts), act, steps)
-        moved = [reference.play(range(starts), nudged(act, *nudge), steps) for nudge in TRANSFER_NUDGES] \
-            if kind == "transfer" else []
+        if reference is not None:
+            ref, moved = recorded(reference, name, range(starts))
+        else:
+            ref = robosuite.play(range(starts), act, steps)
+            moved = [robosuite.play(range(starts), nudged(act, *nudge), steps) for nudge in TRANSFER_NUDGES] \
+                if kind == "transfer" else []
         plays.append((name, act, steps, kind, ref, moved, time.time() - t0))
     reports = []
     for overrides in physics:
@@ -391,6 +414,8 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=10, help="starts 0..N-1 (robosuite's resets)")
     parser.add_argument("--policy", action="append", default=[], help="a .policy file for the transfer gate")
     parser.add_argument("--gates", default=",".join(GATES), help=f"comma-separated, of {', '.join(GATES)}")
+    parser.add_argument("--reference", help="a report of this task (JSON) whose robosuite plays are used instead of "
+                        "playing robosuite again (its starts and cases must cover these)")
     parser.add_argument("--out", help="write the report as JSON here")
     a = parser.parse_args(argv)
     gates = tuple(filter(None, a.gates.split(",")))
@@ -402,7 +427,18 @@ def main(argv=None) -> int:
         parser.error(f"--out {a.out} exists; choose another file (a report is never overwritten)")
     policies = [(path, policy_lib.load(path)) for path in a.policy]
     physics = a.physics or [""]
-    reports = run_gates(a.task, a.backend, physics, a.starts, policies, gates)
+    reference = None
+    if a.reference:  # checked against every case before anything is played
+        try:
+            with open(a.reference) as f:
+                reference = json.load(f)[0]
+            if reference["task"] != a.task:
+                raise ValueError(f"it is a report of {reference['task']}, not {a.task}")
+            for name, *_ in cases(a.task, policies, gates):
+                recorded(reference, name, range(a.starts))
+        except (OSError, ValueError, KeyError, IndexError) as err:
+            parser.error(f"--reference {a.reference}: {err}")
+    reports = run_gates(a.task, a.backend, physics, a.starts, policies, gates, reference)
     if a.out:
         with open(a.out, "x") as f:
             json.dump(reports, f, indent=1)

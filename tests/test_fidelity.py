@@ -24,18 +24,19 @@ POLICIES = {"Lift": (LIFT_POLICY, "experiments/results/cpu_lift_30k_seed1/polici
                      "experiments/results/cpu_door_30k/policies/dspear_seed1.policy")}
 
 
+def _report(task: str) -> dict:
+    return json.loads(REPORTS[task].read_text())[0]
+
+
 def _robosuite(task: str, case: str, starts=None) -> fidelity.Play:
     """robosuite's committed play of ``case`` (the report's robosuite side), at ``starts`` (None: all ten; the
     stress gates compare against the peak over all of them, the scale of robosuite's own spread)."""
-    report = json.loads(REPORTS[task].read_text())[0]
-    play = fidelity.Play.from_summary(report["gates"][case]["robosuite"])
-    return play if starts is None else play.take(starts)
+    return fidelity.recorded(_report(task), case, starts)[0]
 
 
 def _robosuite_nudged(task: str, case: str, starts) -> list[fidelity.Play]:
     """robosuite's committed plays of a transfer ``case`` under each of ``fidelity.TRANSFER_NUDGES``."""
-    report = json.loads(REPORTS[task].read_text())[0]
-    return [fidelity.Play.from_summary(play).take(starts) for play in report["gates"][case]["robosuite_nudged"]]
+    return fidelity.recorded(_report(task), case, starts)[1]
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +166,9 @@ DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy tran
 @pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), pytest.param("Door", "mujoco", marks=DOOR_TRANSFER),
                                            ("Lift", "mjx"), ("Door", "mjx")])
 def test_every_gate_passes_on_every_start(task, backend):
-    [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), log=lambda line: None)
+    """Against the committed robosuite plays (test_the_committed_robosuite_plays_are_robosuites replays them)."""
+    [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), reference=_report(task),
+                                  log=lambda line: None)
     assert report["passed"], {name: gate for name, gate in report["gates"].items() if not gate["passed"]}
 
 
@@ -186,8 +189,30 @@ def test_the_cli_refuses_an_existing_report_and_unknown_gates(tmp_path, capsys):
     existing = tmp_path / "report.json"
     existing.write_text("{}")
     for argv, message in ((["--task", "Lift", "--out", str(existing)], "exists; choose another file"),
-                          (["--task", "Lift", "--gates", "transfer,wobble"], "unknown gates ['wobble']")):
+                          (["--task", "Lift", "--gates", "transfer,wobble"], "unknown gates ['wobble']"),
+                          (["--task", "Lift", "--reference", str(REPORTS["Door"])], "a report of Door, not Lift"),
+                          (["--task", "Door", "--reference", str(REPORTS["Door"]), "--policy", LIFT_POLICY],
+                           f"no robosuite play of 'transfer:{LIFT_POLICY}'"),
+                          (["--task", "Door", "--reference", str(REPORTS["Door"]), "--starts", "11"],
+                           "no robosuite play of 'scripted' on starts 0-10"),
+                          (["--task", "Door", "--reference", str(tmp_path / "none.json")], "No such file")):
         with pytest.raises(SystemExit) as stop:
             fidelity.main(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err
     assert existing.read_text() == "{}"
+
+
+def test_a_reference_report_gives_robosuites_plays_and_nudged_plays_at_the_starts_asked():
+    report = _report("Door")
+    case = f"transfer:{POLICIES['Door'][0]}"
+    play, nudged = fidelity.recorded(report, case, [1, 2])
+    np.testing.assert_array_equal(play.returns, np.asarray(report["gates"][case]["robosuite"]["returns"])[[1, 2]])
+    assert len(nudged) == len(fidelity.TRANSFER_NUDGES)
+    np.testing.assert_array_equal(nudged[2].returns,
+                                  np.asarray(report["gates"][case]["robosuite_nudged"][2]["returns"])[[1, 2]])
+    scripted, none = fidelity.recorded(report, "scripted")
+    assert scripted.returns.size == report["starts"] and none == []
+    changed = json.loads(json.dumps(report))
+    changed["gates"][case]["robosuite_nudged"][0]["size"] = 1e-3  # nudged otherwise than the gate's rule
+    with pytest.raises(ValueError, match="not TRANSFER_NUDGES"):
+        fidelity.recorded(changed, case)
