@@ -20,7 +20,7 @@ plays whole behaviours from the *same starts* on robosuite (the reference) and o
   succeeds in robosuite.
 - ``stress``: probes that press on the contacts (grasp and shake the cube, push it off the table, yank the door's
   handle); the peak object speed over the starts on the compared backend must stay within ``SPEED_FACTOR`` (2x)
-  of robosuite's (plus ``SPEED_SLACK``), and the pushed cube must come to rest on the floor.
+  of robosuite's (plus ``SPEED_SLACK``), and a cube pushed off the table must come to rest on the floor.
 - In every gate a diverged step (``metrics["diverged"]``: a non-finite or too fast state that the env restarted)
   is a failure, whatever the return: a restart must not hide a physics fault.
 
@@ -322,7 +322,8 @@ def scripted_gate(reference: Play, compared: Play) -> dict:
 
 def stress_gate(task: str, probe: str, reference: Play, compared: Play) -> dict:
     """The peak object speed over the starts within SPEED_FACTOR of robosuite's peak (plus SPEED_SLACK), no
-    diverged step; after ``push_off`` every cube rests on the floor.
+    diverged step; after ``push_off`` every cube that left the table rests on the floor, and one at least left it
+    (whether the probe's push clears the edge is chaotic: robosuite's own cube stays on the table at start 0).
 
     The peak over starts, not each start's: how a falling cube lands (on a face or an edge) and so how fast it
     tumbles is chaotic in the smallest difference, and robosuite's own peaks range 3.6-17 rad/s over ten starts;
@@ -332,8 +333,9 @@ def stress_gate(task: str, probe: str, reference: Play, compared: Play) -> dict:
                speed_ratio=peak / max(float(reference.max_speed.max()), 1e-9))
     if probe == "push_off":
         z = compared.final_obs[:, 2]
-        on_floor = (z > FLOOR_REST[0]) & (z < FLOOR_REST[1])
-        out.update(cube_z=z.tolist(), passed=out["passed"] and bool(on_floor.all()))
+        fell, on_floor = z < TABLE_TOP - 0.1, (z > FLOOR_REST[0]) & (z < FLOOR_REST[1])
+        out.update(cube_z=z.tolist(), fell=int(fell.sum()),
+                   passed=out["passed"] and bool(fell.any() and on_floor[fell].all()))
     return out
 
 

@@ -34,8 +34,6 @@ FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
 FLOOR = dict(contype=0, conaffinity=1)       # robosuite's arena plane at z = 0, for objects (the arm cannot reach it)
 
-HAND_CAPSULE = (0.04, 0.06)  # radius, half-length (m): the Panda hand mesh as one capsule (docs/scene_diet.md)
-FINGER_BOX = (0.0105, 0.0133, 0.0269)  # half-sizes (m): a finger mesh's bounding box; it touches the cube as it closes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,12 +43,11 @@ class GeomEdit:
     Fields:
       name: geom name in robosuite's compiled scene.
       bits: contype/conaffinity dict (one of the constants above).
-      shape: ``None`` keeps the geom's type and size; ``("capsule", (radius, half_length))`` or
-        ``("box", (hx, hy, hz))`` replaces it (MJX cannot collide cylinders with boxes and is slow on
-        meshes). A mesh becomes a shape centred on the mesh's bounding box with its z axis along the
-        box's longest side; a cylinder keeps its pose (its axis stays the shape's z axis).
-        ``("prism", (sides,))`` makes a cylinder a convex mesh: the prism whose ``sides``-gon ends have their
-        vertices on the cylinder's end circles (MJX collides meshes exactly, cylinders approximately).
+      shape: ``None`` keeps the geom's type and size (a mesh its mesh); a cylinder's shape can be replaced, since
+        MJX cannot collide cylinders with boxes and collides them with capsules only approximately:
+        ``("capsule", (radius, half_length))`` keeps its pose (its axis stays the capsule's), ``("prism",
+        (sides,))`` makes it a convex mesh, the prism whose ``sides``-gon ends have their vertices on the
+        cylinder's end circles.
     """
 
     name: str
@@ -58,12 +55,15 @@ class GeomEdit:
     shape: tuple[str, tuple[float, ...]] | None = None
 
 
+# The hand and fingers keep robosuite's convex meshes (102 and 18 vertices): as a capsule and two boxes they
+# pressed and hooked the door's handle otherwise than robosuite's, and Door's learned policies scored 28% off
+# (docs/scene_diet.md).
 _GRIPPER_GEOMS = (
-    GeomEdit("gripper0_right_hand_collision", GRIPPER, shape=("capsule", HAND_CAPSULE)),
+    GeomEdit("gripper0_right_hand_collision", GRIPPER),
     GeomEdit("gripper0_right_finger1_pad_collision", GRIPPER),
     GeomEdit("gripper0_right_finger2_pad_collision", GRIPPER),
-    GeomEdit("gripper0_right_finger1_collision", GRIPPER, shape=("box", FINGER_BOX)),
-    GeomEdit("gripper0_right_finger2_collision", GRIPPER, shape=("box", FINGER_BOX)),
+    GeomEdit("gripper0_right_finger1_collision", GRIPPER),
+    GeomEdit("gripper0_right_finger2_collision", GRIPPER),
     GeomEdit("table_collision", TABLE),
     GeomEdit("floor", FLOOR),
 )
@@ -189,16 +189,6 @@ def _quat_z_to(axis: np.ndarray) -> np.ndarray:
     return quat
 
 
-def _mesh_shape_pose(model: mujoco.MjModel, geom_id: int) -> tuple[np.ndarray, np.ndarray]:
-    """Centre and orientation (body frame) of a shape whose z axis follows a mesh geom's longest bounding-box side."""
-    mesh = model.geom_dataid[geom_id]
-    start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-    vert = model.mesh_vert[start:start + count] @ _mat(model.geom_quat[geom_id]).T + model.geom_pos[geom_id]
-    lo, hi = vert.min(0), vert.max(0)
-    axis = np.eye(3)[np.argmax(hi - lo)]
-    return (lo + hi) / 2, _quat_z_to(axis)
-
-
 def _apply(spec: mujoco.MjSpec, original: mujoco.MjModel, edit: GeomEdit) -> None:
     geom = spec.geom(edit.name)
     if geom is None:
@@ -210,28 +200,19 @@ def _apply(spec: mujoco.MjSpec, original: mujoco.MjModel, edit: GeomEdit) -> Non
         return
     kind, size = edit.shape
     gid = mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_GEOM, edit.name)
-    if kind == "prism":
-        if original.geom_type[gid] != mujoco.mjtGeom.mjGEOM_CYLINDER:
-            raise ValueError(f"geom {edit.name!r} is not a cylinder; only a cylinder becomes a prism")
-        radius, half = original.geom_size[gid][:2]
-        angles = 2 * np.pi * np.arange(size[0]) / size[0]
-        rim = np.stack([radius * np.cos(angles), radius * np.sin(angles)], axis=1)
-        ends = [np.column_stack([rim, np.full(size[0], z)]) for z in (-half, half)]
-        mesh = spec.add_mesh(name=f"{edit.name}_prism", uservert=np.concatenate(ends).ravel().tolist())
-        geom.pos, geom.quat = original.geom_pos[gid], original.geom_quat[gid]
-        geom.fromto = np.full(6, np.nan)
-        geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
+    if original.geom_type[gid] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+        raise ValueError(f"geom {edit.name!r} is not a cylinder; a shape edit replaces cylinders only")
+    geom.pos, geom.quat = original.geom_pos[gid], original.geom_quat[gid]
+    geom.fromto = np.full(6, np.nan)  # the pose is given by pos/quat now
+    if kind == "capsule":
+        geom.type, geom.size = mujoco.mjtGeom.mjGEOM_CAPSULE, [*size, 0.0]
         return
-    if original.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
-        geom.pos, geom.quat = _mesh_shape_pose(original, gid)
-        geom.meshname = ""
-    elif original.geom_type[gid] == mujoco.mjtGeom.mjGEOM_CYLINDER:
-        geom.pos, geom.quat = original.geom_pos[gid], original.geom_quat[gid]
-        geom.fromto = np.full(6, np.nan)  # pose now given by pos/quat
-    else:
-        raise ValueError(f"geom {edit.name!r} is neither a mesh nor a cylinder; a shape edit is not meant for it")
-    geom.type = {"capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "box": mujoco.mjtGeom.mjGEOM_BOX}[kind]
-    geom.size = [*size, 0.0][:3]
+    radius, half = original.geom_size[gid][:2]
+    angles = 2 * np.pi * np.arange(size[0]) / size[0]
+    rim = np.stack([radius * np.cos(angles), radius * np.sin(angles)], axis=1)
+    ends = [np.column_stack([rim, np.full(size[0], z)]) for z in (-half, half)]
+    mesh = spec.add_mesh(name=f"{edit.name}_prism", uservert=np.concatenate(ends).ravel().tolist())
+    geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
 
 
 def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.MjModel:
@@ -248,14 +229,16 @@ def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.M
         body.inertia = original.body_inertia[bid]
 
     diet = {edit.name: edit for edit in DIETS[task]}
-    unused = [*spec.sensors, *spec.meshes, *spec.materials, *spec.textures]  # before the diet adds any mesh
+    meshes = list(spec.meshes)  # robosuite's, before the diet adds any
     for geom in list(spec.geoms):
         if geom.name in diet:
             _apply(spec, original, diet[geom.name])
         else:
             spec.delete(geom)
-    for element in unused:
-        spec.delete(element)  # sensors are unused; meshes and textures only served deleted geoms
+    kept = {geom.meshname for geom in spec.geoms if geom.type == mujoco.mjtGeom.mjGEOM_MESH}
+    # sensors are unused; textures, materials and the other meshes only served deleted geoms
+    for element in [*spec.sensors, *spec.materials, *spec.textures, *(m for m in meshes if m.name not in kept)]:
+        spec.delete(element)
 
     if task == "Lift":
         _set_cube(spec, physics.cube_half_size)

@@ -92,14 +92,14 @@ def test_the_scripted_door_opens_where_robosuite_opens_it(native):
     assert fidelity.scripted_gate(reference, got)["passed"], got.summary()
 
 
-@pytest.mark.parametrize("task, policy", [
+@pytest.mark.parametrize("task, policy, starts", [
     # scored 22.2 where it scores 162.9 in robosuite (cubes thrown at the first squeeze)
-    pytest.param("Lift", 0, id="Lift seed 0"),
-    # scored 118.4 against 100.4 in robosuite without robosuite's air (the hand sliding along the door panel)
-    pytest.param("Door", 1, id="Door seed 1"),
+    pytest.param("Lift", 0, [0, 1, 2], id="Lift seed 0"),
+    # scored 118.4 against 100.4 in robosuite without robosuite's air (the hand sliding along the door panel), and
+    # 64.6 against 95.8 at start 7 with the hand a capsule and the fingers boxes
+    pytest.param("Door", 1, [0, 1, 7], id="Door seed 1"),
 ])
-def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, policy):
-    starts = [0, 1, 2]
+def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, policy, starts):
     path, pi = _policies(task)[policy]
     got = _play(native, task, starts, fidelity.learned_act(pi), fidelity.TRANSFER_STEPS)
     case = f"transfer:{path}"
@@ -154,17 +154,8 @@ def _policies(task: str) -> list:
     return [(path, policy_lib.load(str(ROOT / path))) for path in POLICIES[task]]
 
 
-# Door's seed-0 policy scores 113.5 on C MuJoCo against 88.5 in robosuite (+28.3%; seed 1: 98.3 against 100.4): a
-# known failure, kept strict so that a fix shows. Its episodes are chaotic: robosuite itself, replayed with the
-# gate's nudges, moves single starts from 153 to 88 and its mean to 76-84, so the gate allows it 19.3% (2x the
-# nudged gaps' RMS), and a nudge of 1e-4 is a smaller push than a change of engine (benchmarks/NOTES.md §31).
-DOOR_TRANSFER = pytest.mark.xfail(strict=True, reason="Door seed 0's policy transfers 28.3% high on the diet "
-                                                      "(its noise floor allows 19.3%)")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), pytest.param("Door", "mujoco", marks=DOOR_TRANSFER),
-                                           ("Lift", "mjx"), ("Door", "mjx")])
+@pytest.mark.parametrize("task, backend", [("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"), ("Door", "mjx")])
 def test_every_gate_passes_on_every_start(task, backend):
     """Against the committed robosuite plays (test_the_committed_robosuite_plays_are_robosuites replays them)."""
     [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), reference=_report(task),
@@ -216,3 +207,16 @@ def test_a_reference_report_gives_robosuites_plays_and_nudged_plays_at_the_start
     changed["gates"][case]["robosuite_nudged"][0]["size"] = 1e-3  # nudged otherwise than the gate's rule
     with pytest.raises(ValueError, match="not TRANSFER_NUDGES"):
         fidelity.recorded(changed, case)
+
+
+def test_the_floor_gate_asks_every_cube_that_left_the_table_to_rest_on_the_floor():
+    def pushed(*z):
+        n = len(z)
+        return fidelity.Play(np.zeros(n), np.zeros(n, bool), np.zeros(n, int), np.ones(n),
+                             np.column_stack([np.zeros((n, 2)), z, np.zeros((n, 50))]))
+
+    reference = pushed(0.02, 0.82)
+    resting, on_table, falling = 0.021, fidelity.TABLE_TOP + 0.02, -3.0
+    assert fidelity.stress_gate("Lift", "push_off", reference, pushed(resting, on_table, resting))["passed"]
+    assert not fidelity.stress_gate("Lift", "push_off", reference, pushed(resting, falling))["passed"]
+    assert not fidelity.stress_gate("Lift", "push_off", reference, pushed(on_table, on_table))["passed"]  # none fell
