@@ -58,21 +58,58 @@ def check_finite(label: str, log, first_seed: int) -> None:
                                      f"{int(np.asarray(log.step)[0])}; the last good checkpoint is kept")
 
 
-def chunks_done(checkpoint_dir: str) -> int:
-    return checkpoint.read_host(checkpoint_dir)["chunks_done"]
+@dataclasses.dataclass(frozen=True)
+class ResumeState:
+    """Where a checkpoint leaves a run: what ``train`` saves beside the runs (the checkpoint's host dict,
+    ``to_host``) and continues from.
+
+    Fields:
+      chunks_done: chunks completed.
+      total_chunks: chunks of the whole run, as its reader counts them now (not saved: a run extended after the
+        save has more than it had then).
+      runs: runs per algorithm, padding included: build the runner that restores the checkpoint with
+        ``n_runs=runs``, whatever this machine's device count (None: a checkpoint of a version that did not save it).
+      chunks_logged: the chunks whose logs had all been handed to ``log_fn`` when it was saved: every chunk done
+        where the evaluations in flight had been finished (the last chunk, a stop with ``drain_on_stop``), else all
+        but the runner's ``lag`` (None: a checkpoint of a version that did not always save it; see ``logged``).
+      chunk_steps: steps per run done of the chunk after ``chunks_done``, where it was saved within that chunk (a
+        host-stepped chunk's checkpoint); None where it was saved at a chunk's end.
+    """
+
+    chunks_done: int
+    total_chunks: int
+    runs: int | None = None
+    chunks_logged: int | None = None
+    chunk_steps: int | None = None
+
+    @property
+    def finished(self) -> bool:
+        """Whether the checkpoint holds every chunk of the run."""
+        return self.chunks_done >= self.total_chunks
+
+    def logged(self, lag: int) -> int:
+        """``chunks_logged``, or where the checkpoint did not save it what ``train`` had logged: every chunk of a
+        finished run (its last chunk finished the evaluations in flight), else all but the runner's ``lag``."""
+        if self.chunks_logged is not None:
+            return self.chunks_logged
+        return self.chunks_done if self.finished else max(self.chunks_done - lag, 0)
+
+    def to_host(self) -> dict:
+        """The checkpoint's host dict (``checkpoint.save``'s ``host``): every field but ``total_chunks``."""
+        host = {"chunks_done": self.chunks_done, "runs": self.runs, "chunks_logged": self.chunks_logged}
+        return host if self.chunk_steps is None else {**host, "chunk_steps": self.chunk_steps}
+
+    @classmethod
+    def from_host(cls, host: dict, total_chunks: int) -> "ResumeState":
+        """The state a checkpoint's host dict saved, of this version or an older one."""
+        return cls(chunks_done=host["chunks_done"], total_chunks=total_chunks, runs=host.get("runs"),
+                   chunks_logged=host.get("chunks_logged"), chunk_steps=host.get("chunk_steps"))
 
 
-def chunks_logged(checkpoint_dir: str, lag: int) -> int:
-    """Chunks whose logs were all written when the checkpoint in ``checkpoint_dir`` was saved: every chunk done
-    where the evaluations in flight had been finished (the last chunk, a stop with ``drain_on_stop``), else all
-    but the last ``lag`` (the runner's evaluations in flight)."""
-    host = checkpoint.read_host(checkpoint_dir)
-    return host.get("chunks_logged", max(host["chunks_done"] - lag, 0))
-
-
-def checkpoint_runs(checkpoint_dir: str) -> int | None:
-    """Runs per algorithm of the checkpoint in ``checkpoint_dir`` (to build the runner that restores it)."""
-    return checkpoint.read_host(checkpoint_dir).get("runs")
+def resume_state(checkpoint_dir: str, total_chunks: int) -> ResumeState:
+    """The ``ResumeState`` of the newest complete checkpoint in ``checkpoint_dir`` (FileNotFoundError if none), of
+    a run of ``total_chunks`` chunks."""
+    return ResumeState.from_host(checkpoint.read_host(checkpoint_dir), total_chunks)
 
 
 def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every: int = 1, resume: bool = False,
@@ -84,14 +121,14 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     """Train ``runner``'s runs to ``total_steps`` (or until the time budget), chunk by chunk.
 
     ``checkpoint_dir``: saved every ``checkpoint_every`` chunks, at the end, and when the budget stops the run;
-    ``resume``: continue from it (build the runner with ``n_runs=checkpoint_runs(dir)``). ``time_budget_s``: stop,
-    checkpointed, before a chunk that would end past it (judged by the last chunk's time); ``drain_on_stop``: the
-    budget's stop first finishes the evaluations in flight, so every chunk done is logged (when the checkpoint
-    cannot outlive the machine; the drain takes one evaluation's time past the budget). ``checkpoint_s``: also
-    checkpoint every that many seconds of wall-clock within a host-stepped chunk (a fused chunk is one compiled
-    call). ``stop()``: polled at every safe point (between chunks; within a host-stepped chunk between its
-    iterations and evaluation episodes); True stops the run there, checkpointed (a host-stepped chunk with its
-    progress, which a resume continues exactly; the fused program after the chunk in flight, and its
+    ``resume``: continue from it (build the runner with ``n_runs=resume_state(dir, n_chunks).runs``).
+    ``time_budget_s``: stop, checkpointed, before a chunk that would end past it (judged by the last chunk's time);
+    ``drain_on_stop``: the budget's stop first finishes the evaluations in flight, so every chunk done is logged
+    (when the checkpoint cannot outlive the machine; the drain takes one evaluation's time past the budget).
+    ``checkpoint_s``: also checkpoint every that many seconds of wall-clock within a host-stepped chunk (a fused
+    chunk is one compiled call). ``stop()``: polled at every safe point (between chunks; within a host-stepped chunk
+    between its iterations and evaluation episodes); True stops the run there, checkpointed (a host-stepped chunk
+    with its progress, which a resume continues exactly; the fused program after the chunk in flight, and its
     evaluations in flight as the budget's stop does), and ``Result.stopped`` says "request". ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
     ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of
@@ -112,30 +149,28 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
     if step_fn and not runner.step_reports:
         raise ValueError("train: step_fn is given but the runner was built with step_reports=False; build it with "
                          "step_reports=True or leave step_fn out")
+    # partial_steps: the steps per run done of the chunk after ``done`` (a checkpoint within it, the one resumed)
     if resume:
         if not checkpoint_dir or not checkpoint.exists(checkpoint_dir):
             raise FileNotFoundError(f"train: nothing to resume in {checkpoint_dir}")
         runs, host = checkpoint.restore(checkpoint_dir, runner.template())
-        start = host["chunks_done"]
+        resumed = ResumeState.from_host(host, tc.n_chunks)
+        start, partial_steps = resumed.chunks_done, resumed.chunk_steps or 0
         runs = runner.restart(runner.place(runs), start, checkpoint.read_host_state(checkpoint_dir))
     else:
-        runs, start, host = runner.init(), 0, {}
+        runs, start, partial_steps = runner.init(), 0, 0
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
     all_logs: dict[str, list] = {label: [] for label in runner.groups}
-    chunk_s, done, saved = 0.0, start, start
-    # partial_steps: the steps per run done of the chunk after ``done`` (a checkpoint within it, the one resumed)
-    stopped, partial_steps = None, host.get("chunk_steps", 0)
+    chunk_s, done, saved, stopped = 0.0, start, start, None
     first_seed = runner.seeds[0]
 
     def save(runs, drained: bool = False, progress: dict | None = None, chunk_steps: int = 0):
         """``drained``: the evaluations in flight were finished (so were they after the last chunk): every chunk
         of this checkpoint is logged. ``progress``: the chunk after ``done`` is part-way, ``chunk_steps`` in."""
-        host = {"chunks_done": done, "runs": runner.n_runs}
-        if drained or done == tc.n_chunks:
-            host["chunks_logged"] = done
-        if progress is not None:
-            host["chunk_steps"] = chunk_steps
-        checkpoint.save(checkpoint_dir, runs, host, runner.host_state(progress))
+        state = ResumeState(chunks_done=done, total_chunks=tc.n_chunks, runs=runner.n_runs,
+                            chunks_logged=done if drained or done == tc.n_chunks else max(done - runner.lag, 0),
+                            chunk_steps=None if progress is None else chunk_steps)
+        checkpoint.save(checkpoint_dir, runs, state.to_host(), runner.host_state(progress))
         if checkpoint_fn:
             checkpoint_fn(runs, done * tc.eval_every + chunk_steps)
 

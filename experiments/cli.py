@@ -368,9 +368,9 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
                                     workers=args.resolved_workers(), **options)
 
 
-def restoring_runner(args: RunArgs, ckpt_dir: str) -> runner.Runner:
-    """The runner of the checkpoint in ``ckpt_dir``: its run count, whatever this machine's device count."""
-    return build_runner(args, loop.checkpoint_runs(ckpt_dir) or args.seeds)
+def restoring_runner(args: RunArgs, state: loop.ResumeState) -> runner.Runner:
+    """The runner of the checkpoint ``state`` describes: its run count, whatever this machine's device count."""
+    return build_runner(args, state.runs or args.seeds)
 
 
 class StopSignals:
@@ -414,16 +414,14 @@ def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Resul
     multihost.barrier("output-directory")
     tc = args.train_config()
     # A resumed run without a checkpoint (killed before its first) starts again from step 0 with its saved flags.
-    restored = bool(args.resume) and rundir.checkpointed(out)
-    done_chunks = loop.chunks_done(ckpt_dir) if restored else 0
+    state = rundir.resume_state(out) if args.resume else None
+    done_chunks = state.chunks_done if state else 0
     if writer_process:
         print_summary(args, done_chunks)
-    program = restoring_runner(args, ckpt_dir) if restored else build_runner(args)
-    if restored and isinstance(program, runner.HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
+    program = restoring_runner(args, state) if state else build_runner(args)
+    if state and isinstance(program, runner.HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
         print(f"note: the checkpoint in {ckpt_dir} holds no host env states (written by an older version): the "
               "resumed run starts new training episodes", file=sys.stderr)
-    # A run that had finished drained its evaluations, so all its logs are written, also when it is extended.
-    drained = restored and rundir.finished(out)
     if writer_process and not args.resume:
         rundir.write_config(out, {
             "args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
@@ -441,8 +439,8 @@ def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Resul
         config["train"] = dataclasses.asdict(tc)
         rundir.write_config(out, config)
     # Logs run behind the chunks by the runner's lag (the pipelined evaluation), unless the checkpoint's
-    # evaluations were finished (a finished run; a stop with --drain-on-stop).
-    logged_chunks = done_chunks if drained else loop.chunks_logged(ckpt_dir, program.lag) if restored else 0
+    # evaluations were finished (a finished run, also when it is extended; a stop with --drain-on-stop).
+    logged_chunks = state.logged(program.lag) if state else 0
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
@@ -466,7 +464,7 @@ def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Resul
 
     try:
         result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
-                              resume=restored, time_budget_s=60 * args.time_budget or None,
+                              resume=state is not None, time_budget_s=60 * args.time_budget or None,
                               drain_on_stop=args.drain_on_stop, checkpoint_s=60 * args.checkpoint_minutes or None,
                               stop=stop and stop.requested,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
@@ -640,8 +638,8 @@ def main(argv=None, env: str | None = None) -> int:
         args.validate()
         if args.dry_run:
             print_note(args)
-            print_plan(restoring_runner(args, rundir.checkpoint_dir(args.resume)) if args.resume
-                       else build_runner(args), args)
+            state = rundir.resume_state(args.resume) if args.resume else None
+            print_plan(restoring_runner(args, state) if state else build_runner(args), args)
             return 0
         # one launch at a time writes a run directory; the others' processes only read
         with rundir.exclusive(args.out_dir()) if multihost.is_writer() else contextlib.nullcontext():

@@ -1,4 +1,4 @@
-"""A run directory: its layout, its config.json, its policy files, and reading a run that finished or stopped.
+"""A run directory: its layout, its config.json, its policy files, and where a run that stopped resumes.
 
     RUN_DIR/config.json                      the flags and what the run used (written when it starts)
     RUN_DIR/metrics.csv, eval_episodes.csv   the logs (``experiments.logs``), timing.csv, tb/ (TensorBoard)
@@ -23,7 +23,7 @@ from typing import Any, Mapping
 
 import jax
 
-from dspear_jax import checkpoint, policy as policy_lib
+from dspear_jax import checkpoint, loop, policy as policy_lib
 
 try:
     import fcntl
@@ -71,17 +71,13 @@ def checkpointed(run_dir: str) -> bool:
     return checkpoint.exists(checkpoint_dir(run_dir))
 
 
-def chunks_done(run_dir: str) -> int:
-    """Chunks the newest checkpoint of ``run_dir`` holds."""
-    return checkpoint.read_host(checkpoint_dir(run_dir))["chunks_done"]
-
-
-def finished(run_dir: str) -> bool:
-    """Whether the run in ``run_dir`` has checkpointed all its steps."""
+def resume_state(run_dir: str) -> loop.ResumeState | None:
+    """What the newest complete checkpoint of ``run_dir`` continues from (None: it has none), ``finished`` as its
+    config.json counts the run's steps now (a run being extended has more chunks than its checkpoint's)."""
     if not checkpointed(run_dir):
-        return False
+        return None
     args = read_config(run_dir)["args"]
-    return chunks_done(run_dir) * args["eval_every"] >= args["steps"]
+    return loop.resume_state(checkpoint_dir(run_dir), -(-args["steps"] // args["eval_every"]))
 
 
 def present(run_dir: str) -> list[str]:

@@ -50,7 +50,8 @@ def main(argv=None) -> int:
         run_dirs.append(run_dir)
         # A task's run that was started (its config.json is written first) is resumed, checkpointed or not.
         started = args.resume and os.path.exists(rundir.path(run_dir, rundir.CONFIG))
-        if started and rundir.finished(run_dir):
+        state = rundir.resume_state(run_dir) if started else None
+        if state and state.finished:
             continue
         flags = ["--resume", run_dir] if started else ["--env", env, "--algo", args.algos, "--out", run_dir]
         if deadline is not None:

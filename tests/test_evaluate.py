@@ -79,7 +79,7 @@ def test_a_policy_file_is_evaluated_alone_and_acts_as_its_checkpoint(runs, capsy
                                                                  for s in (0, 1)]
     # The file's actor is the checkpoint's learner's (restored through the program that wrote it).
     args = cli.saved_args(out)
-    program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
+    program = cli.restoring_runner(args, rundir.resume_state(out))
     restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     learner = jax.tree.map(lambda x: x[1], restored["td3"].learner)
     obs = np.random.default_rng(0).normal(size=(5, PendulumEnv.observation_size)).astype(np.float32)

@@ -33,7 +33,7 @@ def run(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
         args = cli.saved_args(out)
-        program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
+        program = cli.restoring_runner(args, rundir.resume_state(out))
         runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     states = {}
     for label, (algo, first) in program.groups.items():

@@ -39,9 +39,10 @@ def test_time_budget_then_resume_equals_one_call(tmp_path):
     ckpt = str(tmp_path / "ckpt")
     first = loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1]), checkpoint_dir=ckpt,
                          time_budget_s=1e-9)  # the first chunk always runs, the budget stops before the second
-    assert first.chunks_done == 1 and loop.chunks_done(ckpt) == 1
+    assert first.chunks_done == 1 and loop.resume_state(ckpt, TC.n_chunks).chunks_done == 1
     rest = loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
-                                           n_runs=loop.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
+                                         n_runs=loop.resume_state(ckpt, TC.n_chunks).runs),
+                      checkpoint_dir=ckpt, resume=True)
     resumed = first.logs["sac"] + rest.logs["sac"]
     assert len(resumed) == len(whole.logs["sac"]) == 3
     for a, b in zip(resumed, whole.logs["sac"]):
@@ -105,6 +106,21 @@ def test_resume_without_a_checkpoint_says_so(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         loop.train(runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0]),
                      checkpoint_dir=str(tmp_path / "none"), resume=True)
+
+
+def test_a_checkpoints_resume_state_reads_back_and_older_host_dicts_still_read():
+    """What ``train`` saves beside the runs reads back as it was; a host dict of an older version (no run count,
+    chunks_logged saved only once the evaluations in flight were finished) gives what that version's loop logged."""
+    within = loop.ResumeState(chunks_done=2, total_chunks=5, runs=4, chunks_logged=1, chunk_steps=48)
+    assert loop.ResumeState.from_host(within.to_host(), 5) == within
+    at_end = loop.ResumeState(chunks_done=2, total_chunks=5, runs=4, chunks_logged=1)
+    assert "chunk_steps" not in at_end.to_host()  # a checkpoint at a chunk's end says nothing of the next chunk
+    older = loop.ResumeState.from_host({"chunks_done": 3}, total_chunks=5)
+    assert (older.runs, older.chunks_logged, older.chunk_steps, older.finished) == (None, None, None, False)
+    assert older.logged(lag=2) == 1 and older.logged(lag=5) == 0  # its evaluations in flight were not logged
+    finished = loop.ResumeState.from_host({"chunks_done": 5, "runs": 2}, total_chunks=5)
+    assert finished.finished and finished.logged(lag=2) == 5  # the last chunk finished its evaluations
+    assert not loop.ResumeState.from_host({"chunks_done": 5}, total_chunks=8).finished  # extended since
 
 
 def test_a_sweep_labels_each_value_and_bad_runners_are_refused():
@@ -200,7 +216,7 @@ def test_a_host_run_stopped_within_a_chunk_resumes_exactly(tmp_path, act_ahead, 
     assert (first.chunks_done, first.steps_done) == ((1, 200 + 44 * 2) if stop_at == 150 else (0, 200))
     host = checkpoint.read_host(ckpt)
     assert (host["chunks_done"], host["chunk_steps"]) == (first.chunks_done, first.steps_done % 200 or 200)
-    rest = loop.train(program(n_runs=loop.checkpoint_runs(ckpt)), checkpoint_dir=ckpt, resume=True)
+    rest = loop.train(program(n_runs=loop.resume_state(ckpt, TC.n_chunks).runs), checkpoint_dir=ckpt, resume=True)
     assert rest.stopped is None and rest.steps_done == 600
     resumed = first.logs["sac"] + rest.logs["sac"]
     assert [int(np.asarray(log.step)[0]) for log in resumed] == [200, 400, 600]

@@ -448,7 +448,7 @@ def test_a_resumed_run_simulates_with_the_settings_it_recorded(reference_run, tm
         json.dump(config, f)
     used = []
     real = cli.restoring_runner
-    monkeypatch.setattr(cli, "restoring_runner", lambda args, ckpt: used.append(args.physics) or real(args, ckpt))
+    monkeypatch.setattr(cli, "restoring_runner", lambda args, state: used.append(args.physics) or real(args, state))
     assert cli.main(["--resume", out, "--dry-run", "--no-lower"]) == 0
     assert used == ["ls_iterations=4"] and "--physics 'ls_iterations=4'" in capsys.readouterr().err
     assert PhysicsConfig.parse(used[0]) == PhysicsConfig(ls_iterations=4)
@@ -479,7 +479,7 @@ def test_resume_with_more_steps_extends_the_run(reference_run, tmp_path):
     assert rows(out)[:6] == rows(reference_run)  # the first 1,200 steps as they were
     saved = json.load(open(os.path.join(out, "config.json")))
     assert saved["args"]["steps"] == 2000 and saved["args"]["capacity"] == 1200  # the buffer's slots, as saved
-    assert rundir.finished(out)
+    assert rundir.resume_state(out).finished
 
 
 @pytest.mark.parametrize("content", ["{not json", '{"args": {"no_such_flag": 1}}', '{"train": {}}'])
