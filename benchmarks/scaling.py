@@ -19,12 +19,13 @@ import jax
 from benchmarks import common
 from benchmarks.train import ints
 from experiments import cli
+from experiments.run_args import RunArgs
 
 
 def measure(args, n_devices: int) -> dict:
-    run_args = cli.RunArgs(env=args.env, algo=args.algos, seeds=args.seeds, steps=args.chunk * (args.repeats + 1),
-                           warmup=args.chunk, envs_per_seed=args.k, eval_every=args.chunk,
-                           eval_episodes=args.eval_episodes, backend="mjx", devices=n_devices, progress=False)
+    run_args = RunArgs(env=args.env, algo=args.algos, seeds=args.seeds, steps=args.chunk * (args.repeats + 1),
+                       warmup=args.chunk, envs_per_seed=args.k, eval_every=args.chunk,
+                       eval_episodes=args.eval_episodes, backend="mjx", devices=n_devices, progress=False)
     run_args.validate()
     program = cli.build_runner(run_args)
     t0 = time.perf_counter()

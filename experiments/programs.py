@@ -17,7 +17,7 @@ import sys
 
 import tyro
 
-from experiments import cli
+from experiments import run_args
 
 ENVS_PER_SEED = 100
 STEPS = 250_000
@@ -73,7 +73,7 @@ def _training_flags(flags: tuple[str, ...], smoke: bool) -> list[str]:
 
 def _lookup(name: str) -> tuple[str, str, tuple[str, ...]]:
     if name not in PROGRAMS:
-        raise cli.UsageError(f"unknown program {name!r}; choose from: {', '.join(PROGRAMS)}")
+        raise run_args.UsageError(f"unknown program {name!r}; choose from: {', '.join(PROGRAMS)}")
     return PROGRAMS[name]
 
 
@@ -87,7 +87,7 @@ def check(name: str) -> None:
     """Validate every training flag of ``name`` and of its smoke, exactly as the CLI would (no program is built)."""
     task, algos, flags = _lookup(name)
     for smoke in (False, True):
-        args = tyro.cli(cli.RunArgs, args=["--env", task, "--algo", algos, *_training_flags(flags, smoke)])
+        args = tyro.cli(run_args.RunArgs, args=["--env", task, "--algo", algos, *_training_flags(flags, smoke)])
         args.validate()
 
 
@@ -104,8 +104,8 @@ def main(argv_: list[str] | None = None) -> int:
                 check(name)
                 print(f"{name}: flags ok")
         else:
-            raise cli.UsageError("usage: python -m experiments.programs list | argv NAME [--smoke] | check [NAME ...]")
-    except cli.UsageError as err:
+            raise run_args.UsageError("usage: python -m experiments.programs list | argv NAME [--smoke] | check [NAME ...]")
+    except run_args.UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0

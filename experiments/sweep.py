@@ -23,7 +23,7 @@ BASELINES = ("dspear", "sac", "td3", "ddpg")
 def main(argv=None) -> int:
     # Imported here: host env workers (spawned) import this module again when it is run, and need none of these.
     from dspear_jax import multihost
-    from experiments import cli, published, report, rundir
+    from experiments import cli, published, report, run_args, rundir
 
     parser = argparse.ArgumentParser(prog="python -m experiments.sweep",
                                      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -37,10 +37,10 @@ def main(argv=None) -> int:
     given = list(sys.argv[1:] if argv is None else argv)
     args, rest = parser.parse_known_args(argv)
     try:
-        env_names = [cli.task_name(e.strip(), "--envs") for e in args.envs.split(",") if e.strip()]
+        env_names = [run_args.task_name(e.strip(), "--envs") for e in args.envs.split(",") if e.strip()]
         if not env_names:
-            raise cli.UsageError(f"--envs {args.envs!r} names no task; choose from Lift, Door")
-    except cli.UsageError as err:
+            raise run_args.UsageError(f"--envs {args.envs!r} names no task; choose from Lift, Door")
+    except run_args.UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     deadline = time.monotonic() + 60 * args.time_budget if args.time_budget else None

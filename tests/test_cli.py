@@ -7,7 +7,7 @@ import re
 import pytest
 import tyro
 
-from experiments import cli, logs, rundir, sweep
+from experiments import cli, logs, resume, run_args, rundir, sweep
 from tests import pendulum_env
 from tests.pendulum_env import cli_main_on_pendulum
 
@@ -86,11 +86,11 @@ def test_mjx_on_a_cpu_says_before_compiling_that_it_takes_minutes_and_names_the_
     assert cli.main(["--backend", "mjx", "--dry-run", "--out", str(tmp_path / "r"), *TINY, "--no-lower"]) == 0
     assert "note:" not in capsys.readouterr().err  # nothing compiled or lowered
     flags = ["--backend", "mjx", "--out", str(tmp_path / "r"), *TINY]
-    training = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags))
+    training = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags))
     assert "compiles its program for many minutes" in training and "--backend mujoco is the fast CPU path" in training
-    lowering = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=[*flags, "--dry-run"]))
+    lowering = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=[*flags, "--dry-run"]))
     assert "--dry-run traces and lowers the MJX program" in lowering and "--no-lower" in lowering
-    assert cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
+    assert cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
 
 
 def launched_and_interrupted(out: str, monkeypatch) -> None:
@@ -121,7 +121,7 @@ def test_a_folder_whose_launch_never_trained_is_taken_over_with_a_note(tmp_path,
     assert sorted(os.listdir(out)) == ["config.json", "tb"] and rundir.untrained(out)
     (tmp_path / "run" / "notes.txt").write_text("mine")
     capsys.readouterr()
-    cli.claim_out_dir(cli.RunArgs(out=out))
+    resume.claim_out_dir(run_args.RunArgs(out=out))
     err = capsys.readouterr().err.strip()
     assert err == f"note: {out} holds a launch that never trained a step (config.json, tb); starting afresh there"
     assert sorted(os.listdir(out)) == ["notes.txt"]  # the user's file is kept
@@ -145,8 +145,8 @@ def test_a_folder_with_anything_trained_or_foreign_is_still_refused(tmp_path, mo
     else:
         open(rundir.path(out, rundir.CONFIG), "w").write("{not json")
     assert not rundir.untrained(out)
-    with pytest.raises(cli.UsageError, match="already holds a run"):
-        cli.claim_out_dir(cli.RunArgs(out=out))
+    with pytest.raises(run_args.UsageError, match="already holds a run"):
+        resume.claim_out_dir(run_args.RunArgs(out=out))
     assert os.path.exists(rundir.path(out, rundir.CONFIG))
 
 
@@ -174,7 +174,7 @@ def test_task_names_are_taken_in_any_case(monkeypatch, capsys):
     # --env lift reaches validation (here the steps' error), not a refusal of the name
     assert cli.main(["--env", "lift", "--steps", "2000"], env="Lift") == 2
     assert "--steps 2000" in one_line_error(capsys)
-    assert cli.RunArgs(env="DOOR").env == "Door" and cli.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
+    assert run_args.RunArgs(env="DOOR").env == "Door" and run_args.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
     assert cli.main(["--env", "lfit"]) == 2
     assert one_line_error(capsys) == "error: unknown --env 'lfit'; choose from Lift, Door (any case)"
     launched = []
@@ -215,7 +215,7 @@ def test_help_defaults_are_each_algorithms_where_they_differ(monkeypatch):
     real = algorithms.get
     monkeypatch.setattr(algorithms, "get", lambda name: dataclasses.replace(real(name), tau=0.01)
                         if name == "td3" else real(name))
-    hint = cli.algorithm_default("tau")
+    hint = run_args.algorithm_default("tau")
     assert hint.startswith("(default: 0.005 dspear, sac, ddpg") and "; 0.01 td3" in hint, hint
 
 
@@ -224,4 +224,4 @@ def test_a_saved_run_config_keeps_the_task_name_it_recorded(tmp_path):
     os.makedirs(tmp_path / "run")
     with open(tmp_path / "run" / rundir.CONFIG, "w") as f:
         json.dump({"args": {"env": "lift"}}, f)
-    assert cli.saved_args(str(tmp_path / "run")).env == "Lift"
+    assert resume.saved_args(str(tmp_path / "run")).env == "Lift"

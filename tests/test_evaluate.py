@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dspear_jax import checkpoint, host_workers, policy
-from experiments import cli, evaluate, rundir
+from experiments import cli, evaluate, resume, rundir
 from tests import pendulum_env
 from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
 
@@ -78,7 +78,7 @@ def test_a_policy_file_is_evaluated_alone_and_acts_as_its_checkpoint(runs, capsy
     assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "td3")
                                                                  for s in (0, 1)]
     # The file's actor is the checkpoint's learner's (restored through the program that wrote it).
-    args = cli.saved_args(out)
+    args = resume.saved_args(out)
     program = cli.restoring_runner(args, rundir.resume_state(out))
     restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     learner = jax.tree.map(lambda x: x[1], restored["td3"].learner)

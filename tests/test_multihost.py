@@ -12,7 +12,7 @@ import textwrap
 import jax
 import pytest
 
-from experiments import cli
+from experiments import run_args
 from tests.pendulum_env import cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
@@ -128,5 +128,5 @@ def test_a_multi_process_run_stopped_and_resumed_equals_the_uninterrupted_one(ru
 
 
 def test_distributed_refuses_host_stepped_envs():
-    with pytest.raises(cli.UsageError, match="--backend mjx"):
-        cli.RunArgs(distributed=True, backend="robosuite").validate()
+    with pytest.raises(run_args.UsageError, match="--backend mjx"):
+        run_args.RunArgs(distributed=True, backend="robosuite").validate()

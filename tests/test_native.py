@@ -234,16 +234,16 @@ def test_native_agrees_with_mjx_over_an_episode(task):
 def test_the_cli_trains_on_the_native_backend_and_evaluates_its_policies_there(tmp_path, capsys):
     """`--backend mujoco` end to end: the CLI trains native Lift (K = 2, 2 chunks), writes its run folder, and
     `experiments.evaluate --backend mujoco` plays the policies it wrote; auto picks it on a CPU for K > 1."""
-    from experiments import cli, evaluate
+    from experiments import cli, evaluate, resume, run_args
 
-    assert cli.RunArgs(envs_per_seed=1).resolved_backend() == "robosuite"
-    assert cli.RunArgs(envs_per_seed=10).resolved_backend() == "mujoco"
+    assert run_args.RunArgs(envs_per_seed=1).resolved_backend() == "robosuite"
+    assert run_args.RunArgs(envs_per_seed=10).resolved_backend() == "mujoco"
     out = str(tmp_path / "lift")
     flags = ["--env", "Lift", "--algo", "sac", "--seeds", "1", "--envs-per-seed", "2", "--steps", "400", "--warmup",
              "200", "--eval-every", "200", "--eval-episodes", "1", "--hidden", "16,16", "--batch-size", "16",
              "--workers", "0", "--no-progress", "--out", out]
     assert cli.main([*flags]) == 0  # auto: mujoco here
-    config = cli.saved_args(out)
+    config = resume.saved_args(out)
     assert config.backend == "auto" and json_backend(out) == "mujoco"
     capsys.readouterr()
     assert evaluate.main([out, "--backend", "mujoco", "--episodes", "1", "--workers", "1"]) == 0

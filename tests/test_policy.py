@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dspear_jax import checkpoint, learners, policy
-from experiments import cli, rundir
+from experiments import cli, resume, rundir
 from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
 
 FLAGS = [*READ_RUN_FLAGS, "--backend", "mjx", "--seed", "3"]  # seeds 3 and 4
@@ -32,7 +32,7 @@ def run(tmp_path_factory):
     paths = sorted(glob.glob(os.path.join(out, "policies", "*.policy")))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
-        args = cli.saved_args(out)
+        args = resume.saved_args(out)
         program = cli.restoring_runner(args, rundir.resume_state(out))
         runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     states = {}

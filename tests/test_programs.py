@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from experiments import cli, programs
+from experiments import cli, programs, run_args
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -20,7 +20,7 @@ SCRIPTS = [os.path.join(d, f) for d in ("experiments", "benchmarks", "tools")
 
 @pytest.mark.parametrize("name", list(programs.PROGRAMS))
 def test_every_program_passes_the_cli_validation(name):
-    programs.check(name)  # raises cli.UsageError on a bad flag
+    programs.check(name)  # raises run_args.UsageError on a bad flag
 
 
 def test_a_bad_program_is_refused_naming_the_choices(capsys):
@@ -33,7 +33,7 @@ def test_a_program_that_the_cli_refuses_fails_the_check(monkeypatch):
     flags = list(programs.COMMON)
     flags[flags.index("--envs-per-seed") + 1] = "64"
     monkeypatch.setitem(programs.PROGRAMS, "table/lift", ("Lift", programs.BASELINES, tuple(flags)))
-    with pytest.raises(cli.UsageError, match="must be a multiple of --envs-per-seed 64"):
+    with pytest.raises(run_args.UsageError, match="must be a multiple of --envs-per-seed 64"):
         programs.check("table/lift")
 
 
@@ -49,7 +49,7 @@ def test_the_compiled_chunk_depends_on_the_capacity_not_on_the_steps(monkeypatch
     monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
     texts = []
     for steps in ("800", "4000"):
-        args = cli.RunArgs(env="Lift", algo="dspear,sac", seeds=2, steps=int(steps), warmup=200, eval_every=400,
+        args = run_args.RunArgs(env="Lift", algo="dspear,sac", seeds=2, steps=int(steps), warmup=200, eval_every=400,
                            eval_episodes=2, hidden="16,16", batch_size=16, capacity=4000, backend="mjx")
         program = cli.build_runner(args)
         import jax

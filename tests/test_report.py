@@ -7,7 +7,7 @@ import os
 import jax
 import pytest
 
-from experiments import cli, logs, report, rundir
+from experiments import logs, report, run_args, rundir
 
 METRIC_FIELDS = ["step", "algo", "seed", "eval_return", "train_return", "eval_grasp", "eval_lift", "eval_reach",
                  "eval_success", "actor_loss", "alpha", "critic_loss", "cv", "entropy", "lam", "q_mean", "td_critic"]
@@ -24,7 +24,7 @@ def make_run(path, metric_rows=(), episode_rows=(), metrics=True):
     """A run directory as ``experiments.cli.run`` leaves it: config.json with its keys, the first chunk's timing
     and, unless ``metrics`` is False, metrics.csv and eval_episodes.csv with the given rows (header only if none)."""
     os.makedirs(path)
-    args = cli.RunArgs(env="Lift", algo="dspear", seeds=1, steps=800, warmup=400, eval_every=400, out=str(path))
+    args = run_args.RunArgs(env="Lift", algo="dspear", seeds=1, steps=800, warmup=400, eval_every=400, out=str(path))
     with open(os.path.join(path, "config.json"), "w") as f:
         json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(args.train_config()),
                    "algorithms": {"dspear": repr(args.learner_config("dspear"))}, "backend": "robosuite",

@@ -12,7 +12,7 @@ import pytest
 
 from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
 from envs.scene import PhysicsConfig
-from experiments import cli, evaluate, report, rundir
+from experiments import cli, evaluate, report, resume, run_args, rundir
 from tests import pendulum_env, sigkill
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -278,8 +278,8 @@ def test_host_stepped_workers_log_what_one_process_logs(tmp_path):
 
 
 def test_workers_is_a_launch_flag():
-    saved = cli.RunArgs(backend="robosuite")
-    assert cli.resumed(saved, dataclasses.replace(saved, resume="runs/x", workers=3)).workers == 3
+    saved = run_args.RunArgs(backend="robosuite")
+    assert resume.resumed(saved, dataclasses.replace(saved, resume="runs/x", workers=3)).workers == 3
 
 
 class PoisonedPendulum(PendulumEnv):
@@ -496,7 +496,7 @@ def test_resume_of_a_corrupt_config_fails_in_one_line(reference_run, tmp_path, c
 
 
 def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_line(capsys):
-    args = cli.RunArgs(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5, lambda_min=0.25,
+    args = run_args.RunArgs(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5, lambda_min=0.25,
                        exploration_noise=0.3)
     for algo in ("dspear", "td3"):
         config = args.learner_config(algo)

@@ -1,0 +1,86 @@
+"""Resuming a run and claiming its folder: the flags a resumed run keeps and those a launch may change, the saved
+flags of a run folder, the physics a resumed run simulates with, and whether a fresh run may take an --out.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+
+from envs.scene import PhysicsConfig
+from experiments import rundir
+from experiments.run_args import RunArgs, UsageError
+
+
+# Flags a resumed run takes from this launch: they change how it runs now, not what it computes.
+LAUNCH_FLAGS = ("resume", "overwrite", "progress", "time_budget", "drain_on_stop", "checkpoint_every",
+                "checkpoint_minutes", "devices", "distributed", "dry_run", "lower", "workers")
+
+
+def saved_args(folder: str) -> RunArgs:
+    """The flags saved in ``folder``/config.json; a one-line UsageError if there is no run or it is unreadable."""
+    path = rundir.path(folder, rundir.CONFIG)
+    if not os.path.exists(path) and not rundir.checkpointed(folder):
+        raise UsageError(f"--resume {folder}: no run there (no config.json, no checkpoint)")
+    try:
+        return RunArgs(**rundir.read_config(folder)["args"])
+    except FileNotFoundError:
+        raise UsageError(f"--resume {folder}: {path} is missing; a run folder holds the config.json it was "
+                         "started with") from None
+    except (ValueError, KeyError, TypeError) as err:  # bad JSON, no "args", unknown or missing fields
+        raise UsageError(f"--resume {folder}: {path} is not a readable run config ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0][:120]}); restore it, or start afresh with --out "
+                         f"{folder} --overwrite") from None
+
+
+def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
+    """The run to continue: ``saved`` with this launch's flags, a longer ``--steps`` (the replay keeps its
+    slots), or a one-line UsageError naming the first other flag that differs from the saved run."""
+    changed = [f.name for f in dataclasses.fields(RunArgs)
+               if f.name not in LAUNCH_FLAGS + ("steps",) and getattr(given, f.name) != getattr(saved, f.name)]
+    if changed:
+        name = changed[0]
+        raise UsageError(f"--resume {given.resume}: --{name.replace('_', '-')} {getattr(given, name)!r} differs from "
+                         f"the saved run's {getattr(saved, name)!r}; a resumed run keeps its settings (drop the flag, "
+                         "or start a new run with another --out)")
+    if given.steps < saved.steps:
+        raise UsageError(f"--resume {given.resume}: --steps {given.steps:,} is fewer than the saved run's "
+                         f"{saved.steps:,}; a run can be extended, not shortened")
+    # More steps: the replay's slots are part of the checkpoint's shapes, so they stay as saved.
+    capacity = saved.capacity or saved.steps
+    return dataclasses.replace(given, capacity=capacity if given.steps != saved.steps else saved.capacity)
+
+
+def with_recorded_physics(args: RunArgs) -> RunArgs:
+    """A resumed run simulating as it ran: where the ``physics`` its config.json recorded differs from what its
+    ``--physics`` resolves to under this version's defaults, the differing fields become its overrides (noted on
+    stderr), so a changed default never changes a run halfway."""
+    recorded = rundir.read_config(args.resume).get("physics")
+    if not recorded:  # the robosuite backend, or a run from before config.json recorded it
+        return args
+    now = dataclasses.asdict(PhysicsConfig.parse(args.physics))
+    if recorded == now:
+        return args
+    defaults = dataclasses.asdict(PhysicsConfig())
+    overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
+    print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
+          f"defaults differ", file=sys.stderr)
+    return dataclasses.replace(args, physics=overrides)
+
+
+def claim_out_dir(args: RunArgs) -> None:
+    """Refuse a fresh run into a folder that holds a run, unless --overwrite (which deletes that run's outputs); a
+    folder where a launch stopped before it trained a step (``rundir.untrained``) is taken over, with a note."""
+    out = args.out_dir()
+    present = rundir.present(out)
+    if not present:
+        return
+    if not args.overwrite and rundir.untrained(out):
+        print(f"note: {out} holds a launch that never trained a step ({', '.join(present)}); starting afresh there",
+              file=sys.stderr)
+        rundir.remove_run(out)
+        return
+    if not args.overwrite:
+        raise UsageError(f"{out} already holds a run ({', '.join(present[:3])}{', ...' if len(present) > 3 else ''}); "
+                         f"continue it with --resume {out}, start afresh with --overwrite, or choose another --out")
+    rundir.remove_run(out)

@@ -1,0 +1,321 @@
+"""The CLI's flags: ``RunArgs``, the schema tyro parses (its fields are the flags, their docstrings the --help), and
+what follows from them (each algorithm's learner config, the training config, the backend); one-line ``UsageError``s
+in the flags' words.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from typing import Annotated, Literal
+
+import jax
+import tyro
+
+import envs
+from dspear_jax import algorithms, replay, train
+from envs.scene import PhysicsConfig
+
+
+class UsageError(ValueError):
+    """A bad flag value: reported as one line, exit status 2."""
+
+
+# Hyperparameter flags: fields of learners.LearnerConfig and of replay.ReplayConfig, set on every algorithm.
+LEARNER_FLAGS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "target_entropy", "exploration_noise",
+                 "huber_delta")
+REPLAY_FLAGS = ("alpha_critic", "beta_actor", "lambda_min")
+# Config fields -> the flags that set them, so that a config's error names what the user typed.
+CONFIG_FLAGS = {"total_steps": "steps", "warmup_steps": "warmup",
+                **{name: name for name in ("envs_per_seed", "eval_every", "eval_episodes", "capacity", "hidden",
+                                           "batch_size") + LEARNER_FLAGS + REPLAY_FLAGS}}
+
+
+def in_flags(err: ValueError) -> str:
+    """A config's ValueError in the flags' words: "TrainConfig: total_steps (2000) must be a multiple of eval_every
+    (5000)" -> "--steps 2000 must be a multiple of --eval-every 5000"."""
+    def flag(match):
+        return f"--{CONFIG_FLAGS[match[1]].replace('_', '-')}" + (f" {match[2]}" if match[2] else "")
+
+    return re.sub(rf"\b({'|'.join(CONFIG_FLAGS)})\b(?: \(([^()]*)\))?", flag, re.sub(r"^\w+Config: ", "", str(err)))
+
+
+def task_name(text: str, flag: str = "--env") -> str:
+    """The task ``text`` names, in any case (``--env lift``: the module is experiments.lift)."""
+    names = {name.lower(): name for name in envs.NAMES}
+    if str(text).lower() not in names:
+        raise UsageError(f"unknown {flag} {text!r}; choose from {', '.join(envs.NAMES)} (any case)")
+    return names[str(text).lower()]
+
+
+def algorithm_default(name: str) -> str:
+    """``--help``'s default of hyperparameter flag ``name``: what an unset flag leaves, read from every registered
+    algorithm (one value for all of them, or each algorithm's)."""
+    algos: dict[str, list[str]] = {}
+    for algo in algorithms.names():
+        config = algorithms.get(algo)
+        value = getattr(config.replay if name in REPLAY_FLAGS else config, name)
+        algos.setdefault("−dim(A)" if value is None else f"{value:g}", []).append(algo)
+    if len(algos) == 1:
+        return f"(default: {next(iter(algos))}, every algorithm)"
+    each = [f"{value} {', '.join(names)}" for value, names in algos.items()]
+    return f"(default: {'; '.join(each)})"
+
+
+def hyperparameter(name: str):
+    """tyro's settings of hyperparameter flag ``name``: its metavar, and each algorithm's default in ``--help``."""
+    return tyro.conf.arg(metavar="FLOAT", help_behavior_hint=algorithm_default(name))
+
+
+@dataclasses.dataclass(frozen=True)
+class RunArgs:
+    """Train algorithms on a task (defaults: the paper's protocol)."""
+
+    env: Annotated[str, tyro.conf.arg(metavar="{Lift,Door}")] = "Lift"
+    """Task (any case: --env lift)."""
+    algo: str = "dspear"
+    """Algorithm, or a comma list run side by side in one program (names: see dspear_jax.algorithms)."""
+    seeds: int = 5
+    """Seeds per algorithm, vmapped in one program."""
+    seed: int = 0
+    """Base seed; run i of every algorithm uses seed + i."""
+    steps: int = 250_000
+    """Environment steps per run."""
+    warmup: int = 5_000
+    """Uniform-random steps before the first update."""
+    envs_per_seed: int = 1
+    """K environments per run stepped together, K updates per iteration (UTD 1; same step budget)."""
+    eval_every: int = 5_000
+    """Steps between deterministic evaluations (one compiled chunk each)."""
+    eval_episodes: int = 10
+    """Evaluation episodes per evaluation (a batch of parallel envs)."""
+    capacity: int = 0
+    """Replay slots per run (0 = --steps: no transition is ever overwritten, as in the paper). The program's
+    shapes depend on it, not on --steps, so a short run with the capacity of a long one compiles the same
+    program (a smoke test that fills the compilation cache)."""
+    hidden: str = "256,256"
+    """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
+    batch_size: int = 256
+    """Batch size N of both the critic and the actor batch."""
+    # The hyperparameters: unset, each algorithm keeps its own value (the paper's), which --help shows.
+    actor_lr: Annotated[float | None, hyperparameter("actor_lr")] = None
+    """Adam learning rate of the actor."""
+    critic_lr: Annotated[float | None, hyperparameter("critic_lr")] = None
+    """Adam learning rate of the critics."""
+    alpha_lr: Annotated[float | None, hyperparameter("alpha_lr")] = None
+    """Adam learning rate of the SAC temperature α (tanh-Gaussian actors only: D-SPEAR, SAC, the ablations)."""
+    gamma: Annotated[float | None, hyperparameter("gamma")] = None
+    """Discount γ."""
+    tau: Annotated[float | None, hyperparameter("tau")] = None
+    """Polyak rate of the target networks."""
+    target_entropy: Annotated[float | None, hyperparameter("target_entropy")] = None
+    """Temperature target of SAC and D-SPEAR (−dim(A) is −4 on Lift and Door)."""
+    exploration_noise: Annotated[float | None, hyperparameter("exploration_noise")] = None
+    """Std of TD3's and DDPG's Gaussian exploration noise (deterministic actors only)."""
+    huber_delta: Annotated[float | None, hyperparameter("huber_delta")] = None
+    """δ of the Huber critic loss (D-SPEAR and its ablations but mse)."""
+    alpha_critic: Annotated[float | None, hyperparameter("alpha_critic")] = None
+    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (D-SPEAR's priority critic stream)."""
+    beta_actor: Annotated[float | None, hyperparameter("beta_actor")] = None
+    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (D-SPEAR's inverse-priority actor stream)."""
+    lambda_min: Annotated[float | None, hyperparameter("lambda_min")] = None
+    """Floor of the adaptive anchor ratio λ (D-SPEAR and its ablations with an anchor)."""
+    replay_sweep: str = ""
+    """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
+    alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
+    same seeds for every value, logged as e.g. dspear[lambda_min=0.25]."""
+    backend: Literal["auto", "mjx", "robosuite", "mujoco"] = "auto"
+    """Simulator for training: mjx (fused into the compiled program), robosuite (robosuite itself, stepped on the
+    host around compiled learner steps), mujoco (the MJX scene in MuJoCo's C engine, a batch of envs stepped on the
+    host: 9-14x robosuite per core at 100-1,000 envs, 1.2-1.4x at one). auto = mjx on a GPU; on a CPU robosuite
+    for one env per seed (the reference simulator, and nearly as fast there) and mujoco for more (MJX compiles for
+    many minutes and steps several times slower than robosuite on a CPU; a robosuite env holds ~400 MB). docs/design.md,
+    "Native MuJoCo backend"."""
+    physics: str = ""
+    """Simulation overrides of the MJX scene (mjx and mujoco), "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
+    substeps with 5 solver / 8 line-search iterations). "timestep=0.0025,substeps=20" passes every parity gate
+    and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster (one env, CPU) but fails the contact
+    stress gate (benchmarks/NOTES.md §6)."""
+    act_ahead: bool = False
+    """robosuite backend: act with the learner one update old so each update overlaps the next host env step
+    (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
+    does not have)."""
+    workers: Annotated[int | None, tyro.conf.arg(
+        metavar="INT", help_behavior_hint="(default: one per core, at most one per training env)")] = None
+    """robosuite backend: processes the envs are stepped in, in parallel (each owns a fixed slice of the training
+    envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Any count gives the same
+    numbers (the default's measurements: benchmarks/NOTES.md §15)."""
+    out: Annotated[str | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/<env>)")] = None
+    """Output directory. A folder that already holds a run is refused unless --resume or --overwrite (one where a
+    launch stopped before it trained a step is taken over)."""
+    overwrite: bool = False
+    """Start afresh in an --out that already holds a run, deleting that run's outputs (config, CSVs, TensorBoard
+    events, checkpoint, report); other files there are kept."""
+    resume: Annotated[str | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: a new run)")] = None
+    """Continue the run in this directory from its last checkpoint, with its saved flags. This launch may change
+    --steps (a longer run: more chunks; the replay keeps its slots), and the flags of this launch only (progress,
+    time budget, checkpoint interval, devices, processes, dry run); any other flag that differs is refused."""
+    checkpoint_every: int = 1
+    """Chunks between checkpoints (a checkpoint holds the whole replay: large)."""
+    checkpoint_minutes: float = 2.0
+    """Host-stepped backends (robosuite, mujoco): also checkpoint every this many minutes of wall-clock within a
+    chunk, so a long chunk on a slow machine is resumable from within it, exactly (0 = at chunk ends only)."""
+    progress: bool = True
+    """Show a progress bar."""
+    time_budget: float = 0.0
+    """Minutes of wall-clock for this launch (0 = no limit): the run stops, checkpointed, before a chunk that
+    would end past it (judged by the last chunk's time) and exits with status 3; --resume continues it. For
+    machines that give commands a time limit."""
+    drain_on_stop: bool = False
+    """When --time-budget stops the run, first finish the evaluations still in flight (MJX evaluates each chunk
+    while the next chunks train), so every chunk run so far is logged: for a machine whose checkpoint is lost when
+    it goes. It takes one evaluation's time (500 steps of the evaluation envs) past the budget."""
+    devices: int = 0
+    """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
+    the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
+    dry_run: bool = False
+    """Check every flag, build the program (environments, learners, replay, evaluation lanes), trace and lower
+    one chunk and the drain without compiling or running them, print the plan (iterations, env batch width,
+    replay and state bytes, parameters, devices, predicted device memory) and exit 0."""
+    lower: bool = True
+    """With --dry-run: trace and lower the fused program (minutes for MJX on a CPU); --no-lower stops after
+    building it."""
+    distributed: bool = False
+    """Join a multi-process (multi-host) run: every process runs the same command, the runs are split over all
+    processes' devices, process 0 writes the outputs (a directory all processes share). The processes find each
+    other through JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or a cluster JAX detects. mjx only."""
+
+    def __post_init__(self):
+        if str(self.env).lower() in map(str.lower, envs.NAMES):  # frozen: the canonical name, however typed
+            object.__setattr__(self, "env", task_name(self.env))
+
+    def algos(self) -> tuple[str, ...]:
+        names = tuple(a.strip() for a in self.algo.split(",") if a.strip())
+        unknown = [a for a in names if a not in algorithms.names()]
+        if not names or unknown:
+            raise UsageError(f"unknown --algo {','.join(unknown) or repr(self.algo)}; "
+                             f"choose from: {', '.join(algorithms.names())}")
+        if len(set(names)) != len(names):
+            raise UsageError(f"--algo names an algorithm twice: {self.algo}")
+        return names
+
+    def sweep(self) -> tuple[str | None, tuple[float | None, ...]]:
+        """(field, values) of --replay-sweep; (None, (None,)) without one."""
+        if not self.replay_sweep:
+            return None, (None,)
+        field, _, text = self.replay_sweep.partition("=")
+        fields = [f.name for f in dataclasses.fields(replay.ReplayParams)]
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if field not in fields or not values:
+            raise UsageError(f"--replay-sweep {self.replay_sweep!r}: use FIELD=V1,V2,... with FIELD one of "
+                             f"{', '.join(fields)}")
+        if len(set(values)) != len(values):
+            raise UsageError(f"--replay-sweep {self.replay_sweep!r} names a value twice")
+        return field, values
+
+    def learner_config(self, algo: str):
+        """The registered config of ``algo`` with this run's network widths, batch size and every hyperparameter
+        flag that was set (an unset one keeps the algorithm's value)."""
+        learner = {name: getattr(self, name) for name in LEARNER_FLAGS if getattr(self, name) is not None}
+        buffer = {name: getattr(self, name) for name in REPLAY_FLAGS if getattr(self, name) is not None}
+        try:
+            hidden = tuple(int(w) for w in self.hidden.split(","))
+            config = algorithms.get(algo)
+            return dataclasses.replace(config, hidden=hidden, **learner, replay=dataclasses.replace(
+                config.replay, batch_size=self.batch_size, **buffer))
+        except ValueError as err:
+            said = in_flags(err)
+            if said.startswith("--"):  # the config named the flag
+                raise UsageError(f"{said} (--algo {algo})") from None
+            given = ", ".join(f"--{n.replace('_', '-')} {v}" for n, v in {**learner, **buffer}.items())
+            raise UsageError(f"--hidden {self.hidden!r} / --batch-size {self.batch_size}"
+                             f"{' / ' + given if given else ''}: {said}") from None
+
+    def validate(self) -> None:
+        task_name(self.env)
+        field, values = self.sweep()
+        for algo in self.algos():
+            config = self.learner_config(algo)
+            for value in values if field else ():
+                try:  # the replay config checks each value's range
+                    dataclasses.replace(config.replay, **{field: value})
+                except ValueError as err:
+                    raise UsageError(f"--replay-sweep {self.replay_sweep!r}: {err}") from None
+        if self.devices < 0 or self.devices > len(jax.devices()):
+            raise UsageError(f"--devices {self.devices}: this machine has {len(jax.devices())} (0 = all)")
+        if self.devices and self.distributed:
+            raise UsageError("--devices with --distributed: a multi-process run uses every process's devices")
+        if self.time_budget < 0:
+            raise UsageError(f"--time-budget must be >= 0 minutes, got {self.time_budget}")
+        if self.checkpoint_minutes < 0:
+            raise UsageError(f"--checkpoint-minutes must be >= 0 (0 = at chunk ends only), got "
+                             f"{self.checkpoint_minutes}")
+        if self.capacity < 0:
+            raise UsageError(f"--capacity must be >= 0 (0 = --steps), got {self.capacity}")
+        for name in ("seeds", "steps", "envs_per_seed", "eval_every", "eval_episodes", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        try:
+            self.train_config()
+        except ValueError as err:
+            raise UsageError(in_flags(err)) from None
+        if self.physics:
+            if self.resolved_backend() == "robosuite":
+                raise UsageError("--physics sets the MJX scene's simulation (mjx, mujoco); the robosuite backend uses "
+                                 "robosuite's own")
+            try:
+                PhysicsConfig.parse(self.physics)
+            except ValueError as err:
+                raise UsageError(f"--physics {self.physics!r}: {err}") from None
+        if self.act_ahead and self.resolved_backend() == "mjx":
+            raise UsageError("--act-ahead applies to the host-stepped backends (robosuite, mujoco) only")
+        if self.workers is not None and self.workers < 0:
+            raise UsageError(f"--workers must be >= 0 (0 or 1: every env in this process), got {self.workers}")
+        if self.workers is not None and self.resolved_backend() == "mjx":
+            raise UsageError("--workers applies to the host-stepped backends (robosuite, mujoco) only; MJX steps "
+                             "inside the compiled program")
+        if self.distributed and self.resolved_backend() != "mjx":
+            raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
+        if self.warmup < self.batch_size:
+            raise UsageError(f"--warmup ({self.warmup}) must be at least --batch-size ({self.batch_size})")
+        out = self.out_dir()
+        folder = out
+        while folder and not os.path.exists(folder):  # the nearest part of the path that exists
+            folder = os.path.dirname(folder)
+        if folder and not os.path.isdir(folder):
+            flag = "--resume" if self.resume else "--out"
+            raise UsageError(f"{flag} {out}: {folder} is a file, not a folder; name a folder (new, or holding a run)")
+
+    def train_config(self) -> train.TrainConfig:
+        return train.TrainConfig(total_steps=self.steps, warmup_steps=self.warmup, envs_per_seed=self.envs_per_seed,
+                                 eval_every=self.eval_every, eval_episodes=self.eval_episodes,
+                                 capacity=self.capacity or None)
+
+    def backend_choice(self) -> tuple[str, str]:
+        """(the backend that trains, why): --backend's, or what auto chose on this machine and why."""
+        if self.backend != "auto":
+            return self.backend, f"--backend {self.backend}"
+        if jax.default_backend() == "gpu":
+            return "mjx", "auto on a GPU: the envs step inside the compiled program"
+        if self.envs_per_seed == 1:
+            return "robosuite", ("auto on a CPU with one env per seed: robosuite itself, the reference simulator, "
+                                 "on the host")
+        return "mujoco", (f"auto on a CPU with {self.envs_per_seed} envs per seed: the MJX scene in C MuJoCo, each "
+                          "group's envs as one batch")
+
+    def resolved_backend(self) -> str:
+        return self.backend_choice()[0]
+
+    def resolved_workers(self) -> int:
+        """--workers, or its default: one per core, at most one per training env (a worker with none only
+        evaluates)."""
+        if self.workers is not None:
+            return self.workers
+        _, values = self.sweep()
+        return min(os.cpu_count() or 1, len(self.algos()) * self.seeds * len(values) * self.envs_per_seed)
+
+    def out_dir(self) -> str:
+        return self.resume or self.out or os.path.join("runs", self.env.lower())
