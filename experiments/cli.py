@@ -42,10 +42,11 @@ STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # stop a run cleanly; its exit status is then 128 + the signal
 
 
-def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
-    """The library runner of ``args``: fused (MJX) or host-stepped (robosuite, mujoco). ``n_runs``: runs per algorithm
-    (a checkpoint's, whatever this machine's device count; default from seeds and devices)."""
-    backend = args.resolved_backend()
+def build_runner(args: RunArgs, physics: PhysicsConfig | None = None, n_runs: int | None = None) -> runner.Runner:
+    """The library runner of ``args``: fused (MJX) or host-stepped (robosuite, mujoco), the MJX scene (mjx, mujoco)
+    simulated with ``physics`` (default: ``args.physics_config``). ``n_runs``: runs per algorithm (a checkpoint's,
+    whatever this machine's device count; default from seeds and devices)."""
+    backend, physics = args.resolved_backend(), physics or args.physics_config
     configs = {a: args.learner_config(a) for a in args.algos()}
     field, values = args.sweep()
     options = dict(sweep=runner.Sweep(field, values) if field else None, n_runs=n_runs,
@@ -53,18 +54,18 @@ def build_runner(args: RunArgs, n_runs: int | None = None) -> runner.Runner:
     seeds = range(args.seed, args.seed + args.seeds)
     if backend == "mjx":
         # No progress bar, no step reports: the program is then kept by the compilation cache for a resume.
-        return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, args.physics), seeds,
+        return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, physics), seeds,
                                   step_reports=args.progress, **options)
     # Picklable makers (a partial of a module-level function, a dataclass): the worker processes build their envs.
-    make = (native_factory(args.env, args.physics) if backend == "mujoco"
+    make = (native_factory(args.env, physics) if backend == "mujoco"
             else functools.partial(make_env, args.env, backend))
     return runner.HostSteppedRunner(configs, args.train_config(), make, seeds, act_ahead=args.act_ahead,
                                     workers=args.resolved_workers(), **options)
 
 
-def restoring_runner(args: RunArgs, state: loop.ResumeState) -> runner.Runner:
+def restoring_runner(args: RunArgs, state: loop.ResumeState, physics: PhysicsConfig | None = None) -> runner.Runner:
     """The runner of the checkpoint ``state`` describes: its run count, whatever this machine's device count."""
-    return build_runner(args, state.runs or args.seeds)
+    return build_runner(args, physics, state.runs or args.seeds)
 
 
 class StopSignals:
@@ -97,9 +98,10 @@ class StopSignals:
             signal.signal(s, handler)
 
 
-def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Result, bool]:
-    """Train, log and report; returns the output directory, what ``loop.train`` returned (fewer steps than
-    ``--steps`` where ``--time-budget`` or ``stop``'s signal stopped the run) and whether it holds a checkpoint."""
+def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) -> tuple[str, loop.Result, bool]:
+    """Train with the MJX scene (mjx, mujoco) simulated with ``physics``, log and report; returns the output
+    directory, what ``loop.train`` returned (fewer steps than ``--steps`` where ``--time-budget`` or ``stop``'s signal
+    stopped the run) and whether it holds a checkpoint."""
     out = args.out_dir()
     ckpt_dir = rundir.checkpoint_dir(out)
     writer_process = multihost.is_writer()
@@ -112,7 +114,7 @@ def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Resul
     done_chunks = state.chunks_done if state else 0
     if writer_process:
         print_summary(args, done_chunks)
-    program = restoring_runner(args, state) if state else build_runner(args)
+    program = restoring_runner(args, state, physics) if state else build_runner(args, physics)
     if state and isinstance(program, runner.HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
         print(f"note: the checkpoint in {ckpt_dir} holds no host env states (written by an older version): the "
               "resumed run starts new training episodes", file=sys.stderr)
@@ -122,8 +124,7 @@ def run(args: RunArgs, stop: StopSignals | None = None) -> tuple[str, loop.Resul
             "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
             "backend": args.resolved_backend(),
             # the MJX scene's simulation as this version resolves --physics (its defaults may change later)
-            "physics": (dataclasses.asdict(PhysicsConfig.parse(args.physics))
-                        if args.resolved_backend() in ("mjx", "mujoco") else None),
+            "physics": dataclasses.asdict(physics) if args.resolved_backend() in ("mjx", "mujoco") else None,
             "device": str(jax.devices()[0]),
             "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
             "processes": jax.process_count(), "jax": jax.__version__})
@@ -252,14 +253,15 @@ def main(argv=None, env: str | None = None) -> int:
                              description=__doc__)
             # This launch's own flags come from this launch (or their defaults), never from the saved run.
             launch = {f: getattr(args, f) for f in resume.LAUNCH_FLAGS}
-            args = resume.with_recorded_physics(dataclasses.replace(resume.resumed(saved, given), **launch))
+            args = dataclasses.replace(resume.resumed(saved, given), **launch)
         if env and task_name(args.env) != env:
             raise UsageError(f"this entry point trains {env}; use python -m experiments.{args.env.lower()}")
         args.validate()
+        physics = resume.recorded_physics(args) if args.resume else args.physics_config
         if args.dry_run:
             print_note(args)
             state = rundir.resume_state(args.resume) if args.resume else None
-            print_plan(restoring_runner(args, state) if state else build_runner(args), args)
+            print_plan(restoring_runner(args, state, physics) if state else build_runner(args, physics), args)
             return 0
         # one launch at a time writes a run directory; the others' processes only read
         with rundir.exclusive(args.out_dir()) if multihost.is_writer() else contextlib.nullcontext():
@@ -267,7 +269,7 @@ def main(argv=None, env: str | None = None) -> int:
                 resume.claim_out_dir(args)
             print_note(args)
             with StopSignals() as stop:
-                out, result, checkpointed = run(args, stop)
+                out, result, checkpointed = run(args, physics, stop)
     except (UsageError, rundir.Busy, FloatingPointError, FileNotFoundError, multihost.JoinError,
             checkpoint.LayoutError, host_workers.WorkerError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dspear_jax import host_workers, policy as policy_lib
+from envs.scene import PhysicsConfig
 from experiments import report, rundir
 from experiments.logs import EPISODE_FIELDS
 from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
@@ -86,8 +87,9 @@ def returns(policies: list[policy_lib.Policy], task: str, backend: str, episodes
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "mjx":
-        return jax_returns(policies, make_env(task, backend, physics), episodes)
-    make = native_factory(task, physics) if backend == "mujoco" else functools.partial(make_env, task, backend)
+        return jax_returns(policies, make_env(task, backend, PhysicsConfig.parse(physics)), episodes)
+    make = (native_factory(task, PhysicsConfig.parse(physics)) if backend == "mujoco"
+            else functools.partial(make_env, task, backend))
     return host_returns(policies, make, episodes, workers)
 
 

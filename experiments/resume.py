@@ -51,21 +51,24 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
     return dataclasses.replace(given, capacity=capacity if given.steps != saved.steps else saved.capacity)
 
 
-def with_recorded_physics(args: RunArgs) -> RunArgs:
-    """A resumed run simulating as it ran: where the ``physics`` its config.json recorded differs from what its
-    ``--physics`` resolves to under this version's defaults, the differing fields become its overrides (noted on
-    stderr), so a changed default never changes a run halfway."""
+def recorded_physics(args: RunArgs) -> PhysicsConfig:
+    """The simulation settings of the resumed run ``args``: those its config.json recorded, so that a changed default
+    never changes a run halfway (noted on stderr where they differ from what its ``--physics`` gives under this
+    version's defaults); its ``physics_config`` where none were recorded."""
     recorded = rundir.read_config(args.resume).get("physics")
     if not recorded:  # the robosuite backend, or a run from before config.json recorded it
-        return args
-    now = dataclasses.asdict(PhysicsConfig.parse(args.physics))
-    if recorded == now:
-        return args
-    defaults = dataclasses.asdict(PhysicsConfig())
-    overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
-    print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
-          f"defaults differ", file=sys.stderr)
-    return dataclasses.replace(args, physics=overrides)
+        return args.physics_config
+    try:
+        physics = PhysicsConfig(**recorded)
+    except (TypeError, ValueError) as err:  # a field this version lacks, or a value it refuses
+        raise UsageError(f"--resume {args.resume}: its config.json records physics this version cannot simulate "
+                         f"({err}); resume it with the version that wrote it") from None
+    if physics != args.physics_config:
+        defaults = dataclasses.asdict(PhysicsConfig())
+        overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
+        print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
+              f"defaults differ", file=sys.stderr)
+    return physics
 
 
 def claim_out_dir(args: RunArgs) -> None:

@@ -5,6 +5,7 @@ in the flags' words.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import re
 from typing import Annotated, Literal
@@ -262,14 +263,10 @@ class RunArgs:
             self.train_config()
         except ValueError as err:
             raise UsageError(in_flags(err)) from None
-        if self.physics:
-            if self.resolved_backend() == "robosuite":
-                raise UsageError("--physics sets the MJX scene's simulation (mjx, mujoco); the robosuite backend uses "
-                                 "robosuite's own")
-            try:
-                PhysicsConfig.parse(self.physics)
-            except ValueError as err:
-                raise UsageError(f"--physics {self.physics!r}: {err}") from None
+        if self.physics and self.resolved_backend() == "robosuite":
+            raise UsageError("--physics sets the MJX scene's simulation (mjx, mujoco); the robosuite backend uses "
+                             "robosuite's own")
+        self.physics_config  # parsed here, so that a bad --physics is refused with the other flags
         if self.act_ahead and self.resolved_backend() == "mjx":
             raise UsageError("--act-ahead applies to the host-stepped backends (robosuite, mujoco) only")
         if self.workers is not None and self.workers < 0:
@@ -319,3 +316,13 @@ class RunArgs:
 
     def out_dir(self) -> str:
         return self.resume or self.out or os.path.join("runs", self.env.lower())
+
+    @functools.cached_property
+    def physics_config(self) -> PhysicsConfig:
+        """The MJX scene's simulation settings (mjx, mujoco) --physics gives over this version's defaults, parsed
+        once; a one-line UsageError for a bad value. A resumed run simulates with what it recorded instead
+        (``experiments.resume.recorded_physics``)."""
+        try:
+            return PhysicsConfig.parse(self.physics)
+        except ValueError as err:
+            raise UsageError(f"--physics {self.physics!r}: {err}") from None

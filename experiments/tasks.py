@@ -5,23 +5,26 @@ A module of its own, and a light one: the host-stepped path's worker processes i
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
 
-def make_env(name: str, backend: str, physics: str = ""):
-    """Task ``name`` on ``backend``; ``physics``: MJX overrides, "field=value,..." of ``envs.scene.PhysicsConfig``."""
+if TYPE_CHECKING:  # for the annotations only: the envs' modules are imported where an env is built
+    from envs.scene import PhysicsConfig
+
+
+def make_env(name: str, backend: str, physics: PhysicsConfig | None = None):
+    """Task ``name`` on ``backend``; ``physics``: the MJX scene's simulation settings (mjx only; None: the defaults)."""
     import envs
 
-    if backend == "mjx":
-        from envs.scene import PhysicsConfig
-
-        return envs.make(name, backend=backend, physics=PhysicsConfig.parse(physics))
+    if backend == "mjx" and physics is not None:
+        return envs.make(name, backend=backend, physics=physics)
     return envs.make(name, backend=backend)
 
 
-def native_factory(name: str, physics: str = ""):
+def native_factory(name: str, physics: PhysicsConfig | None = None):
     """The picklable maker of task ``name``'s native MuJoCo envs (``envs.native.Factory``: a single env when called,
-    ``make_batch(n)`` a batch) with the MJX overrides ``physics``, for the host-stepped path and its workers."""
+    ``make_batch(n)`` a batch) simulated with ``physics`` (None: the defaults), for the host-stepped path and its
+    workers."""
     from envs.native import Factory
-    from envs.scene import PhysicsConfig
     from envs.task import EnvConfig
 
-    return Factory(name, EnvConfig(physics=PhysicsConfig.parse(physics)))
+    return Factory(name, EnvConfig() if physics is None else EnvConfig(physics=physics))

@@ -67,7 +67,7 @@ READ_RUN_FLAGS = ["--steps", "400", "--warmup", "200", "--eval-every", "400", "-
                   "--hidden", "64,64", "--batch-size", "32", "--no-progress", "--seeds", "2", "--algo", "dspear,td3"]
 
 
-def make_env(name, backend, physics=""):
+def make_env(name, backend, physics=None):
     """``experiments.cli.make_env`` with the pendulum standing in for every task; module-level, so that the host
     env workers (spawned processes) build it too."""
     return PendulumEnv()

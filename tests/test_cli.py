@@ -225,3 +225,38 @@ def test_a_saved_run_config_keeps_the_task_name_it_recorded(tmp_path):
     with open(tmp_path / "run" / rundir.CONFIG, "w") as f:
         json.dump({"args": {"env": "lift"}}, f)
     assert resume.saved_args(str(tmp_path / "run")).env == "Lift"
+
+
+def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_the_defaults_differ(tmp_path, capsys):
+    """The recorded dict becomes the run's PhysicsConfig as it is (no override string in between); a run recorded
+    under today's defaults resumes silently; a record this version cannot simulate is refused in one line."""
+    import dataclasses
+
+    from envs.scene import PhysicsConfig
+
+    def resumed_with(recorded) -> PhysicsConfig:
+        with open(tmp_path / rundir.CONFIG, "w") as f:
+            json.dump({"args": {}, "physics": recorded}, f)
+        return resume.recorded_physics(run_args.RunArgs(resume=str(tmp_path), backend="mujoco"))
+
+    older = dataclasses.asdict(PhysicsConfig(ls_iterations=4, unrolled=True))
+    assert resumed_with(older) == PhysicsConfig(ls_iterations=4, unrolled=True)
+    assert capsys.readouterr().err.strip() == (f"note: --resume {tmp_path} simulates as the run did (--physics "
+                                               "'ls_iterations=4,unrolled=True'); this version's defaults differ")
+    assert resumed_with(dataclasses.asdict(PhysicsConfig())) == PhysicsConfig() and not capsys.readouterr().err
+    assert resumed_with(None) == PhysicsConfig()  # robosuite's runs record none
+    with pytest.raises(run_args.UsageError, match="records physics this version cannot simulate"):
+        resumed_with({**older, "no_such_setting": 1})
+
+
+def test_physics_is_parsed_once_into_the_config_the_runner_gets(monkeypatch):
+    from envs.scene import PhysicsConfig
+
+    args = run_args.RunArgs(backend="mjx", physics="timestep=0.0025,substeps=20", steps=800, warmup=200,
+                            eval_every=400, eval_episodes=2, hidden="16,16", batch_size=16, seeds=1, algo="sac")
+    assert args.physics_config is args.physics_config == PhysicsConfig(timestep=0.0025, substeps=20)
+    made = []
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: made.append(physics) or
+                        pendulum_env.PendulumEnv())
+    cli.build_runner(args)
+    assert made == [PhysicsConfig(timestep=0.0025, substeps=20)]

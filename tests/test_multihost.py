@@ -28,7 +28,7 @@ SCRIPT = textwrap.dedent("""
     from experiments import cli
     from tests.pendulum_env import PendulumEnv
 
-    cli.make_env = lambda name, backend, physics="": PendulumEnv()
+    cli.make_env = lambda name, backend, physics=None: PendulumEnv()
     real_save = checkpoint.save
 
     def save(*args, **kwargs):  # STOP_AFTER_FIRST_SAVE: every process dies right after the first checkpoint

@@ -31,7 +31,7 @@ def run(tmp_path_factory):
     assert cli_main_on_pendulum(["--out", out, *FLAGS]) == 0
     paths = sorted(glob.glob(os.path.join(out, "policies", "*.policy")))
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+        mp.setattr(cli, "make_env", lambda name, backend, physics=None: PendulumEnv())
         args = resume.saved_args(out)
         program = cli.restoring_runner(args, rundir.resume_state(out))
         runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())

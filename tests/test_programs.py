@@ -46,7 +46,7 @@ def test_the_smoke_is_the_full_program_for_two_chunks():
 
 def test_the_compiled_chunk_depends_on_the_capacity_not_on_the_steps(monkeypatch):
     """What lets the smoke fill the compilation cache for the full run: the same lowered program."""
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PendulumEnv())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: PendulumEnv())
     texts = []
     for steps in ("800", "4000"):
         args = run_args.RunArgs(env="Lift", algo="dspear,sac", seeds=2, steps=int(steps), warmup=200, eval_every=400,

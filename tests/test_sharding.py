@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent("""
     from experiments import cli
     from tests.pendulum_env import PendulumEnv
 
-    cli.make_env = lambda name, backend, physics="": PendulumEnv()
+    cli.make_env = lambda name, backend, physics=None: PendulumEnv()
     real_chunk = runner.FusedRunner.chunk
 
     def chunk(self, runs, start_step, *rest):

@@ -27,14 +27,14 @@ BACKEND_FLAGS = {"robosuite": ["--backend", "robosuite"],  # the default CPU job
                  "mujoco": ["--backend", "mujoco", "--envs-per-seed", "2"]}  # a batch of 2 native envs
 
 
-def short_robosuite(name, backend, physics=""):
+def short_robosuite(name, backend, physics=None):
     """``experiments.tasks.make_env`` with ``HORIZON``-step episodes."""
     import envs
 
     return envs.make(name, backend=backend, horizon=HORIZON)
 
 
-def short_native(name, physics=""):
+def short_native(name, physics=None):
     """``experiments.tasks.native_factory`` with ``HORIZON``-step episodes."""
     from envs.mjx_env import EnvConfig
     from envs.native import Factory

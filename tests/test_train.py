@@ -297,7 +297,7 @@ class PoisonedPendulum(PendulumEnv):
 
 
 def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PoisonedPendulum())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: PoisonedPendulum())
     out = str(tmp_path / "nan")
     code = cli.main(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL])
     assert code == 1
@@ -448,10 +448,11 @@ def test_a_resumed_run_simulates_with_the_settings_it_recorded(reference_run, tm
         json.dump(config, f)
     used = []
     real = cli.restoring_runner
-    monkeypatch.setattr(cli, "restoring_runner", lambda args, state: used.append(args.physics) or real(args, state))
+    monkeypatch.setattr(cli, "restoring_runner",
+                        lambda args, state, physics: used.append(physics) or real(args, state, physics))
     assert cli.main(["--resume", out, "--dry-run", "--no-lower"]) == 0
-    assert used == ["ls_iterations=4"] and "--physics 'ls_iterations=4'" in capsys.readouterr().err
-    assert PhysicsConfig.parse(used[0]) == PhysicsConfig(ls_iterations=4)
+    assert "--physics 'ls_iterations=4'" in capsys.readouterr().err
+    assert used == [PhysicsConfig(ls_iterations=4)]
 
 
 def test_resume_refuses_a_changed_flag_naming_it(reference_run, tmp_path, capsys):
