@@ -44,9 +44,11 @@ class LearnerConfig:
         (TD3/DDPG: μ(s), no entropy term, Gaussian exploration noise).
       n_critics: critics in the ensemble; the target takes their minimum (2 = twin critics, 1 = DDPG).
       critic_loss: "huber" (Huber_δ(Q − y), D-SPEAR) or "mse" (½(Q − y)²).
-      huber_delta: δ of the Huber critic loss.
+      huber_delta: δ of the Huber critic loss (``critic_loss="huber"`` only).
       hidden: hidden layer widths of every MLP (actor and each critic).
-      actor_lr, critic_lr, alpha_lr: Adam learning rates (alpha_lr only for the tanh-Gaussian actor).
+      actor_lr: Adam learning rate of the actor.
+      critic_lr: Adam learning rate of the critics.
+      alpha_lr: Adam learning rate of the temperature α (tanh-Gaussian actor only).
       init_alpha: initial temperature α (tanh-Gaussian actor only).
       target_entropy: temperature target H̄; None means −dim(A).
       gamma: discount γ.

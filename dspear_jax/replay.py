@@ -105,9 +105,10 @@ class ReplayConfig(ReplayStatic):
     """Replay settings; defaults are the paper's (Table II) with N = 256: ``ReplayStatic``'s fields and the numbers.
 
     Attributes (besides ``ReplayStatic``'s):
-      alpha_critic: α_c, critic stream P_C(i) ∝ |δ_i|^α_c.
-      beta_actor: β_a, actor stream P_A(i) ∝ (|δ_i| + ε)^-β_a.
-      lambda_min: minimum anchor ratio; λ = 1 - clip(CV, 0, 1 - λ_min).
+      alpha_critic: α_c, critic stream P_C(i) ∝ |δ_i|^α_c (``critic_stream="priority"`` only).
+      beta_actor: β_a, actor stream P_A(i) ∝ (|δ_i| + ε)^-β_a (``actor_stream="inverse"`` only).
+      lambda_min: minimum anchor ratio: λ = 1 - clip(CV, 0, 1 - λ_min) (``anchor="adaptive"``), λ = λ_min
+        (``anchor="fixed"``).
       eps: ε in the CV denominator and the actor priority.
     ``init`` keeps ``static()`` in the state and the numbers as ``ReplayParams`` arrays.
     """

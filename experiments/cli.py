@@ -120,7 +120,7 @@ def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) 
               "resumed run starts new training episodes", file=sys.stderr)
     if writer_process and not args.resume:
         rundir.write_config(out, {
-            "args": dataclasses.asdict(args), "train": dataclasses.asdict(tc),
+            "args": args.flags(), "train": dataclasses.asdict(tc),
             "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
             "backend": args.resolved_backend(),
             # the MJX scene's simulation as this version resolves --physics (its defaults may change later)

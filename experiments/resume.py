@@ -23,7 +23,7 @@ def saved_args(folder: str) -> RunArgs:
     if not os.path.exists(path) and not rundir.checkpointed(folder):
         raise UsageError(f"--resume {folder}: no run there (no config.json, no checkpoint)")
     try:
-        return RunArgs(**rundir.read_config(folder)["args"])
+        return RunArgs.from_flags(rundir.read_config(folder)["args"])
     except FileNotFoundError:
         raise UsageError(f"--resume {folder}: {path} is missing; a run folder holds the config.json it was "
                          "started with") from None
@@ -36,13 +36,13 @@ def saved_args(folder: str) -> RunArgs:
 def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
     """The run to continue: ``saved`` with this launch's flags, a longer ``--steps`` (the replay keeps its
     slots), or a one-line UsageError naming the first other flag that differs from the saved run."""
-    changed = [f.name for f in dataclasses.fields(RunArgs)
-               if f.name not in LAUNCH_FLAGS + ("steps",) and getattr(given, f.name) != getattr(saved, f.name)]
+    now, then = given.flags(), saved.flags()
+    changed = [name for name in now if name not in LAUNCH_FLAGS + ("steps",) and now[name] != then[name]]
     if changed:
         name = changed[0]
-        raise UsageError(f"--resume {given.resume}: --{name.replace('_', '-')} {getattr(given, name)!r} differs from "
-                         f"the saved run's {getattr(saved, name)!r}; a resumed run keeps its settings (drop the flag, "
-                         "or start a new run with another --out)")
+        raise UsageError(f"--resume {given.resume}: --{name.replace('_', '-')} {now[name]!r} differs from the saved "
+                         f"run's {then[name]!r}; a resumed run keeps its settings (drop the flag, or start a new run "
+                         "with another --out)")
     if given.steps < saved.steps:
         raise UsageError(f"--resume {given.resume}: --steps {given.steps:,} is fewer than the saved run's "
                          f"{saved.steps:,}; a run can be extended, not shortened")

@@ -6,15 +6,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
+import itertools
 import os
 import re
-from typing import Annotated, Literal
+import typing
+from typing import Annotated, Any, Literal, Mapping
 
 import jax
 import tyro
 
 import envs
-from dspear_jax import algorithms, replay, train
+from dspear_jax import algorithms, learners, replay, train
 from envs.scene import PhysicsConfig
 
 
@@ -22,14 +25,17 @@ class UsageError(ValueError):
     """A bad flag value: reported as one line, exit status 2."""
 
 
-# Hyperparameter flags: fields of learners.LearnerConfig and of replay.ReplayConfig, set on every algorithm.
-LEARNER_FLAGS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "target_entropy", "exploration_noise",
-                 "huber_delta")
-REPLAY_FLAGS = ("alpha_critic", "beta_actor", "lambda_min")
+# The library's settings that flags set on every algorithm, by the config that holds them (the rest stay each
+# algorithm's). Each flag is the config's field: its name, type and --help text come from there.
+HYPERPARAMETERS = {
+    learners.LearnerConfig: ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "target_entropy",
+                             "exploration_noise", "huber_delta"),
+    replay.ReplayConfig: ("alpha_critic", "beta_actor", "lambda_min"),
+}
 # Config fields -> the flags that set them, so that a config's error names what the user typed.
 CONFIG_FLAGS = {"total_steps": "steps", "warmup_steps": "warmup",
                 **{name: name for name in ("envs_per_seed", "eval_every", "eval_episodes", "capacity", "hidden",
-                                           "batch_size") + LEARNER_FLAGS + REPLAY_FLAGS}}
+                                           "batch_size", *itertools.chain(*HYPERPARAMETERS.values()))}}
 
 
 def in_flags(err: ValueError) -> str:
@@ -55,7 +61,7 @@ def algorithm_default(name: str) -> str:
     algos: dict[str, list[str]] = {}
     for algo in algorithms.names():
         config = algorithms.get(algo)
-        value = getattr(config.replay if name in REPLAY_FLAGS else config, name)
+        value = getattr(config.replay if name in HYPERPARAMETERS[replay.ReplayConfig] else config, name)
         algos.setdefault("−dim(A)" if value is None else f"{value:g}", []).append(algo)
     if len(algos) == 1:
         return f"(default: {next(iter(algos))}, every algorithm)"
@@ -63,9 +69,41 @@ def algorithm_default(name: str) -> str:
     return f"(default: {'; '.join(each)})"
 
 
-def hyperparameter(name: str):
-    """tyro's settings of hyperparameter flag ``name``: its metavar, and each algorithm's default in ``--help``."""
-    return tyro.conf.arg(metavar="FLOAT", help_behavior_hint=algorithm_default(name))
+def field_docs(config: type) -> dict[str, str]:
+    """Field name -> its entry in the "Attributes:" (or "Fields:") section of the docstring of the dataclass
+    ``config`` or of a base, as one line of plain text: where the library documents its configs' fields."""
+    docs = {}
+    for cls in reversed(config.__mro__):
+        section = re.search(r"^(?:Attributes|Fields)\b[^\n]*:\n((?:  .*\n?)+)", inspect.getdoc(cls) or "", re.M)
+        for name, text in re.findall(r"^  (\w+): (.*(?:\n   +.*)*)", section[1] if section else "", re.M):
+            docs[name] = " ".join(text.replace("``", "").split())  # without reST's literal marks
+    return docs
+
+
+def overrides_of(config: type) -> type:
+    """A frozen dataclass of ``HYPERPARAMETERS[config]``, fields of the library config ``config``: each flag's value
+    set on every algorithm, or None (unset: each algorithm keeps its own). A field's type is the library field's, its
+    --help text the library's doc of it (``field_docs``), its default there each algorithm's (``algorithm_default``)."""
+    types, docs = typing.get_type_hints(config), field_docs(config)
+
+    def field(name: str):
+        kind = next(t for t in typing.get_args(types[name]) or (types[name],) if t is not type(None))
+        flag = tyro.conf.arg(metavar=kind.__name__.upper(), help=docs[name], help_behavior_hint=algorithm_default(name))
+        return name, Annotated[kind | None, flag], dataclasses.field(default=None)
+
+    cls = dataclasses.make_dataclass(f"{config.__name__}Overrides", [field(n) for n in HYPERPARAMETERS[config]],
+                                     frozen=True)
+    cls.__module__ = __name__  # where it is defined (so that pickle finds it), not dataclasses'
+    return cls
+
+
+LearnerConfigOverrides = overrides_of(learners.LearnerConfig)
+ReplayConfigOverrides = overrides_of(replay.ReplayConfig)
+
+
+def set_by_flags(group: Any) -> dict[str, Any]:
+    """The fields of an ``overrides_of`` dataclass that a flag set (not None), by name."""
+    return {f.name: getattr(group, f.name) for f in dataclasses.fields(group) if getattr(group, f.name) is not None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,29 +136,13 @@ class RunArgs:
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
     """Batch size N of both the critic and the actor batch."""
-    # The hyperparameters: unset, each algorithm keeps its own value (the paper's), which --help shows.
-    actor_lr: Annotated[float | None, hyperparameter("actor_lr")] = None
-    """Adam learning rate of the actor."""
-    critic_lr: Annotated[float | None, hyperparameter("critic_lr")] = None
-    """Adam learning rate of the critics."""
-    alpha_lr: Annotated[float | None, hyperparameter("alpha_lr")] = None
-    """Adam learning rate of the SAC temperature α (tanh-Gaussian actors only: D-SPEAR, SAC, the ablations)."""
-    gamma: Annotated[float | None, hyperparameter("gamma")] = None
-    """Discount γ."""
-    tau: Annotated[float | None, hyperparameter("tau")] = None
-    """Polyak rate of the target networks."""
-    target_entropy: Annotated[float | None, hyperparameter("target_entropy")] = None
-    """Temperature target of SAC and D-SPEAR (−dim(A) is −4 on Lift and Door)."""
-    exploration_noise: Annotated[float | None, hyperparameter("exploration_noise")] = None
-    """Std of TD3's and DDPG's Gaussian exploration noise (deterministic actors only)."""
-    huber_delta: Annotated[float | None, hyperparameter("huber_delta")] = None
-    """δ of the Huber critic loss (D-SPEAR and its ablations but mse)."""
-    alpha_critic: Annotated[float | None, hyperparameter("alpha_critic")] = None
-    """α_c of the critic stream, P(i) ∝ |δ_i|^α_c (D-SPEAR's priority critic stream)."""
-    beta_actor: Annotated[float | None, hyperparameter("beta_actor")] = None
-    """β_a of the actor stream, P(i) ∝ (|δ_i| + ε)^−β_a (D-SPEAR's inverse-priority actor stream)."""
-    lambda_min: Annotated[float | None, hyperparameter("lambda_min")] = None
-    """Floor of the adaptive anchor ratio λ (D-SPEAR and its ablations with an anchor)."""
+    # The hyperparameters' flags keep their own names (no "--learner." prefix): --actor-lr, --lambda-min.
+    learner: Annotated[LearnerConfigOverrides, tyro.conf.OmitArgPrefixes] = LearnerConfigOverrides()
+    """Learner settings (dspear_jax.learners.LearnerConfig) set on every algorithm; unset, each algorithm keeps
+    its own, the paper's, which --help shows."""
+    replay: Annotated[ReplayConfigOverrides, tyro.conf.OmitArgPrefixes] = ReplayConfigOverrides()
+    """Replay settings (dspear_jax.replay.ReplayConfig) set on every algorithm; unset, each algorithm keeps its
+    own, the paper's, which --help shows."""
     replay_sweep: str = ""
     """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
     alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
@@ -220,8 +242,7 @@ class RunArgs:
     def learner_config(self, algo: str):
         """The registered config of ``algo`` with this run's network widths, batch size and every hyperparameter
         flag that was set (an unset one keeps the algorithm's value)."""
-        learner = {name: getattr(self, name) for name in LEARNER_FLAGS if getattr(self, name) is not None}
-        buffer = {name: getattr(self, name) for name in REPLAY_FLAGS if getattr(self, name) is not None}
+        learner, buffer = set_by_flags(self.learner), set_by_flags(self.replay)
         try:
             hidden = tuple(int(w) for w in self.hidden.split(","))
             config = algorithms.get(algo)
@@ -316,6 +337,25 @@ class RunArgs:
 
     def out_dir(self) -> str:
         return self.resume or self.out or os.path.join("runs", self.env.lower())
+
+    def flags(self) -> dict[str, Any]:
+        """Every flag by its name, the overrides' among them: one flat dict (config.json's "args", the layout every
+        run folder holds)."""
+        flags = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            flags.update(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else {f.name: value})
+        return flags
+
+    @classmethod
+    def from_flags(cls, flags: Mapping[str, Any]) -> RunArgs:
+        """The RunArgs of a flat dict of flags (``flags()``; config.json's "args", of this version or an older one),
+        a flag it lacks at its default; a TypeError names one that is no flag."""
+        rest = dict(flags)
+        groups = {f.name: type(f.default)(**{g.name: rest.pop(g.name) for g in dataclasses.fields(f.default)
+                                               if g.name in rest})
+                  for f in dataclasses.fields(cls) if dataclasses.is_dataclass(f.default)}
+        return cls(**rest, **groups)
 
     @functools.cached_property
     def physics_config(self) -> PhysicsConfig:

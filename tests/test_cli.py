@@ -1,5 +1,6 @@
 """What a user of the CLI sees: the start-up summary, the ETA, the note before MJX compiles on a CPU, a folder whose
 launch never trained taken over, one-line errors in the flags' words, task names in any case, and --help."""
+import dataclasses
 import json
 import os
 import re
@@ -230,8 +231,6 @@ def test_a_saved_run_config_keeps_the_task_name_it_recorded(tmp_path):
 def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_the_defaults_differ(tmp_path, capsys):
     """The recorded dict becomes the run's PhysicsConfig as it is (no override string in between); a run recorded
     under today's defaults resumes silently; a record this version cannot simulate is refused in one line."""
-    import dataclasses
-
     from envs.scene import PhysicsConfig
 
     def resumed_with(recorded) -> PhysicsConfig:
@@ -260,3 +259,52 @@ def test_physics_is_parsed_once_into_the_config_the_runner_gets(monkeypatch):
                         pendulum_env.PendulumEnv())
     cli.build_runner(args)
     assert made == [PhysicsConfig(timestep=0.0025, substeps=20)]
+
+
+# config.json's "args" as the CLI wrote it before the hyperparameters' flags were derived from the library's configs
+# (one flat dict; a run folder of that version holds it).
+OLDER_ARGS = {
+    "env": "Door", "algo": "dspear,sac", "seeds": 2, "seed": 0, "steps": 250000, "warmup": 5000, "envs_per_seed": 1,
+    "eval_every": 5000, "eval_episodes": 10, "capacity": 0, "hidden": "256,256", "batch_size": 256, "actor_lr": 0.001,
+    "critic_lr": None, "alpha_lr": None, "gamma": None, "tau": None, "target_entropy": None,
+    "exploration_noise": None, "huber_delta": None, "alpha_critic": None, "beta_actor": None, "lambda_min": 0.25,
+    "replay_sweep": "", "backend": "auto", "physics": "iterations=20", "act_ahead": False, "workers": None,
+    "out": None, "overwrite": False, "resume": None, "checkpoint_every": 1, "checkpoint_minutes": 2.0,
+    "progress": True, "time_budget": 0.0, "drain_on_stop": False, "devices": 0, "dry_run": False, "lower": True,
+    "distributed": False}
+
+
+def test_an_older_run_folders_flags_load_and_are_written_back_in_the_same_layout(tmp_path):
+    os.makedirs(tmp_path / "run")
+    with open(tmp_path / "run" / rundir.CONFIG, "w") as f:
+        json.dump({"args": OLDER_ARGS}, f)
+    saved = resume.saved_args(str(tmp_path / "run"))
+    assert saved.learner.actor_lr == 0.001 and saved.replay.lambda_min == 0.25 and saved.learner.gamma is None
+    assert saved.learner_config("sac").actor_lr == 0.001 and saved.learner_config("sac").replay.lambda_min == 0.25
+    assert saved.flags() == OLDER_ARGS and list(saved.flags()) == list(OLDER_ARGS)  # config.json's layout, in order
+    assert saved == tyro.cli(run_args.RunArgs, args=["--env", "door", "--algo", "dspear,sac", "--seeds", "2",
+                                                     "--actor-lr", "1e-3", "--lambda-min", "0.25", "--physics",
+                                                     "iterations=20"])
+
+
+def test_a_resumed_run_names_a_changed_hyperparameter_flag():
+    saved = run_args.RunArgs.from_flags(OLDER_ARGS)
+    given = run_args.RunArgs.from_flags({**OLDER_ARGS, "lambda_min": 0.5, "resume": "runs/door"})
+    with pytest.raises(run_args.UsageError, match=r"--lambda-min 0\.5 differs from the saved run's 0\.25"):
+        resume.resumed(saved, given)
+
+
+def test_each_hyperparameter_flag_is_its_library_fields_and_documented_where_the_library_documents_it(capsys):
+    from dspear_jax import learners, replay
+
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # tyro's box and wrapping undone
+    for config, overrides in ((learners.LearnerConfig, run_args.LearnerConfigOverrides),
+                              (replay.ReplayConfig, run_args.ReplayConfigOverrides)):
+        library, docs = {f.name for f in dataclasses.fields(config)}, run_args.field_docs(config)
+        for f in dataclasses.fields(overrides):
+            assert f.name in library and f.default is None
+            assert f"--{f.name.replace('_', '-')} FLOAT {docs[f.name]} (default: " in text, f.name
+    assert run_args.field_docs(learners.LearnerConfig)["gamma"] == "discount γ."
+    assert run_args.field_docs(replay.ReplayConfig)["batch_size"].startswith("N, the size of both")  # a base's

@@ -26,7 +26,7 @@ def make_run(path, metric_rows=(), episode_rows=(), metrics=True):
     os.makedirs(path)
     args = run_args.RunArgs(env="Lift", algo="dspear", seeds=1, steps=800, warmup=400, eval_every=400, out=str(path))
     with open(os.path.join(path, "config.json"), "w") as f:
-        json.dump({"args": dataclasses.asdict(args), "train": dataclasses.asdict(args.train_config()),
+        json.dump({"args": args.flags(), "train": dataclasses.asdict(args.train_config()),
                    "algorithms": {"dspear": repr(args.learner_config("dspear"))}, "backend": "robosuite",
                    "device": "TFRT_CPU_0", "devices": 1, "processes": 1, "jax": jax.__version__}, f, indent=2)
     # A pipelined run logs chunk 1's evaluation during chunk 2: after one chunk, only its timing is logged.

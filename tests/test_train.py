@@ -497,8 +497,8 @@ def test_resume_of_a_corrupt_config_fails_in_one_line(reference_run, tmp_path, c
 
 
 def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_line(capsys):
-    args = run_args.RunArgs(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5, lambda_min=0.25,
-                       exploration_noise=0.3)
+    args = run_args.RunArgs.from_flags(dict(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5,
+                                            lambda_min=0.25, exploration_noise=0.3))
     for algo in ("dspear", "td3"):
         config = args.learner_config(algo)
         assert (config.actor_lr, config.gamma, config.huber_delta, config.exploration_noise) == (1e-3, 0.95, 0.5, 0.3)
