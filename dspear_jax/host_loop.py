@@ -1,8 +1,9 @@
 """Training with environments stepped on the host (robosuite itself), around the same compiled pieces.
 
 The fused program (``group.Group.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
-on the host — robosuite on a CPU, where it steps ~6× faster than MJX — is driven here instead: per iteration one
-jitted, vmapped ``choose_action`` for every run, a host step of each run's K environments, then one jitted,
+on the host — robosuite, or the MJX scene in C MuJoCo, which on a CPU step faster than MJX (docs/design.md,
+"Measured facts behind the defaults") — is driven here instead: per iteration one jitted, vmapped
+``choose_action`` for every run, a host step of each run's K environments, then one jitted,
 vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes on separate host environments.
 Where the environments run (this process, or worker processes stepping them in parallel) is
 ``dspear_jax.host_workers``'s business; the numbers are the same either way.

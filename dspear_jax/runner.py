@@ -34,10 +34,9 @@ from dspear_jax import host_loop, host_workers, learners, multihost, replay
 from dspear_jax.group import Group
 from dspear_jax.train import TrainConfig, make_train
 
-# Iterations at least between a fused chunk's reports, by platform. On a CPU reporting at all costs a chunk
-# ~6 ms (the blocks' nested scan and the host hops; +7% on the small pendulum program's 500-iteration chunk),
-# each further report ~0.4 ms, so 200 there; an MJX iteration on a GPU is predicted at ~0.1 s, so 20 (a report
-# every ~2 s) cost next to nothing. benchmarks/NOTES.md §13.
+# Iterations at least between a fused chunk's reports, by platform: each report is a hop to the host, so a CPU's
+# short iterations report every few hundred, an accelerator's long MJX iterations every few seconds' worth. What a
+# report costs: benchmarks/NOTES.md §13, "Progress reports as blocks of iterations".
 MIN_ITERATIONS_PER_REPORT = {"cpu": 200, "accelerator": 20}
 
 

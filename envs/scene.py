@@ -21,14 +21,14 @@ GRIPPER = dict(contype=2, conaffinity=0)
 OBJECT = dict(contype=1, conaffinity=2)      # a free object (the cube): touches gripper and table
 FIXTURE = dict(contype=0, conaffinity=2)     # door parts: touched by the gripper only
 LATCH = dict(contype=0, conaffinity=2 | 4)   # latch parts: gripper, and the frame post that locks them
-# The latch tip keeps its cylinder's shape (a box's corners catch on the post after the handle has cleared it, so
-# the door never swings: docs/scene_diet.md) as a prism: MJX collides a capsule with a cylinder by a few steps of
-# gradient descent on their distance fields, which at the cylinder's rim misses the post by 1.3 mm where C MuJoCo
-# finds it pressed 0.2 mm in, so MJX's door swung past the latch. It meets the frame post (a capsule) only.
+# The latch tip keeps its cylinder's shape (a box's corners would catch on the post after the handle has cleared it)
+# as a prism, a convex mesh, which MJX collides exactly; a cylinder it collides with the capsule post only
+# approximately, missing the rim pressed on it. It meets the frame post (a capsule) only. What each shape did:
+# docs/scene_diet.md (edit 8) and docs/design.md, "Task-level fidelity".
 LATCH_TIP = dict(contype=0, conaffinity=4)
-# Sides of the latch tip's prism: vertices on robosuite's cylinder rim, one of them where the rim meets the post at
-# robosuite's start 0 (within 1 degree), where the 16-gon and the cylinder are the same distance from the post in
-# C MuJoCo and in MJX (to 1e-5 m); mid-edge the prism lies at most 0.5 mm inside the rim.
+# Sides of the latch tip's prism, its vertices on robosuite's cylinder rim: one sits where the rim meets the post at
+# robosuite's start 0, so that there the prism is the cylinder's distance from the post; between vertices it lies
+# just inside the rim.
 LATCH_TIP_SIDES = 16
 FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
@@ -88,11 +88,9 @@ class PhysicsConfig:
       timestep: physics step in seconds (robosuite: 0.002).
       substeps: physics steps per control step (robosuite at 20 Hz: 25).
       solver: "newton" or "cg" (those MJX's JAX backend supports).
-      iterations: constraint solver iterations (robosuite: 100). 10 with 50 line-search iterations is the cheapest
-        setting measured that passes the task-level fidelity gates on C MuJoCo (``envs.fidelity``; docs/design.md,
-        "Physics defaults"): the solves converge within 10 there, so 10 and 100 step alike. 5 / 8 (the earlier
-        default) threw the cube at a learned policy's first squeeze; 5-20 with 16 line-search steps let a cube
-        falling onto the floor bounce and slide metres.
+      iterations: constraint solver iterations (robosuite: 100). 10, with 50 line-search iterations, is the
+        cheapest setting that passes the task-level fidelity gates on C MuJoCo (``envs.fidelity``): the solves
+        converge within 10 there, so 10 and 100 step alike. What fewer do: docs/design.md, "Physics defaults".
       ls_iterations: line-search iterations per solver iteration (robosuite: 50). MJX runs them as a
         fixed-length scan, all of them under vmap, so they are most of the solver's cost on a GPU.
       tolerance: solver early-exit tolerance (robosuite: 1e-8).
@@ -104,8 +102,8 @@ class PhysicsConfig:
         reset; MJX needs one model, so the midpoint is used (mass and inertia follow at density 1000).
       matmul_precision: JAX matmul precision the physics and the controller are traced with. "highest" is float32
         throughout; "default" lets an Ampere or Hopper GPU round every matmul's inputs to TF32 (10 mantissa
-        bits), which C MuJoCo never does and which made MJX Lift envs diverge on an H200 (docs/design.md,
-        "Physics precision and diverged states"). The learners keep JAX's default either way.
+        bits), which C MuJoCo never does and a contact solver does not tolerate (docs/design.md, "Physics precision
+        and diverged states"). The learners keep JAX's default either way.
       max_speed: a step whose state has any |qvel| above this (m/s or rad/s) or any non-finite qpos/qvel has
         diverged: the env restarts and reports ``metrics["diverged"] = 1`` (C MuJoCo resets at 1e10; the Panda's
         joints are limited to ~2.6 rad/s, so 100 is far beyond any sound state of these scenes).

@@ -4,21 +4,18 @@
     python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one program
     python -m experiments.lift --resume runs/lift              # continue a stopped run
     python -m experiments.lift --seeds 1 --steps 2000 --warmup 1000 --eval-every 1000 --eval-episodes 2 --out runs/smoke
-                                                               # a smoke: every output in a minute or two
+                                                               # a smoke: every output of a run, small
 
-Run time, approximately: the smoke 1.5 minutes on a 2-core CPU (most of it building robosuite and compiling); the
-main job (--seeds 5, 250,000 steps) about 6 h of training on a quiet 2-core CPU (robosuite, 2 workers) plus its
-evaluations, and 3-8 h of one H100 or H200 (MJX; one env per seed steps one control step after another, see
-docs/results.md). Each launch first prints where its outputs go, the backend and why, and then an ETA from the
-chunks measured.
+Run times of the smoke and of the main job, on a CPU and on a GPU: README.md, "Set-up on a fresh machine". Each
+launch first prints where its outputs go, the backend and why, and then an ETA from the chunks measured.
 
 Ctrl-C (SIGINT) or SIGTERM stops a run cleanly within seconds: checkpointed where it is (host-stepped backends:
 mid-chunk, continued exactly; mjx: after the chunk in flight), the report written, one line saying how to go on,
 exit status 130 (143 for SIGTERM). A second Ctrl-C kills it at once (the last complete checkpoint is kept).
 
-``--help`` lists every flag (the fields of ``RunArgs``). Outputs under ``--out``: config.json, metrics.csv,
-eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ (each algorithm and seed's actor,
-``dspear_jax.policy.load``), and the report (table.md, curves.png, stability.png).
+``--help`` lists every flag (the fields of ``experiments.run_args.RunArgs``). Outputs under ``--out``: config.json,
+metrics.csv, eval_episodes.csv, timing.csv, TensorBoard events (tb/), checkpoint/, policies/ (each algorithm and
+seed's actor, ``dspear_jax.policy.load``), and the report (table.md, curves.png, stability.png).
 """
 from __future__ import annotations
 

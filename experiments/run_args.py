@@ -1,6 +1,10 @@
 """The CLI's flags: ``RunArgs``, the schema tyro parses (its fields are the flags, their docstrings the --help), and
-what follows from them (each algorithm's learner config, the training config, the backend); one-line ``UsageError``s
-in the flags' words.
+what follows from them (each algorithm's learner config, the training config, the backend, the physics); one-line
+``UsageError``s in the flags' words.
+
+The hyperparameter flags (--actor-lr, --lambda-min, ...) are fields of the library's ``LearnerConfig`` and
+``ReplayConfig`` (``HYPERPARAMETERS``), typed and documented there: ``overrides_of`` builds their schema from those
+fields, so a flag can neither drift from the setting it sets nor be documented twice.
 """
 from __future__ import annotations
 
@@ -150,24 +154,25 @@ class RunArgs:
     backend: Literal["auto", "mjx", "robosuite", "mujoco"] = "auto"
     """Simulator for training: mjx (fused into the compiled program), robosuite (robosuite itself, stepped on the
     host around compiled learner steps), mujoco (the MJX scene in MuJoCo's C engine, a batch of envs stepped on the
-    host: 9-14x robosuite per core at 100-1,000 envs, 1.2-1.4x at one). auto = mjx on a GPU; on a CPU robosuite
-    for one env per seed (the reference simulator, and nearly as fast there) and mujoco for more (MJX compiles for
-    many minutes and steps several times slower than robosuite on a CPU; a robosuite env holds ~400 MB). docs/design.md,
-    "Native MuJoCo backend"."""
+    host). auto = mjx on a GPU; on a CPU robosuite for one env per seed (the reference simulator, about as fast as
+    mujoco for one env) and mujoco for more (a batch steps several times faster per core than as many robosuite
+    envs, each of which holds hundreds of MB; MJX compiles for many minutes on a CPU and steps slower than both).
+    Speeds and sizes: docs/design.md, "Native MuJoCo backend"."""
     physics: str = ""
-    """Simulation overrides of the MJX scene (mjx and mujoco), "field=value,..." of envs.scene.PhysicsConfig (default: robosuite's 2 ms × 25
-    substeps with 5 solver / 8 line-search iterations). "timestep=0.0025,substeps=20" passes every parity gate
-    and is a little faster; "timestep=0.005,substeps=10" is 2-5x faster (one env, CPU) but fails the contact
-    stress gate (benchmarks/NOTES.md §6)."""
+    """Simulation overrides of the MJX scene (mjx, mujoco): "field=value,..." of envs.scene.PhysicsConfig over its
+    defaults (robosuite's 2 ms × 25 substeps, and the solver settings that pass the task-level fidelity gates:
+    docs/design.md, "Physics defaults"). Which other settings pass the parity and stress gates, and how much faster
+    they step: benchmarks/NOTES.md §6, "MJX physics settings and the controller's linear algebra"."""
     act_ahead: bool = False
-    """robosuite backend: act with the learner one update old so each update overlaps the next host env step
-    (64 vs 48 env-steps/s with D-SPEAR on 2 cores, benchmarks/NOTES.md §7; a one-update policy lag the paper
-    does not have)."""
+    """Host-stepped backends (robosuite, mujoco): act with the learner one update old, so that each update overlaps
+    the next host env step (a one-update policy lag the paper does not have). What it gains: benchmarks/NOTES.md
+    §5, "--act-ahead: overlap the host env step with the update", and §7, "Peers, side by side on the CPU"."""
     workers: Annotated[int | None, tyro.conf.arg(
         metavar="INT", help_behavior_hint="(default: one per core, at most one per training env)")] = None
-    """robosuite backend: processes the envs are stepped in, in parallel (each owns a fixed slice of the training
-    envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Any count gives the same
-    numbers (the default's measurements: benchmarks/NOTES.md §15)."""
+    """Host-stepped backends (robosuite, mujoco): processes the envs are stepped in, in parallel (each owns a fixed
+    slice of the training envs; evaluation episodes go to whichever is free); 0 or 1: all in this process. Any
+    count gives the same numbers (why the default: docs/design.md, "Host-stepped environments over worker
+    processes")."""
     out: Annotated[str | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/<env>)")] = None
     """Output directory. A folder that already holds a run is refused unless --resume or --overwrite (one where a
     launch stopped before it trained a step is taken over)."""

@@ -204,8 +204,8 @@ def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
                           ("exploration-noise", "0.1"), ("huber-delta", "0.1"), ("alpha-critic", "1"),
                           ("beta-actor", "1"), ("lambda-min", "0.5")]:
         assert re.search(rf"--{flag} FLOAT [^│]*?\(default: {re.escape(default)}, every algorithm\)", text), flag
-    assert "--out runs/smoke" in text and "the smoke 1.5 minutes on a 2-core CPU" in text
-    assert "6 h of training on a quiet 2-core CPU" in text and "3-8 h of one H100 or H200" in text
+    assert "--out runs/smoke" in text and 'Run times of the smoke and of the main job, on a CPU and on a GPU: ' \
+        'README.md, "Set-up on a fresh machine"' in text  # the figures themselves live there
 
 
 def test_help_defaults_are_each_algorithms_where_they_differ(monkeypatch):
