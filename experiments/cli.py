@@ -61,7 +61,8 @@ def build_runner(args: RunArgs, physics: PhysicsConfig | None = None, n_runs: in
 
 
 def restoring_runner(args: RunArgs, state: loop.ResumeState, physics: PhysicsConfig | None = None) -> runner.Runner:
-    """The runner of the checkpoint ``state`` describes: its run count, whatever this machine's device count."""
+    """The runner of the checkpoint ``state`` describes: its run count, whatever this machine's device count
+    (``physics``: as ``build_runner``'s)."""
     return build_runner(args, physics, state.runs or args.seeds)
 
 

@@ -104,7 +104,8 @@ def main(argv_: list[str] | None = None) -> int:
                 check(name)
                 print(f"{name}: flags ok")
         else:
-            raise run_args.UsageError("usage: python -m experiments.programs list | argv NAME [--smoke] | check [NAME ...]")
+            raise run_args.UsageError(
+                "usage: python -m experiments.programs list | argv NAME [--smoke] | check [NAME ...]")
     except run_args.UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

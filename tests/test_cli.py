@@ -175,7 +175,8 @@ def test_task_names_are_taken_in_any_case(monkeypatch, capsys):
     # --env lift reaches validation (here the steps' error), not a refusal of the name
     assert cli.main(["--env", "lift", "--steps", "2000"], env="Lift") == 2
     assert "--steps 2000" in one_line_error(capsys)
-    assert run_args.RunArgs(env="DOOR").env == "Door" and run_args.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
+    assert run_args.RunArgs(env="DOOR").env == "Door"
+    assert run_args.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
     assert cli.main(["--env", "lfit"]) == 2
     assert one_line_error(capsys) == "error: unknown --env 'lfit'; choose from Lift, Door (any case)"
     launched = []
@@ -194,10 +195,15 @@ def test_a_stopped_sweep_says_how_to_resume_the_whole_sweep(monkeypatch, capsys)
                                                "--resume")
 
 
-def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
+def help_text(capsys, env: str | None = None) -> str:
+    """``--help`` of the entry point of ``env`` as one line, tyro's box and wrapping undone."""
     with pytest.raises(SystemExit):
-        cli.main(["--help"], env="Lift")
-    text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # tyro's box and wrapping undone
+        cli.main(["--help"], env=env)
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())
+
+
+def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
+    text = help_text(capsys, env="Lift")
     assert "(default: None)" not in text
     for flag, default in [("actor-lr", "0.0003"), ("critic-lr", "0.0003"), ("alpha-lr", "0.0003"),
                           ("gamma", "0.99"), ("tau", "0.005"), ("target-entropy", "−dim(A)"),
@@ -297,9 +303,7 @@ def test_a_resumed_run_names_a_changed_hyperparameter_flag():
 def test_each_hyperparameter_flag_is_its_library_fields_and_documented_where_the_library_documents_it(capsys):
     from dspear_jax import learners, replay
 
-    with pytest.raises(SystemExit):
-        cli.main(["--help"])
-    text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # tyro's box and wrapping undone
+    text = help_text(capsys)
     for config, overrides in ((learners.LearnerConfig, run_args.LearnerConfigOverrides),
                               (replay.ReplayConfig, run_args.ReplayConfigOverrides)):
         library, docs = {f.name for f in dataclasses.fields(config)}, run_args.field_docs(config)
