@@ -1,5 +1,6 @@
 """What a user of the CLI sees: the start-up summary, the ETA, the note before MJX compiles on a CPU, a folder whose
 launch never trained taken over, one-line errors in the flags' words, task names in any case, and --help."""
+import dataclasses
 import json
 import os
 import re
@@ -7,7 +8,7 @@ import re
 import pytest
 import tyro
 
-from experiments import cli, logs, rundir, sweep
+from experiments import cli, logs, resume, run_args, rundir, sweep
 from tests import pendulum_env
 from tests.pendulum_env import cli_main_on_pendulum
 
@@ -86,11 +87,11 @@ def test_mjx_on_a_cpu_says_before_compiling_that_it_takes_minutes_and_names_the_
     assert cli.main(["--backend", "mjx", "--dry-run", "--out", str(tmp_path / "r"), *TINY, "--no-lower"]) == 0
     assert "note:" not in capsys.readouterr().err  # nothing compiled or lowered
     flags = ["--backend", "mjx", "--out", str(tmp_path / "r"), *TINY]
-    training = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags))
+    training = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags))
     assert "compiles its program for many minutes" in training and "--backend mujoco is the fast CPU path" in training
-    lowering = cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=[*flags, "--dry-run"]))
+    lowering = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=[*flags, "--dry-run"]))
     assert "--dry-run traces and lowers the MJX program" in lowering and "--no-lower" in lowering
-    assert cli.mjx_on_cpu_note(tyro.cli(cli.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
+    assert cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
 
 
 def launched_and_interrupted(out: str, monkeypatch) -> None:
@@ -121,7 +122,7 @@ def test_a_folder_whose_launch_never_trained_is_taken_over_with_a_note(tmp_path,
     assert sorted(os.listdir(out)) == ["config.json", "tb"] and rundir.untrained(out)
     (tmp_path / "run" / "notes.txt").write_text("mine")
     capsys.readouterr()
-    cli.claim_out_dir(cli.RunArgs(out=out))
+    resume.claim_out_dir(run_args.RunArgs(out=out))
     err = capsys.readouterr().err.strip()
     assert err == f"note: {out} holds a launch that never trained a step (config.json, tb); starting afresh there"
     assert sorted(os.listdir(out)) == ["notes.txt"]  # the user's file is kept
@@ -145,8 +146,8 @@ def test_a_folder_with_anything_trained_or_foreign_is_still_refused(tmp_path, mo
     else:
         open(rundir.path(out, rundir.CONFIG), "w").write("{not json")
     assert not rundir.untrained(out)
-    with pytest.raises(cli.UsageError, match="already holds a run"):
-        cli.claim_out_dir(cli.RunArgs(out=out))
+    with pytest.raises(run_args.UsageError, match="already holds a run"):
+        resume.claim_out_dir(run_args.RunArgs(out=out))
     assert os.path.exists(rundir.path(out, rundir.CONFIG))
 
 
@@ -174,7 +175,8 @@ def test_task_names_are_taken_in_any_case(monkeypatch, capsys):
     # --env lift reaches validation (here the steps' error), not a refusal of the name
     assert cli.main(["--env", "lift", "--steps", "2000"], env="Lift") == 2
     assert "--steps 2000" in one_line_error(capsys)
-    assert cli.RunArgs(env="DOOR").env == "Door" and cli.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
+    assert run_args.RunArgs(env="DOOR").env == "Door"
+    assert run_args.RunArgs(env="door").out_dir() == os.path.join("runs", "door")
     assert cli.main(["--env", "lfit"]) == 2
     assert one_line_error(capsys) == "error: unknown --env 'lfit'; choose from Lift, Door (any case)"
     launched = []
@@ -193,18 +195,23 @@ def test_a_stopped_sweep_says_how_to_resume_the_whole_sweep(monkeypatch, capsys)
                                                "--resume")
 
 
-def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
+def help_text(capsys, env: str | None = None) -> str:
+    """``--help`` of the entry point of ``env`` as one line, tyro's box and wrapping undone."""
     with pytest.raises(SystemExit):
-        cli.main(["--help"], env="Lift")
-    text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # tyro's box and wrapping undone
+        cli.main(["--help"], env=env)
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())
+
+
+def test_help_shows_each_hyperparameter_default_a_smoke_and_run_times(capsys):
+    text = help_text(capsys, env="Lift")
     assert "(default: None)" not in text
     for flag, default in [("actor-lr", "0.0003"), ("critic-lr", "0.0003"), ("alpha-lr", "0.0003"),
                           ("gamma", "0.99"), ("tau", "0.005"), ("target-entropy", "−dim(A)"),
                           ("exploration-noise", "0.1"), ("huber-delta", "0.1"), ("alpha-critic", "1"),
                           ("beta-actor", "1"), ("lambda-min", "0.5")]:
         assert re.search(rf"--{flag} FLOAT [^│]*?\(default: {re.escape(default)}, every algorithm\)", text), flag
-    assert "--out runs/smoke" in text and "the smoke 1.5 minutes on a 2-core CPU" in text
-    assert "6 h of training on a quiet 2-core CPU" in text and "3-8 h of one H100 or H200" in text
+    assert "--out runs/smoke" in text and 'Run times of the smoke and of the main job, on a CPU and on a GPU: ' \
+        'README.md, "Set-up on a fresh machine"' in text  # the figures themselves live there
 
 
 def test_help_defaults_are_each_algorithms_where_they_differ(monkeypatch):
@@ -215,7 +222,7 @@ def test_help_defaults_are_each_algorithms_where_they_differ(monkeypatch):
     real = algorithms.get
     monkeypatch.setattr(algorithms, "get", lambda name: dataclasses.replace(real(name), tau=0.01)
                         if name == "td3" else real(name))
-    hint = cli.algorithm_default("tau")
+    hint = run_args.algorithm_default("tau")
     assert hint.startswith("(default: 0.005 dspear, sac, ddpg") and "; 0.01 td3" in hint, hint
 
 
@@ -224,4 +231,84 @@ def test_a_saved_run_config_keeps_the_task_name_it_recorded(tmp_path):
     os.makedirs(tmp_path / "run")
     with open(tmp_path / "run" / rundir.CONFIG, "w") as f:
         json.dump({"args": {"env": "lift"}}, f)
-    assert cli.saved_args(str(tmp_path / "run")).env == "Lift"
+    assert resume.saved_args(str(tmp_path / "run")).env == "Lift"
+
+
+def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_the_defaults_differ(tmp_path, capsys):
+    """The recorded dict becomes the run's PhysicsConfig as it is (no override string in between); a run recorded
+    under today's defaults resumes silently; a record this version cannot simulate is refused in one line."""
+    from envs.scene import PhysicsConfig
+
+    def resumed_with(recorded) -> PhysicsConfig:
+        with open(tmp_path / rundir.CONFIG, "w") as f:
+            json.dump({"args": {}, "physics": recorded}, f)
+        return resume.recorded_physics(run_args.RunArgs(resume=str(tmp_path), backend="mujoco"))
+
+    older = dataclasses.asdict(PhysicsConfig(ls_iterations=4, unrolled=True))
+    assert resumed_with(older) == PhysicsConfig(ls_iterations=4, unrolled=True)
+    assert capsys.readouterr().err.strip() == (f"note: --resume {tmp_path} simulates as the run did (--physics "
+                                               "'ls_iterations=4,unrolled=True'); this version's defaults differ")
+    assert resumed_with(dataclasses.asdict(PhysicsConfig())) == PhysicsConfig() and not capsys.readouterr().err
+    assert resumed_with(None) == PhysicsConfig()  # robosuite's runs record none
+    with pytest.raises(run_args.UsageError, match="records physics this version cannot simulate"):
+        resumed_with({**older, "no_such_setting": 1})
+
+
+def test_physics_is_parsed_once_into_the_config_the_runner_gets(monkeypatch):
+    from envs.scene import PhysicsConfig
+
+    args = run_args.RunArgs(backend="mjx", physics="timestep=0.0025,substeps=20", steps=800, warmup=200,
+                            eval_every=400, eval_episodes=2, hidden="16,16", batch_size=16, seeds=1, algo="sac")
+    assert args.physics_config is args.physics_config == PhysicsConfig(timestep=0.0025, substeps=20)
+    made = []
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: made.append(physics) or
+                        pendulum_env.PendulumEnv())
+    cli.build_runner(args)
+    assert made == [PhysicsConfig(timestep=0.0025, substeps=20)]
+
+
+# config.json's "args" as the CLI wrote it before the hyperparameters' flags were derived from the library's configs
+# (one flat dict; a run folder of that version holds it).
+OLDER_ARGS = {
+    "env": "Door", "algo": "dspear,sac", "seeds": 2, "seed": 0, "steps": 250000, "warmup": 5000, "envs_per_seed": 1,
+    "eval_every": 5000, "eval_episodes": 10, "capacity": 0, "hidden": "256,256", "batch_size": 256, "actor_lr": 0.001,
+    "critic_lr": None, "alpha_lr": None, "gamma": None, "tau": None, "target_entropy": None,
+    "exploration_noise": None, "huber_delta": None, "alpha_critic": None, "beta_actor": None, "lambda_min": 0.25,
+    "replay_sweep": "", "backend": "auto", "physics": "iterations=20", "act_ahead": False, "workers": None,
+    "out": None, "overwrite": False, "resume": None, "checkpoint_every": 1, "checkpoint_minutes": 2.0,
+    "progress": True, "time_budget": 0.0, "drain_on_stop": False, "devices": 0, "dry_run": False, "lower": True,
+    "distributed": False}
+
+
+def test_an_older_run_folders_flags_load_and_are_written_back_in_the_same_layout(tmp_path):
+    os.makedirs(tmp_path / "run")
+    with open(tmp_path / "run" / rundir.CONFIG, "w") as f:
+        json.dump({"args": OLDER_ARGS}, f)
+    saved = resume.saved_args(str(tmp_path / "run"))
+    assert saved.learner.actor_lr == 0.001 and saved.replay.lambda_min == 0.25 and saved.learner.gamma is None
+    assert saved.learner_config("sac").actor_lr == 0.001 and saved.learner_config("sac").replay.lambda_min == 0.25
+    assert saved.flags() == OLDER_ARGS and list(saved.flags()) == list(OLDER_ARGS)  # config.json's layout, in order
+    assert saved == tyro.cli(run_args.RunArgs, args=["--env", "door", "--algo", "dspear,sac", "--seeds", "2",
+                                                     "--actor-lr", "1e-3", "--lambda-min", "0.25", "--physics",
+                                                     "iterations=20"])
+
+
+def test_a_resumed_run_names_a_changed_hyperparameter_flag():
+    saved = run_args.RunArgs.from_flags(OLDER_ARGS)
+    given = run_args.RunArgs.from_flags({**OLDER_ARGS, "lambda_min": 0.5, "resume": "runs/door"})
+    with pytest.raises(run_args.UsageError, match=r"--lambda-min 0\.5 differs from the saved run's 0\.25"):
+        resume.resumed(saved, given)
+
+
+def test_each_hyperparameter_flag_is_its_library_fields_and_documented_where_the_library_documents_it(capsys):
+    from dspear_jax import learners, replay
+
+    text = help_text(capsys)
+    for config, overrides in ((learners.LearnerConfig, run_args.LearnerConfigOverrides),
+                              (replay.ReplayConfig, run_args.ReplayConfigOverrides)):
+        library, docs = {f.name for f in dataclasses.fields(config)}, run_args.field_docs(config)
+        for f in dataclasses.fields(overrides):
+            assert f.name in library and f.default is None
+            assert f"--{f.name.replace('_', '-')} FLOAT {docs[f.name]} (default: " in text, f.name
+    assert run_args.field_docs(learners.LearnerConfig)["gamma"] == "discount γ."
+    assert run_args.field_docs(replay.ReplayConfig)["batch_size"].startswith("N, the size of both")  # a base's

@@ -12,7 +12,7 @@ import pytest
 
 from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
 from envs.scene import PhysicsConfig
-from experiments import cli, evaluate, report, rundir
+from experiments import cli, evaluate, report, resume, run_args, rundir
 from tests import pendulum_env, sigkill
 from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
@@ -278,8 +278,8 @@ def test_host_stepped_workers_log_what_one_process_logs(tmp_path):
 
 
 def test_workers_is_a_launch_flag():
-    saved = cli.RunArgs(backend="robosuite")
-    assert cli.resumed(saved, dataclasses.replace(saved, resume="runs/x", workers=3)).workers == 3
+    saved = run_args.RunArgs(backend="robosuite")
+    assert resume.resumed(saved, dataclasses.replace(saved, resume="runs/x", workers=3)).workers == 3
 
 
 class PoisonedPendulum(PendulumEnv):
@@ -297,7 +297,7 @@ class PoisonedPendulum(PendulumEnv):
 
 
 def test_non_finite_loss_stops_with_seed_step_and_quantity(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics="": PoisonedPendulum())
+    monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: PoisonedPendulum())
     out = str(tmp_path / "nan")
     code = cli.main(["--seeds", "1", "--algo", "sac", "--out", out, *SMALL])
     assert code == 1
@@ -448,10 +448,11 @@ def test_a_resumed_run_simulates_with_the_settings_it_recorded(reference_run, tm
         json.dump(config, f)
     used = []
     real = cli.restoring_runner
-    monkeypatch.setattr(cli, "restoring_runner", lambda args, ckpt: used.append(args.physics) or real(args, ckpt))
+    monkeypatch.setattr(cli, "restoring_runner",
+                        lambda args, state, physics: used.append(physics) or real(args, state, physics))
     assert cli.main(["--resume", out, "--dry-run", "--no-lower"]) == 0
-    assert used == ["ls_iterations=4"] and "--physics 'ls_iterations=4'" in capsys.readouterr().err
-    assert PhysicsConfig.parse(used[0]) == PhysicsConfig(ls_iterations=4)
+    assert "--physics 'ls_iterations=4'" in capsys.readouterr().err
+    assert used == [PhysicsConfig(ls_iterations=4)]
 
 
 def test_resume_refuses_a_changed_flag_naming_it(reference_run, tmp_path, capsys):
@@ -479,7 +480,7 @@ def test_resume_with_more_steps_extends_the_run(reference_run, tmp_path):
     assert rows(out)[:6] == rows(reference_run)  # the first 1,200 steps as they were
     saved = json.load(open(os.path.join(out, "config.json")))
     assert saved["args"]["steps"] == 2000 and saved["args"]["capacity"] == 1200  # the buffer's slots, as saved
-    assert rundir.finished(out)
+    assert rundir.resume_state(out).finished
 
 
 @pytest.mark.parametrize("content", ["{not json", '{"args": {"no_such_flag": 1}}', '{"train": {}}'])
@@ -496,8 +497,8 @@ def test_resume_of_a_corrupt_config_fails_in_one_line(reference_run, tmp_path, c
 
 
 def test_hyperparameter_flags_reach_every_algorithm_and_bad_values_fail_in_one_line(capsys):
-    args = cli.RunArgs(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5, lambda_min=0.25,
-                       exploration_noise=0.3)
+    args = run_args.RunArgs.from_flags(dict(algo="dspear,td3", actor_lr=1e-3, gamma=0.95, huber_delta=0.5,
+                                            lambda_min=0.25, exploration_noise=0.3))
     for algo in ("dspear", "td3"):
         config = args.learner_config(algo)
         assert (config.actor_lr, config.gamma, config.huber_delta, config.exploration_noise) == (1e-3, 0.95, 0.5, 0.3)
