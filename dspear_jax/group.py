@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dspear_jax import lanes
+from dspear_jax import episodes, lanes
 from dspear_jax.lanes import EvalLanes
 from dspear_jax.train import ChunkLog, RunState, TrainConfig, Trainer
 from envs.base import Env
@@ -175,7 +175,7 @@ class Group:
         lane = lambda ts, k: jax.tree.map(lambda x: x[None], lanes.fresh(env, cfg.eval_episodes, ts.actor_params, k))  # noqa: E731
         evals = {a: jax.vmap(lane)(learners_[a], keys[a]) for a in self.trainers}
         evals = self._step_lanes(learners_, evals, env.horizon)
-        return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], lanes.means(ev))) for a, ev in evals.items()}
+        return {a: (ev.total[:, 0], jax.tree.map(lambda m: m[:, 0], episodes.means(ev))) for a, ev in evals.items()}
 
     def chunk(self, runs: dict, start_step: jax.Array) -> tuple[dict, dict, dict]:
         """``eval_every`` steps of every run; then this chunk's evaluation starts in a lane.
@@ -206,8 +206,8 @@ class Group:
         return out, done, current
 
     def _start_lane(self, t: Trainer, run: RunState, log: ChunkLog, lane: jax.Array) -> RunState:
-        """One run: its evaluation of the policy as it is now starts in ``lane`` (the sequential evaluation's
-        keys: split from the run's key)."""
+        """One run: its evaluation of the policy as it is now starts in ``lane``, from a key split from the run's
+        (``episodes.evaluation_keys``' fused rule)."""
         k_eval, k_next = jax.random.split(run.key)
         fresh = lanes.fresh(t.env, self._cfg.eval_episodes, run.learner.actor_params, k_eval).replace(pending=log)
         return run.replace(key=k_next, evals=jax.tree.map(lambda f, v: f.at[lane].set(v), run.evals, fresh))

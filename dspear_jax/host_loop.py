@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dspear_jax import host_workers, policy
+from dspear_jax import episodes, host_workers, policy
 from dspear_jax.train import ChunkLog, RunState, Trainer
 
 REPORT_EVERY_S = 1.0  # how often train_steps tells its caller how far it is
@@ -162,9 +162,9 @@ class HostRunner:
         actor_params = jax.device_get(runs.learner.actor_params)
         policies = [policy.Policy(cfg.actor, cfg.hidden, env.observation_size, env.action_size,
                                   jax.tree.map(lambda a, r=r: a[r], actor_params)) for r in range(self.n_runs)]
-        episodes = [(r, np.asarray(jax.random.PRNGKey(1_000_003 * (start_step + 1) + 1_000 * r + e)))
-                    for r in range(self.n_runs) for e in range(tc.eval_episodes)]
-        played = self.envs.evaluate(policies, episodes, on_episode, stop)
+        keys = [(r, key) for r in range(self.n_runs)
+                for key in np.asarray(episodes.evaluation_keys(r, tc.eval_episodes, step=start_step))]
+        played = self.envs.evaluate(policies, keys, on_episode, stop)
         if played is None:
             return None
         per_run = lambda x: x.reshape(self.n_runs, tc.eval_episodes)  # noqa: E731

@@ -88,26 +88,8 @@ def _stack(states) -> State:
                  metrics={"diverged": stack(lambda s: s.metrics.get("diverged", 0.0))})
 
 
-def play_episode(env, act: Callable[[Any], Any], key, step: Callable | None = None
-                 ) -> tuple[np.ndarray, int, dict[str, np.ndarray]]:
-    """One deterministic episode of ``act`` (obs -> action) from ``env.reset(key)``, until it is done or has
-    taken ``env.horizon`` steps: (return, steps, {metric: sum over the steps}), sums float32. ``step``:
-    ``env.step`` (default) or a compiled one (a JAX env)."""
-    step = step or env.step
-    state = env.reset(key)
-    total, sums, steps = np.zeros((), np.float32), {}, 0
-    while True:
-        state = step(state, np.asarray(act(state.obs)))
-        total += float(state.reward)
-        steps += 1
-        for name, value in state.metrics.items():
-            sums.setdefault(name, np.zeros((), np.float32))
-            sums[name] += float(value)
-        if float(state.done) or steps >= env.horizon:
-            return total, steps, sums
-
-
-def _evaluation(results: Sequence[tuple[np.ndarray, int, dict]]) -> Evaluation:
+def _evaluation(results: Sequence) -> Evaluation:
+    """``episodes.Played`` results as one ``Evaluation``."""
     n = len(results)
     returns, lengths, sums = np.zeros(n, np.float32), np.zeros(n, np.float32), {}
     for i, (total, steps, metric_sums) in enumerate(results):
@@ -138,9 +120,11 @@ class LocalEnvs:
         return _stack(self.states)
 
     def play(self, act, key):
+        from dspear_jax import episodes  # here: it imports JAX, which a worker loads once it is on the CPU
+
         if self.eval_env is None:
             self.eval_env = self.make_env()
-        return play_episode(self.eval_env, act, key)
+        return episodes.play_episode(self.eval_env, act, key)
 
     def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
         results = []

@@ -1,7 +1,8 @@
 """Evaluation lanes: the fused program's evaluations in flight, advanced one environment step per training iteration.
 
-This module owns ``EvalLanes`` and the lane arithmetic (a fresh lane, one step of a lane, its completed log);
-``dspear_jax.group`` steps the lanes' environments in the same batch as the training environments.
+This module owns ``EvalLanes`` and the lane arithmetic (a fresh lane, one step of a lane, its completed log): a lane's
+episodes start from ``episodes.evaluation_keys`` and are summed by ``episodes.count``, as every deterministic
+episode is; ``dspear_jax.group`` steps the lanes' environments in the same batch as the training environments.
 """
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from dspear_jax import episodes
 
 
 @struct.dataclass
@@ -38,34 +41,22 @@ class EvalLanes:
     pending: Any  # a ChunkLog; [L] the lane's chunk's log; its evaluation fields are filled when the lane is done
 
 
-def fresh(env, episodes: int, actor_params, key: jax.Array) -> EvalLanes:
-    """One lane (no leading L axis, no pending log) about to evaluate ``actor_params``: ``episodes`` envs reset
-    from ``key`` (the sequential evaluation's keys), nothing counted yet."""
-    states = jax.vmap(env.reset)(jax.random.split(key, episodes))
-    zeros = jnp.zeros(episodes)
-    return EvalLanes(actor_params=actor_params, env_state=states, key=key, steps=jnp.int32(0),
-                     alive=jnp.ones(episodes), total=zeros, metric_sums={m: zeros for m in states.metrics},
-                     alive_steps=zeros, pending=None)
-
-
-def means(evals: EvalLanes) -> dict[str, jax.Array]:
-    """Each metric's mean over the counted steps of each episode."""
-    return {m: v / jnp.maximum(evals.alive_steps, 1.0) for m, v in evals.metric_sums.items()}
+def fresh(env, n_episodes: int, actor_params, key: jax.Array) -> EvalLanes:
+    """One lane (no leading L axis, no pending log) about to evaluate ``actor_params``: ``n_episodes`` envs reset
+    from the evaluation keys of ``key``, nothing counted yet."""
+    states, sums = episodes.start(env, episodes.evaluation_keys(key, n_episodes))
+    return EvalLanes(actor_params=actor_params, env_state=states, key=key, steps=jnp.int32(0), alive=sums.alive,
+                     total=sums.total, metric_sums=sums.metric_sums, alive_steps=sums.alive_steps, pending=None)
 
 
 def advance(evals: EvalLanes, stepped, horizon: int) -> EvalLanes:
-    """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping.
-    Selected with ``where``, not multiplied by a mask, so nothing a done lane's envs do reaches its result."""
+    """One run's lanes after one step (``stepped``: their new env states); done lanes only keep stepping, counted
+    nowhere."""
     counted = (evals.alive > 0) & (evals.steps < horizon)[:, None]
-    add = lambda total, x: jnp.where(counted, total + x, total)  # noqa: E731
-    return evals.replace(
-        env_state=stepped, steps=jnp.minimum(evals.steps + 1, horizon),
-        total=add(evals.total, stepped.reward),
-        metric_sums={m: add(v, stepped.metrics[m]) for m, v in evals.metric_sums.items()},
-        alive_steps=add(evals.alive_steps, 1.0),
-        alive=jnp.where(counted & (stepped.done > 0), 0.0, evals.alive))
+    return episodes.count(evals, stepped, counted).replace(env_state=stepped,
+                                                            steps=jnp.minimum(evals.steps + 1, horizon))
 
 
 def completed(evals: EvalLanes):
     """Every lane's pending log with its evaluation filled in (leading axis L)."""
-    return evals.pending.replace(eval_returns=evals.total, eval_metrics=means(evals))
+    return evals.pending.replace(eval_returns=evals.total, eval_metrics=episodes.means(evals))

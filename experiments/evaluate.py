@@ -5,7 +5,9 @@
 
 Only the policy files are read (RUN_DIR/policies, written at every checkpoint, so a stopped or killed run has its
 latest): never the checkpoint, the replay or the training program, so a run trained on either backend is evaluated
-on either. Each policy plays ``--episodes`` deterministic episodes from the resets ``episode_key(seed, e)``.
+on either. Each policy plays ``--episodes`` deterministic episodes from the resets of its seed s,
+``PRNGKey(10_000 s + e)`` (``dspear_jax.episodes.evaluation_keys``' offline rule, which ``experiments.render``
+shares).
 
 - ``robosuite``: robosuite itself on the host, the episodes spread over ``--workers`` processes (default: every
   core; ``dspear_jax.host_workers``, the training loop's mechanism), so a GPU machine's CPU cores evaluate a table
@@ -24,10 +26,9 @@ import os
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from dspear_jax import host_workers, policy as policy_lib
+from dspear_jax import episodes as episodes_lib, host_workers, policy as policy_lib
 from experiments import report, rundir
 from experiments.logs import EPISODE_FIELDS
 from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
@@ -35,14 +36,9 @@ from experiments.tasks import make_env, native_factory  # the envs (tests stand 
 BACKENDS = ("robosuite", "mjx", "mujoco")
 
 
-def episode_key(seed: int, episode: int) -> jax.Array:
-    """The reset key of ``seed``'s evaluation episode ``episode`` here and in ``experiments.render`` (a run's own
-    evaluations during training use the training program's keys)."""
-    return jax.random.PRNGKey(10_000 * seed + episode)
-
-
-def _keys(pi: policy_lib.Policy, episodes: int) -> list[jax.Array]:
-    return [episode_key(int(pi.meta.get("seed", 0)), e) for e in range(episodes)]
+def _keys(pi: policy_lib.Policy, episodes: int) -> jax.Array:
+    """The policy's evaluation keys: ``episodes.evaluation_keys``' offline rule, from its seed."""
+    return episodes_lib.evaluation_keys(int(pi.meta.get("seed", 0)), episodes)
 
 
 def host_returns(policies: list[policy_lib.Policy], make: functools.partial, episodes: int,
@@ -50,32 +46,23 @@ def host_returns(policies: list[policy_lib.Policy], make: functools.partial, epi
     """Each policy's deterministic returns over ``episodes`` episodes on host envs made by ``make()``, played over
     ``workers`` processes (1: in this one; ``make`` picklable: the workers are spawned), every episode on whichever
     worker is free."""
-    keys = [(i, np.asarray(k)) for i, pi in enumerate(policies) for k in _keys(pi, episodes)]
+    keys = [(i, k) for i, pi in enumerate(policies) for k in np.asarray(_keys(pi, episodes))]
     with host_workers.open_envs(make, [0], max(1, min(workers, len(keys)))) as envs:
         played = envs.groups[0].evaluate(policies, keys)
     return played.returns.reshape(len(policies), episodes).tolist()
 
 
 @functools.lru_cache(maxsize=None)
-def _batched_episodes(env, apply):
-    """jit of (params, keys[E]) -> returns[E]: E deterministic episodes of ``env`` (a JAX env) at once, each summed
-    until its first ``done`` or ``horizon`` steps, as ``host_workers.play_episode`` sums one (float32)."""
-    def episode(params, key):
-        def step(carry, _):
-            state, total, alive = carry
-            state = env.step(state, apply(params, state.obs))
-            return (state, total + alive * state.reward, alive * (1.0 - state.done)), None
-
-        start = (env.reset(key), jnp.float32(0), jnp.float32(1))
-        return jax.lax.scan(step, start, None, length=env.horizon)[0][1]
-
-    return jax.jit(jax.vmap(episode, in_axes=(None, 0)))
+def _batched_returns(env, apply):
+    """jit of (params, keys[E]) -> returns[E]: ``episodes.play_batch`` of ``env`` (a JAX env) with ``apply``'s
+    actions."""
+    return jax.jit(lambda params, keys: episodes_lib.play_batch(env, lambda obs: apply(params, obs), keys).total)
 
 
 def jax_returns(policies: list[policy_lib.Policy], env, episodes: int) -> list[list[float]]:
     """Each policy's deterministic returns over ``episodes`` episodes of the JAX env ``env``, all of one policy's
     episodes as one batch (one compilation per actor shape)."""
-    return [np.asarray(_batched_episodes(env, pi.apply)(pi.params, jnp.stack(_keys(pi, episodes)))).tolist()
+    return [np.asarray(_batched_returns(env, pi.apply)(pi.params, _keys(pi, episodes))).tolist()
             for pi in policies]
 
 

@@ -5,9 +5,11 @@
     python -m experiments.render runs/lift/policies/dspear_seed0.policy --still lift.png --steps 60
 
 SOURCE is a run directory (the policies it wrote at its last checkpoint, ``experiments.rundir``; ``--algo`` picks a
-label of the run, ``--seed`` one of its seeds) or a ``.policy`` file (``dspear_jax.policy``). Each episode starts from the reset ``experiments.evaluate`` uses
-for that seed's episode e (key ``PRNGKey(10_000 * seed + e)``), so with the robosuite backend and ``--steps 500``
-the video shows exactly the episodes of the robosuite evaluation; the policy acts deterministically.
+label of the run, ``--seed`` one of its seeds) or a ``.policy`` file (``dspear_jax.policy``). Each episode starts
+from the reset ``experiments.evaluate`` uses for that seed's episode e (key ``PRNGKey(10_000 * seed + e)``,
+``dspear_jax.episodes.evaluation_keys``) and is played as it plays it (``dspear_jax.episodes.play``), so with the
+robosuite backend and ``--steps 500`` the video shows exactly the episodes of the robosuite evaluation; the policy
+acts deterministically.
 
 Backends: ``robosuite`` (default) steps robosuite 1.5.1 itself and renders its own scene; ``mjx`` steps the MJX
 re-creation (jitted: minutes of compilation on a CPU) and renders the MJX state's qpos/qvel (``mj_forward``) in
@@ -32,13 +34,11 @@ import copy  # noqa: E402
 from typing import Callable, Iterator  # noqa: E402
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dspear_jax import policy as policy_lib  # noqa: E402
+from dspear_jax import episodes as episodes_lib, policy as policy_lib  # noqa: E402
 from experiments import rundir  # noqa: E402
-from experiments.evaluate import episode_key  # noqa: E402
 
 BACKENDS = ("robosuite", "mjx")
 SCENES = ("visual", "collision")
@@ -157,46 +157,33 @@ class SceneRenderer:
 
 
 class _RobosuiteView:
-    """robosuite stepped on the host; frames of its own sim (``env.raw.sim.model._model`` / ``.data._data``)."""
+    """robosuite stepped on the host (its own ``reset`` and ``step``); frames of its own sim
+    (``env.raw.sim.model._model`` / ``.data._data``)."""
 
     def __init__(self, env_name: str, horizon: int):
         import envs
 
         self.env = envs.make(env_name, backend="robosuite", horizon=horizon)
-        self.observation_size, self.action_size = self.env.observation_size, self.env.action_size
+        self.observation_size, self.horizon = self.env.observation_size, self.env.horizon
+        self.reset, self.step = self.env.reset, self.env.step
 
-    def reset(self, key):
-        self.state = self.env.reset(key)
-        return np.asarray(self.state.obs, np.float32)
-
-    def step(self, action):
-        self.state = self.env.step(self.state, np.asarray(action, np.float64).reshape(self.action_size))
-        return np.asarray(self.state.obs, np.float32), float(self.state.reward)
-
-    def scene(self, kind: str):
-        sim = self.env.raw.sim  # rebuilt by every hard reset: read it each frame
+    def scene(self, kind: str, state):
+        sim = self.env.raw.sim  # rebuilt by every hard reset: read it each frame (it holds ``state``'s physics)
         return sim.model._model, sim.data._data
 
 
 class _MjxView:
-    """The MJX env, jitted; frames from its state's qpos/qvel in a C MuJoCo model of the same layout."""
+    """The MJX env behind its jitted ``reset`` and ``step``; frames from a state's qpos/qvel in a C MuJoCo model of the
+    same layout."""
 
     def __init__(self, env_name: str, horizon: int):
         import envs
 
         self.env = envs.make(env_name, backend="mjx", horizon=horizon)
-        self.observation_size, self.action_size = self.env.observation_size, self.env.action_size
-        self._reset, self._step = jax.jit(self.env.reset), jax.jit(self.env.step)
+        self.observation_size, self.horizon = self.env.observation_size, self.env.horizon
+        self.reset, self.step = jax.jit(self.env.reset), jax.jit(self.env.step)
         self._models: dict[str, mujoco.MjModel] = {}
         self._data: dict[str, mujoco.MjData] = {}
-
-    def reset(self, key):
-        self.state = self._reset(key)
-        return np.asarray(self.state.obs, np.float32)
-
-    def step(self, action):
-        self.state = self._step(self.state, jnp.asarray(action, jnp.float32).reshape(self.action_size))
-        return np.asarray(self.state.obs, np.float32), float(self.state.reward)
 
     def _model(self, kind: str) -> mujoco.MjModel:
         if kind not in self._models:
@@ -216,16 +203,16 @@ class _MjxView:
             self._models[kind], self._data[kind] = model, mujoco.MjData(model)
         return self._models[kind]
 
-    def scene(self, kind: str):
+    def scene(self, kind: str, state):
         model = self._model(kind)
         data = self._data[kind]
-        placement = self.state.info.get("placement") or {}
+        placement = state.info.get("placement") or {}
         if "door_pos" in placement:  # robosuite places the door in the model, so does MJX (per episode)
             body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.env.robosuite_env.door.root_body)
             model.body_pos[body] = np.asarray(placement["door_pos"])
             model.body_quat[body] = np.asarray(placement["door_quat"])
-        data.qpos[:] = np.asarray(self.state.pipeline_state.qpos)
-        data.qvel[:] = np.asarray(self.state.pipeline_state.qvel)
+        data.qpos[:] = np.asarray(state.pipeline_state.qpos)
+        data.qvel[:] = np.asarray(state.pipeline_state.qvel)
         mujoco.mj_forward(model, data)
         return model, data
 
@@ -233,10 +220,11 @@ class _MjxView:
 def iter_frames(env_name: str, backend: str, act: Callable[[np.ndarray], np.ndarray], *, steps: int,
                 width: int, height: int, seed: int = 0, episodes: int = 1, camera: str = DEFAULT_CAMERA,
                 scene: str = "visual", returns: list | None = None) -> Iterator[np.ndarray]:
-    """Frames (uint8 [height, width, 3]) of ``episodes`` episodes of ``steps`` control steps each: per episode the
-    reset state, then the state after each step (``steps + 1`` frames). ``act(obs float32[obs_size]) ->
-    action[action_size]``. The env gets a horizon of ``steps + 1``, so no episode auto-resets mid-video. Each
-    episode's summed reward is appended to ``returns`` when it ends."""
+    """Frames (uint8 [height, width, 3]) of ``episodes`` deterministic episodes of ``steps`` control steps each
+    (``dspear_jax.episodes.play``, the evaluation's episode): per episode the reset state, then the state after
+    each step (``steps + 1`` frames; fewer where the env ends the episode first, as MJX does on a diverged state).
+    ``act(obs) -> action[action_size]``. The env gets a horizon of ``steps + 1``, so no episode auto-resets
+    mid-video. Each episode's return (float32, as the evaluation sums it) is appended to ``returns`` when it ends."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if steps < 0 or episodes < 1:
@@ -248,15 +236,11 @@ def iter_frames(env_name: str, backend: str, act: Callable[[np.ndarray], np.ndar
         raise ValueError(f"the policy observes {obs_size} values, {env_name} gives {view.observation_size}: it was "
                          "trained on another task (pass the right --env)")
     with renderer:
-        for e in range(episodes):
-            obs, total = view.reset(episode_key(seed, e)), 0.0
-            yield renderer.render(*view.scene(scene))
-            for _ in range(steps):
-                obs, reward = view.step(act(obs))
-                total += reward
-                yield renderer.render(*view.scene(scene))
+        for key in episodes_lib.evaluation_keys(seed, episodes):
+            for state, played in episodes_lib.play(view, act, key, steps):
+                yield renderer.render(*view.scene(scene, state))
             if returns is not None:
-                returns.append(total)
+                returns.append(float(played.total))
 
 
 def frames(env_name: str, backend: str, act: Callable[[np.ndarray], np.ndarray], steps: int, width: int,

@@ -7,7 +7,8 @@ import jax
 import numpy as np
 import pytest
 
-from dspear_jax import checkpoint, host_workers, policy
+from dspear_jax import checkpoint, policy
+from dspear_jax.episodes import evaluation_keys, play_episode
 from experiments import cli, evaluate, rundir
 from tests import pendulum_env
 from tests.pendulum_env import READ_RUN_FLAGS, PendulumEnv, cli_main_on_pendulum
@@ -34,8 +35,7 @@ def runs(tmp_path_factory) -> dict[str, str]:
 def greedy_returns(path: str, seed: int, episodes: int) -> list[float]:
     """The oracle: one exported policy played episode by episode on the host with the evaluation's resets."""
     pi = policy.load(path)
-    return [float(host_workers.play_episode(PendulumEnv(), pi.act, evaluate.episode_key(seed, e))[0])
-            for e in range(episodes)]
+    return [float(play_episode(PendulumEnv(), pi.act, key)[0]) for key in evaluation_keys(seed, episodes)]
 
 
 @pytest.mark.parametrize("trained", ["mjx", "robosuite"])

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import evaluate, render
+from experiments import render
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_XML = """<mujoco><worldbody><light pos="0 0 3"/><camera name="cam" pos="0 -1 0.3" xyaxes="1 0 0 0 0.3 1"/>
@@ -47,7 +47,8 @@ def test_frames_of_robosuite_lift():
 
 def test_episode_returns_are_the_robosuite_evaluation_s():
     """The rendered episode is experiments.evaluate's episode 0 of that seed: the same reset, the same return."""
-    from dspear_jax import algorithms, host_workers, learners
+    from dspear_jax import algorithms, learners
+    from dspear_jax.episodes import evaluation_keys, play_episode
     import envs
 
     config = algorithms.get("td3")
@@ -58,8 +59,8 @@ def test_episode_returns_are_the_robosuite_evaluation_s():
                                 steps=5, width=16, height=16, seed=2, returns=returns):
         pass
     greedy = jax.jit(lambda obs: act(ts, obs, jax.random.PRNGKey(0), True))
-    expected = [float(host_workers.play_episode(envs.make("Lift", backend="robosuite", horizon=5), greedy,
-                                                evaluate.episode_key(2, 0))[0])]
+    expected = [float(play_episode(envs.make("Lift", backend="robosuite", horizon=5), greedy,
+                                   evaluation_keys(2, 1)[0])[0])]
     assert returns == pytest.approx(expected, abs=1e-6)
 
 

@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, checkpoint, host_workers, loop, policy, runner
+from dspear_jax import algorithms, checkpoint, loop, policy, runner
+from dspear_jax.episodes import evaluation_keys, play_episode
 from envs.scene import PhysicsConfig
 from experiments import cli, evaluate, report, rundir
 from tests import pendulum_env, sigkill
@@ -410,8 +411,7 @@ def test_evaluate_adds_a_robosuite_column(reference_run, tmp_path, monkeypatch):
     # Each seed's episodes are its own policy's, played on the host env with the evaluation's seeds.
     for seed in (0, 1):
         pi = policy.load(os.path.join(run_dir, rundir.POLICY_DIR, rundir.policy_filename("dspear", seed)))
-        expected = [float(host_workers.play_episode(PendulumEnv(), pi.act, evaluate.episode_key(seed, e))[0])
-                    for e in range(2)]
+        expected = [float(play_episode(PendulumEnv(), pi.act, key)[0]) for key in evaluation_keys(seed, 2)]
         assert [float(r["return"]) for r in episodes if r["seed"] == str(seed)] == pytest.approx(expected, rel=1e-5)
     assert "dspear (robosuite)" in open(os.path.join(run_dir, "table.md")).read()
 
