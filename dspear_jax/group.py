@@ -17,7 +17,7 @@ import numpy as np
 
 from dspear_jax import episodes, lanes
 from dspear_jax.lanes import EvalLanes
-from dspear_jax.train import ChunkLog, RunState, TrainConfig, Trainer
+from dspear_jax.train import ChunkLog, RunState, TrainConfig, Trainer, chunk_log, summarise
 from envs.base import Env
 
 
@@ -161,12 +161,8 @@ class Group:
             runs, stats = jax.lax.scan(block, runs, steps.reshape(n_iterations // self.report_every,
                                                                   self.report_every))
             stats = jax.tree.map(lambda x: x.reshape((n_iterations,) + x.shape[2:]), stats)
-        metrics, returns = {}, {}
-        for a, (m, trained, (ret_sum, ret_count, diverged)) in stats.items():  # leading axes [iterations, runs]
-            weight = trained.astype(jnp.float32)
-            metrics[a] = jax.tree.map(lambda x: jnp.sum(x * weight, 0) / jnp.maximum(jnp.sum(weight, 0), 1.0), m)
-            returns[a] = (jnp.sum(ret_sum, 0), jnp.sum(ret_count, 0), jnp.sum(diverged, 0))
-        return runs, metrics, returns
+        summaries = {a: summarise(s, axis=0) for a, s in stats.items()}  # leading axes [iterations, runs]
+        return runs, {a: m for a, (m, _) in summaries.items()}, {a: r for a, (_, r) in summaries.items()}
 
     def evaluate(self, learners_: dict, keys: dict) -> dict:
         """``eval_episodes`` deterministic episodes of ``horizon`` steps per run, at once (one lane each), all
@@ -191,16 +187,10 @@ class Group:
         done, current, out = {}, {}, {}
         for a, t in self.trainers.items():
             run = runs[a]
-            ret_sum, count, diverged = returns[a]
-            params = (run.learner.actor_params, run.learner.critic_params)
-            finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
-                                        for x in jax.tree.leaves(params)]), axis=0)
-            no_eval = jnp.zeros((run.step.shape[0], cfg.eval_episodes))  # [runs, episodes]
-            current[a] = ChunkLog(step=run.step, eval_returns=no_eval,
-                                  eval_metrics={m: no_eval for m in run.evals.metric_sums},
-                                  train_return=jnp.where(count > 0, ret_sum / jnp.maximum(count, 1.0), jnp.nan),
-                                  train_diverged=diverged,
-                                  metrics=metrics[a], finite=finite)
+            no_eval = jnp.zeros((run.step.shape[0], cfg.eval_episodes))  # [runs, episodes]: the lane fills it in
+            current[a] = chunk_log(run.step, (metrics[a], returns[a]),
+                                   (run.learner.actor_params, run.learner.critic_params), no_eval,
+                                   {m: no_eval for m in run.evals.metric_sums})
             done[a] = jax.tree.map(lambda x: x[:, lane], jax.vmap(lanes.completed)(run.evals))
             out[a] = jax.vmap(lambda r, log, t=t: self._start_lane(t, r, log, lane))(run, current[a])
         return out, done, current

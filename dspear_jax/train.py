@@ -1,5 +1,5 @@
 """The single run: its config, state and logs, and the pure pieces of one run's training program. This module owns
-``TrainConfig``, ``RunState``, ``ChunkLog`` and ``make_train``; everything that
+``TrainConfig``, ``RunState``, ``ChunkLog`` (built by ``chunk_log`` on both paths) and ``make_train``; everything that
 runs many of them is built on it: ``dspear_jax.group`` (several algorithms' batches of runs as one compiled program,
 chunk by chunk, evaluations in ``dspear_jax.lanes``), ``dspear_jax.host_loop`` (environments stepped on the host)
 and ``dspear_jax.runner`` (the loop that trains, checkpoints and logs them). Nothing here imports those.
@@ -111,6 +111,29 @@ class ChunkLog:
     train_diverged: jax.Array  # float32, training env steps of the chunk whose simulation diverged (env restarted)
     metrics: dict[str, jax.Array]
     finite: jax.Array  # bool, all learner parameters finite at the end of the chunk
+
+
+def summarise(stats, axis: int, xp=jnp) -> tuple[dict, tuple]:
+    """Iterations' statistics from ``Trainer.record`` (each run's, stacked on ``axis``) -> (learner metrics averaged
+    over each run's updates, (sum and count of each run's finished training-episode returns, count of its diverged
+    env steps)). ``xp``: ``jnp`` inside a program, ``np`` on the host, where numpy sums the iterations (its
+    pairwise sums along ``axis`` 1 are what the host-stepped runs have always logged)."""
+    metrics, trained, (ret_sum, ret_count, diverged) = stats
+    weight = trained.astype(xp.float32)
+    metrics = jax.tree.map(lambda x: (x * weight).sum(axis) / xp.maximum(weight.sum(axis), 1.0), metrics)
+    return metrics, (ret_sum.sum(axis), ret_count.sum(axis), diverged.sum(axis))
+
+
+def chunk_log(step, summary: tuple[dict, tuple], params, eval_returns, eval_metrics: dict, xp=jnp) -> ChunkLog:
+    """The log of a chunk of runs (leading axis: runs) at ``step``: its iterations' ``summary`` (``summarise``'s),
+    whether every leaf of ``params`` is finite per run, and its evaluation (zeros where the fused program's lanes
+    fill it in later). ``xp`` as for ``summarise``."""
+    metrics, (ret_sum, count, diverged) = summary
+    finite = xp.all(xp.stack([xp.all(xp.isfinite(x), axis=tuple(range(1, x.ndim))) for x in jax.tree.leaves(params)]),
+                    axis=0)
+    return ChunkLog(step=step, eval_returns=eval_returns, eval_metrics=eval_metrics,
+                    train_return=xp.where(count > 0, ret_sum / xp.maximum(count, 1.0), xp.nan),
+                    train_diverged=diverged, metrics=metrics, finite=finite)
 
 
 @dataclasses.dataclass(frozen=True)
