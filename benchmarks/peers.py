@@ -13,7 +13,7 @@ The protocol, the same for every contender:
     Rate = env steps of all envs / seconds.
 Contenders (every row names its envs and UTD):
   - ours, as ``benchmarks.train.measure_host`` runs the CLI's CPU path: 1 seed with K=1 env (D-SPEAR, SAC,
-    D-SPEAR ``--act-ahead``), then ``--seeds`` S seeds with K=1 env each (the main job: ``host_loop.HostRunner``
+    D-SPEAR ``--act-ahead``), then ``--seeds`` S seeds with K=1 env each (the main job: ``host_loop.HostLoop``
     steps the S envs, one vmapped update of all seeds per step), for each ``--workers`` value where measure_host
     takes one (``benchmarks.train.measure_host``'s signature is checked; without it ``--workers`` is ignored). Its
     warm-up is its own (max(batch, K) = 256 random steps per seed), not ``--warmup``.

@@ -46,11 +46,11 @@ class HostJob:
                                                 functools.partial(envs.make, name, backend="robosuite"),
                                                 seeds=range(runs), act_ahead=act_ahead, workers=workers)
         try:
-            self.host = self.program.host.runners[algo]
+            self.host, self.algo = self.program.host, algo
             self.state = self.program.init()[algo]  # opens the envs (and starts the workers)
-            self.state, _, _ = self.host.train_steps(self.state, 0, -(-warmup // k) * k)
+            self.state, _, _ = self.host.train_steps(algo, self.state, 0, -(-warmup // k) * k)
             t0 = time.perf_counter()
-            self.state, _, _ = self.host.train_steps(self.state, warmup, k)  # compiles the update branch
+            self.state, _, _ = self.host.train_steps(algo, self.state, warmup, k)  # compiles the update branch
             self.compile_s = time.perf_counter() - t0
         except BaseException:
             self.close()
@@ -59,12 +59,12 @@ class HostJob:
 
     def block(self) -> float:
         t0 = time.perf_counter()
-        self.state, _, _ = self.host.train_steps(self.state, self.warmup, self.block_steps)
+        self.state, _, _ = self.host.train_steps(self.algo, self.state, self.warmup, self.block_steps)
         return time.perf_counter() - t0
 
     def evaluate(self) -> float:
         t0 = time.perf_counter()
-        self.host.evaluate(self.state, 0)
+        self.host.evaluate(self.algo, self.state, 0)
         return time.perf_counter() - t0
 
     def close(self) -> None:

@@ -44,12 +44,12 @@ def round_trip_ms(n_envs: int, workers: int, steps: int = 2000) -> float:
     from dspear_jax import host_workers
 
     with host_workers.open_envs(NoOpEnv, [n_envs], workers) as envs:
-        group = envs.groups[0]
-        group.reset(np.zeros((n_envs, 2), np.uint32))  # waits for the workers to start
+        bank = envs.banks[0]
+        bank.reset(np.zeros((n_envs, 2), np.uint32))  # waits for the workers to start
         actions = np.zeros((n_envs, ACTION_SIZE), np.float32)
         t0 = time.perf_counter()
         for _ in range(steps):
-            group.step(actions)
+            bank.step(actions)
         return 1e3 * (time.perf_counter() - t0) / steps
 
 

@@ -1,14 +1,14 @@
 """Host environments (robosuite) of the host-stepped loop, in this process or spread over worker processes.
 
-This module owns where host envs run and how their deterministic evaluation episodes are played. A program
-opens its envs with ``open_envs(make_env, sizes, workers)``: group g (one algorithm's runs × K training envs,
-flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step``, ``evaluate``, ``get_state`` and ``set_state``
-(``LocalEnvs``' methods).
+This module owns where host envs run, and in which process their deterministic evaluation episodes are played
+(each one as ``dspear_jax.episodes.play_episode`` plays it). Its user opens its envs with ``open_envs(make_env,
+sizes, workers)``: bank b (one algorithm's runs × K training envs, flat, run-major) holds ``sizes[b]`` envs behind
+``reset``, ``step``, ``evaluate``, ``get_state`` and ``set_state`` (``HostEnvs``, ``LocalEnvs``' methods).
 
 - ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another; or, where ``make_env`` also
-  has ``make_batch(n)`` (``envs.native.Factory``), each group as one batched env stepped in one call
+  has ``make_batch(n)`` (``envs.native.Factory``), each bank as one batched env stepped in one call
   (``BatchedEnvs``), evaluated on single envs that ``make_env()`` makes.
-- ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every group's
+- ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every bank's
   envs (``np.array_split``; a batch factory's slice as one batch) and one evaluation env. Per step the host
   sends each worker its slice of the actions and joins the slices back in order, over one Pipe per worker (a
   step's payload is a few hundred bytes: a round trip costs ~0.1 ms, benchmarks/NOTES.md §12, against ~10–30 ms
@@ -17,12 +17,12 @@ flat, run-major) holds ``sizes[g]`` envs behind ``reset``, ``step``, ``evaluate`
 
 Workers are started with multiprocessing's "spawn" context, never fork: the host runs JAX, whose threads a
 forked child would inherit in an unknown state. So ``make_env`` travels pickled (a module-level function or
-class, or a ``functools.partial`` of one; not a lambda), and a worker imports only what unpickling it and
-``dspear_jax.policy`` need, with JAX forced onto the CPU first (the policies are small MLPs; a GPU is the
-host's). A worker ignores Ctrl-C and SIGTERM (they reach a whole process group): the host stops cleanly, then
-closes it.
+class, or a ``functools.partial`` of one; not a lambda), and a worker imports only what unpickling it,
+``dspear_jax.policy`` and ``dspear_jax.episodes`` need, with JAX forced onto the CPU first (the policies are small
+MLPs; a GPU is the host's). A worker ignores Ctrl-C and SIGTERM (they reach a whole process group): the host stops
+cleanly, then closes it.
 
-A group's state (``get_state``) is a list of one picklable entry per env, in env order: what continues each
+A bank's state (``get_state``) is a list of one picklable entry per env, in env order: what continues each
 env's episode exactly (``set_state``), in this process or in workers, whatever their count. An env with a
 ``get_state(state)``/``set_state(saved)`` pair (robosuite, which keeps its simulator to itself) provides its entry;
 a JAX env's State is its own entry.
@@ -54,7 +54,7 @@ class Evaluation(NamedTuple):
 
 
 class HostEnvs(Protocol):
-    """One group of host envs: what ``host_loop.HostRunner`` steps and evaluates with."""
+    """One bank of host envs: what ``host_loop.HostLoop`` steps and evaluates one algorithm's runs with."""
 
     def reset(self, keys: np.ndarray) -> np.ndarray: ...
 
@@ -185,7 +185,7 @@ def local_envs(make_env: Callable[[], Any], n: int) -> LocalEnvs:
 
 
 class _Closing:
-    groups: list
+    banks: list
 
     def close(self) -> None:
         raise NotImplementedError
@@ -198,14 +198,14 @@ class _Closing:
 
 
 class InProcess(_Closing):
-    """Every group's envs in this process (``open_envs`` with ``workers`` ≤ 1)."""
+    """Every bank's envs in this process (``open_envs`` with ``workers`` ≤ 1)."""
 
     def __init__(self, make_env: Callable[[], Any], sizes: Sequence[int]):
-        self.groups = [local_envs(make_env, n) for n in sizes]
+        self.banks = [local_envs(make_env, n) for n in sizes]
 
     def close(self) -> None:
-        for group in self.groups:
-            group.close()
+        for bank in self.banks:
+            bank.close()
 
 
 def picklable(make_env: Callable[[], Any]) -> bytes:
@@ -228,23 +228,23 @@ def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
 
         jax.config.update("jax_platforms", "cpu")  # in case it was imported before (by the main module)
         make_env = pickle.loads(recipe)
-        groups = [local_envs(make_env, n) for n in sizes]
+        banks = [local_envs(make_env, n) for n in sizes]
         player, policies = LocalEnvs(make_env, 0), []
         while True:
             try:
-                command, group, payload = conn.recv()
+                command, bank, payload = conn.recv()
             except EOFError:  # the host is gone
                 return
             if command == "close":
                 return
             if command == "reset":
-                reply = groups[group].reset(payload)
+                reply = banks[bank].reset(payload)
             elif command == "step":
-                reply = groups[group].step(payload)
+                reply = banks[bank].step(payload)
             elif command == "get_state":
-                reply = groups[group].get_state()
+                reply = banks[bank].get_state()
             elif command == "set_state":
-                reply = groups[group].set_state(payload)
+                reply = banks[bank].set_state(payload)
             elif command == "policies":
                 policies, reply = payload, None
             else:  # "episode": (policy index, reset key)
@@ -259,7 +259,7 @@ def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
 
 
 class WorkerPool(_Closing):
-    """``workers`` spawned processes holding every group's envs, worker w the w-th contiguous slice of each
+    """``workers`` spawned processes holding every bank's envs, worker w the w-th contiguous slice of each
     (``open_envs`` with ``workers`` ≥ 2). A worker that fails or dies closes the pool and raises a
     ``WorkerError`` naming it; ``close`` (or leaving a ``with`` block) ends every worker."""
 
@@ -268,7 +268,7 @@ class WorkerPool(_Closing):
             raise ValueError(f"WorkerPool: workers must be >= 2 (fewer: InProcess), got {workers}")
         recipe = picklable(make_env)
         context = multiprocessing.get_context("spawn")
-        # bounds[g][w]: worker w's slice of group g.
+        # bounds[b][w]: worker w's slice of bank b.
         self._bounds = [[(int(ix[0]), int(ix[-1]) + 1) if len(ix) else (0, 0)
                          for ix in np.array_split(np.arange(n), workers)] for n in sizes]
         self._conns, self._procs = [], []
@@ -280,7 +280,7 @@ class WorkerPool(_Closing):
             worker_end.close()  # the worker's end lives in the worker alone, so its death reads as EOF here
             self._conns.append(host_end)
             self._procs.append(proc)
-        self.groups = [_PoolGroup(self, g) for g in range(len(sizes))]
+        self.banks = [_PoolBank(self, b) for b in range(len(sizes))]
 
     @property
     def pids(self) -> list[int]:
@@ -311,29 +311,29 @@ class WorkerPool(_Closing):
             self._fail(w, f"failed: {value}")
         return value
 
-    def _scatter(self, group: int, command: str, array: np.ndarray | list | None) -> list:
+    def _scatter(self, bank: int, command: str, array: np.ndarray | list | None) -> list:
         """Each worker's slice of ``array`` (None: nothing) to it, then the replies in worker (so env) order."""
-        busy = [(w, lo, hi) for w, (lo, hi) in enumerate(self._bounds[group]) if hi > lo]
+        busy = [(w, lo, hi) for w, (lo, hi) in enumerate(self._bounds[bank]) if hi > lo]
         for w, lo, hi in busy:
-            self._send(w, (command, group, None if array is None else array[lo:hi]))
+            self._send(w, (command, bank, None if array is None else array[lo:hi]))
         return [self._recv(w) for w, _, _ in busy]
 
-    def reset(self, group: int, keys: np.ndarray) -> np.ndarray:
-        return np.concatenate(self._scatter(group, "reset", np.asarray(keys)))
+    def reset(self, bank: int, keys: np.ndarray) -> np.ndarray:
+        return np.concatenate(self._scatter(bank, "reset", np.asarray(keys)))
 
-    def step(self, group: int, actions: np.ndarray) -> State:
+    def step(self, bank: int, actions: np.ndarray) -> State:
         import jax  # the host's, already loaded: joins the workers' States leaf by leaf
 
-        return jax.tree.map(lambda *parts: np.concatenate(parts), *self._scatter(group, "step", actions))
+        return jax.tree.map(lambda *parts: np.concatenate(parts), *self._scatter(bank, "step", actions))
 
-    def get_state(self, group: int) -> list:
-        return [state for part in self._scatter(group, "get_state", None) for state in part]
+    def get_state(self, bank: int) -> list:
+        return [state for part in self._scatter(bank, "get_state", None) for state in part]
 
-    def set_state(self, group: int, states: list) -> None:
-        if len(states) != self._bounds[group][-1][1]:
-            raise ValueError(f"set_state: {len(states)} env states for {self._bounds[group][-1][1]} envs; pass "
+    def set_state(self, bank: int, states: list) -> None:
+        if len(states) != self._bounds[bank][-1][1]:
+            raise ValueError(f"set_state: {len(states)} env states for {self._bounds[bank][-1][1]} envs; pass "
                              "get_state() of as many envs")
-        self._scatter(group, "set_state", list(states))
+        self._scatter(bank, "set_state", list(states))
 
     def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
         """``LocalEnvs.evaluate``'s episodes, each on whichever worker is free; results in ``episodes``' order
@@ -386,29 +386,29 @@ class WorkerPool(_Closing):
         self._conns, self._procs = [], []
 
 
-class _PoolGroup:
-    """One group of a ``WorkerPool`` behind ``HostEnvs``' methods."""
+class _PoolBank:
+    """One bank of a ``WorkerPool`` behind ``HostEnvs``' methods."""
 
-    def __init__(self, pool: WorkerPool, group: int):
-        self.pool, self.group = pool, group
+    def __init__(self, pool: WorkerPool, bank: int):
+        self.pool, self.bank = pool, bank
 
     def reset(self, keys):
-        return self.pool.reset(self.group, keys)
+        return self.pool.reset(self.bank, keys)
 
     def step(self, actions):
-        return self.pool.step(self.group, actions)
+        return self.pool.step(self.bank, actions)
 
     def evaluate(self, policies, episodes, on_episode=None, stop=None):
         return self.pool.evaluate(policies, episodes, on_episode, stop)
 
     def get_state(self):
-        return self.pool.get_state(self.group)
+        return self.pool.get_state(self.bank)
 
     def set_state(self, states):
-        self.pool.set_state(self.group, states)
+        self.pool.set_state(self.bank, states)
 
 
 def open_envs(make_env: Callable[[], Any], sizes: Sequence[int], workers: int) -> InProcess | WorkerPool:
-    """A program's host envs: group g of ``sizes[g]`` envs made by ``make_env``, in this process (``workers`` ≤ 1)
+    """Host envs: bank b of ``sizes[b]`` envs made by ``make_env``, in this process (``workers`` ≤ 1)
     or spread over ``workers`` spawned processes (``make_env`` must then be picklable). Close it when done."""
     return WorkerPool(make_env, sizes, workers) if workers > 1 else InProcess(make_env, sizes)

@@ -204,7 +204,7 @@ class Runner:
 
 
 class FusedRunner(Runner):
-    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any jittable task)."""
+    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any JAX environment)."""
 
     def __init__(self, learner_configs, train_config, env, seeds, *, step_reports: bool = True, **options):
         """``step_reports``: compile the reports of a chunk's progress (``chunk``'s ``on_step``) into the program.
@@ -273,41 +273,28 @@ class HostSteppedRunner(Runner):
         if workers > 1:
             host_workers.picklable(make_env)  # refused now rather than at the first chunk
         super().__init__(learner_configs, train_config, make_env(), seeds, host_stepped=True, **options)
-        self.make_env, self.workers = make_env, workers
-        self.host = host_loop.HostGroup(self.trainers, self.n_runs, act_ahead=act_ahead)
+        self.host = host_loop.HostLoop(self.trainers, self.n_runs, make_env, workers, act_ahead=act_ahead)
         self.restart_seed = self.seeds[0]
-        self._envs: host_workers.InProcess | host_workers.WorkerPool | None = None
         self._progress: dict | None = None  # a checkpoint's chunk in progress, for the next chunk to continue
 
     def plan(self, lower: bool = True) -> dict:
-        return {"backend": "host-stepped (environments on the host)", "workers": self.workers, **super().plan(lower)}
+        return {"backend": "host-stepped (environments on the host)", "workers": self.host.workers,
+                **super().plan(lower)}
 
     def restart(self, runs, chunks_done, host_state=None):
-        if self._envs is None:
-            runners = self.host.runners.values()
-            self._envs = host_workers.open_envs(self.make_env, [self.n_runs * self.train_config.envs_per_seed]
-                                                * len(runners), self.workers)
-            for r, envs in zip(runners, self._envs.groups):
-                r.envs = envs
+        self.host.open()
         if host_state is not None:  # the same episodes, where they were
-            for r, states in zip(self.host.runners.values(), host_state["envs"]):
-                r.envs.set_state(states)
+            self.host.set_env_states(host_state["envs"])
             self._progress = host_state["chunk"]
             return runs
         self._progress = None
-        key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
-        return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
-                for a, r in self.host.runners.items()}
+        return self.host.start(runs, jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done))
 
     def host_state(self, progress=None):
-        return {"envs": [r.envs.get_state() for r in self.host.runners.values()], "chunk": jax.device_get(progress)}
+        return {"envs": self.host.env_states(), "chunk": jax.device_get(progress)}
 
     def close(self):
-        if self._envs is not None:
-            self._envs.close()
-            self._envs = None
-            for r in self.host.runners.values():
-                r.envs = None
+        self.host.close()
 
     def chunk(self, runs, start_step, on_step=None, safe=None):
         progress, self._progress = self._progress, None

@@ -48,7 +48,7 @@ def host_returns(policies: list[policy_lib.Policy], make: functools.partial, epi
     worker is free."""
     keys = [(i, k) for i, pi in enumerate(policies) for k in np.asarray(_keys(pi, episodes))]
     with host_workers.open_envs(make, [0], max(1, min(workers, len(keys)))) as envs:
-        played = envs.groups[0].evaluate(policies, keys)
+        played = envs.banks[0].evaluate(policies, keys)
     return played.returns.reshape(len(policies), episodes).tolist()
 
 

@@ -66,9 +66,9 @@ def test_workers_train_and_evaluate_exactly_as_in_process():
 def test_a_dying_worker_is_named_in_one_line_and_no_process_is_left():
     pool = host_workers.open_envs(DyingPendulum, [3], workers=2)
     assert isinstance(pool, host_workers.WorkerPool)
-    pool.groups[0].reset(np.zeros((3, 2), np.uint32))
+    pool.banks[0].reset(np.zeros((3, 2), np.uint32))
     with pytest.raises(host_workers.WorkerError, match=r"^host env worker \d \(pid \d+\) died \(exit code 7\)$"):
-        pool.groups[0].step(np.zeros((3, 1), np.float32))
+        pool.banks[0].step(np.zeros((3, 1), np.float32))
     no_children_left()
 
 
@@ -103,29 +103,29 @@ def test_choosing_actions_returns_no_replay():
     copied every run's replay at every iteration (3.5x slower at 250,000 slots). Only keys and actions come out."""
     program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
     try:
-        runs, host = program.init()["sac"], program.host.runners["sac"]
-        key, action = jax.eval_shape(host._choose, runs, runs.env_state, jnp.int32(0))
+        runs, host = program.init()["sac"], program.host
+        key, action = jax.eval_shape(host._choose["sac"], runs, runs.env_state, jnp.int32(0))
         assert key.shape == runs.key.shape and action.shape == (2, TC.envs_per_seed, PendulumEnv.action_size)
     finally:
         program.close()
 
 
 def test_env_states_move_between_this_process_and_workers_whatever_their_count():
-    """A group's get_state in this process, set_state into 2 workers (slices of 2 and 1 envs) and back: every env
+    """A bank's get_state in this process, set_state into 2 workers (slices of 2 and 1 envs) and back: every env
     steps on as if it had never moved. An evaluation asked to stop returns None after the episodes in play, and
     the workers answer in step afterwards."""
     moves = np.random.default_rng(0).uniform(-2, 2, (8, 3, 1)).astype(np.float32)
-    here = host_workers.open_envs(PendulumEnv, [3], workers=0).groups[0]
+    here = host_workers.open_envs(PendulumEnv, [3], workers=0).banks[0]
     here.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), 3)))
     for a in moves[:3]:
         here.step(a)
     with host_workers.open_envs(PendulumEnv, [3], workers=2) as pool:
-        there = pool.groups[0]
+        there = pool.banks[0]
         there.reset(np.zeros((3, 2), np.uint32))
         there.set_state(here.get_state())
         for a in moves[3:6]:
             np.testing.assert_array_equal(there.step(a).obs, here.step(a).obs)
-        back = host_workers.open_envs(PendulumEnv, [3], workers=0).groups[0]
+        back = host_workers.open_envs(PendulumEnv, [3], workers=0).banks[0]
         back.set_state(there.get_state())
         episodes = [(0, np.asarray(jax.random.PRNGKey(e))) for e in range(6)]
         assert there.evaluate([Still()], episodes, stop=lambda: True) is None
@@ -150,15 +150,15 @@ def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_programs(tmp_path
         lambda name, secs, **kw: lowered.append(name) if "jaxpr_to_mlir_module" in name else None)
     program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
     try:
-        runs, host = program.init()["sac"], program.host.runners["sac"]
-        host.envs = host_workers.open_envs(PendulumEnv, [2], workers=0).groups[0]
-        runs = host.start(runs, jax.random.PRNGKey(0))
-        runs, progress = host.train_from(runs, 0, 100, host_loop.Progress(), safe_point=lambda r, p: p.iterations == 3)
+        host = program.host
+        runs = host.start(program.init(), jax.random.PRNGKey(0))["sac"]
+        runs, progress = host.train_from("sac", runs, 0, 100, host_loop.Progress(),
+                                         safe_point=lambda r, p: p.iterations == 3)
         assert progress.iterations == 3 and lowered  # the fresh chunk lowered its programs
         checkpoint.save(str(tmp_path / "ckpt"), runs, {})
         restored, _ = checkpoint.restore(str(tmp_path / "ckpt"), runs)
         lowered.clear()
-        host.train_from(restored, 0, 100, jax.device_get(progress))
+        host.train_from("sac", restored, 0, 100, jax.device_get(progress))
         assert lowered == []
     finally:
         program.close()

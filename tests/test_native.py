@@ -181,32 +181,35 @@ def test_door_envs_keep_their_own_placement(backends):
 
 
 def test_host_loop_trains_on_a_native_batch():
-    """host_loop.HostRunner over native.Factory's envs: the batch steps in one call (BatchedEnvs), evaluation plays
+    """host_loop.HostLoop over native.Factory's envs: the batch steps in one call (BatchedEnvs), evaluation plays
     single native envs; a tiny SAC run trains (updates after warm-up) and evaluates."""
     config = algorithms.get("sac")
     config = dataclasses.replace(config, hidden=(16,), replay=dataclasses.replace(config.replay, batch_size=8))
     tc = train.TrainConfig(total_steps=24, warmup_steps=12, envs_per_seed=N, eval_every=12, eval_episodes=1)
     factory = native.Factory("Lift", EnvConfig(horizon=HORIZON))
     trainer = train.make_train(config, tc, factory(), host_stepped=True)
-    host = host_loop.HostRunner(trainer, n_runs=1)
-    with host_workers.open_envs(factory, [N], workers=0) as opened:
-        host.envs = opened.groups[0]
-        assert isinstance(host.envs, host_workers.BatchedEnvs)
-        runs = host.start(jax.jit(jax.vmap(trainer.init))(jax.random.PRNGKey(0)[None]), jax.random.PRNGKey(1))
-        runs, metrics, (return_sum, episodes, diverged) = host.train_steps(runs, 0, tc.total_steps)
-        returns, eval_metrics = host.evaluate(runs, tc.total_steps)
+    host = host_loop.HostLoop({"sac": trainer}, n_runs=1, make_env=factory, workers=0)
+    host.open()
+    try:
+        assert isinstance(host.banks["sac"], host_workers.BatchedEnvs)
+        runs = host.start({"sac": jax.jit(jax.vmap(trainer.init))(jax.random.PRNGKey(0)[None])},
+                          jax.random.PRNGKey(1))["sac"]
+        runs, metrics, (return_sum, episodes, diverged) = host.train_steps("sac", runs, 0, tc.total_steps)
+        returns, eval_metrics = host.evaluate("sac", runs, tc.total_steps)
+    finally:
+        host.close()
     assert int(runs.step[0]) == tc.total_steps and all(np.isfinite(v).all() for v in metrics.values())
     assert int(episodes[0]) == tc.total_steps // HORIZON and float(return_sum[0]) > 0 and int(diverged[0]) == 0
     assert returns.shape == (1, 1) and np.isfinite(returns).all() and set(eval_metrics) == LIFT_METRICS
 
 
 def test_batched_envs_step_a_batch_and_evaluate_single_envs():
-    group = host_workers.open_envs(native.Factory("Lift", EnvConfig(horizon=HORIZON)), [N], workers=0).groups[0]
-    assert isinstance(group, host_workers.BatchedEnvs)
-    assert group.reset(keys()).shape == (N, 53)
-    assert group.step(np.zeros((N, 4), np.float32)).obs.shape == (N, 53)
+    bank = host_workers.open_envs(native.Factory("Lift", EnvConfig(horizon=HORIZON)), [N], workers=0).banks[0]
+    assert isinstance(bank, host_workers.BatchedEnvs)
+    assert bank.reset(keys()).shape == (N, 53)
+    assert bank.step(np.zeros((N, 4), np.float32)).obs.shape == (N, 53)
     zero = type("Zero", (), {"act": staticmethod(lambda obs: np.zeros(4, np.float32))})()
-    played = group.evaluate([zero], [(0, np.asarray(jax.random.PRNGKey(1)))])
+    played = bank.evaluate([zero], [(0, np.asarray(jax.random.PRNGKey(1)))])
     assert played.lengths.tolist() == [HORIZON] and set(played.metric_sums) == LIFT_METRICS
 
 

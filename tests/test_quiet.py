@@ -19,7 +19,7 @@ from dspear_jax import host_workers
 from experiments.tasks import make_env
 envs.make("Lift", backend="robosuite")
 with host_workers.open_envs(functools.partial(make_env, "Lift", "robosuite"), [2], workers=2) as pool:
-    pool.groups[0].reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), 2)))
+    pool.banks[0].reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), 2)))
 from mujoco import mjx
 from mujoco.mjx._src import collision_convex
 jax.jit(lambda x: jp.where(jp.isinf(x), jp.finfo(float).max, x))(jp.zeros(3))  # box_box's constant
