@@ -121,7 +121,7 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
     else:
         runs, start, host = runner.init(), 0, {}
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
-    all_logs: dict[str, list] = {label: [] for label in runner.groups}
+    all_logs: dict[str, list] = {label: [] for label in runner.labels}
     chunk_s, done, saved = 0.0, start, start
     # partial_steps: the steps per run done of the chunk after ``done`` (a checkpoint within it, the one resumed)
     stopped, partial_steps = None, host.get("chunk_steps", 0)

@@ -69,7 +69,7 @@ class Runner:
     """What both runners share: the runs of every algorithm on a mesh, their seeds, labels and plan.
 
     Each algorithm's run axis holds, in order, the seeds of every swept value (value-major), then any padding
-    runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
+    runs; ``labels`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
 
     lag = 0  # chunks between a chunk and the completion of its log
     step_reports = True  # whether ``chunk`` calls its ``on_step`` within the chunk
@@ -86,7 +86,7 @@ class Runner:
         self.trainers = {a: make_train(c, train_config, env, host_stepped=host_stepped)
                          for a, c in learner_configs.items()}
         values = sweep.values if sweep else (None,)
-        self.groups = {(sweep.label(a, v) if sweep else a): (a, i * len(self.seeds))
+        self.labels = {(sweep.label(a, v) if sweep else a): (a, i * len(self.seeds))
                        for a in self.algos for i, v in enumerate(values)}
         devices = list(devices or jax.devices())
         used = len(self.seeds) * len(values)
@@ -119,7 +119,7 @@ class Runner:
     @property
     def n_logged_runs(self) -> int:
         """Runs that are logged: seeds × algorithms × swept values (padding runs excluded)."""
-        return len(self.groups) * len(self.seeds)
+        return len(self.labels) * len(self.seeds)
 
     def _place(self, array: np.ndarray) -> jax.Array:
         """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
@@ -152,7 +152,7 @@ class Runner:
         """Whole (gathered) per-algorithm logs -> per-label logs of the logged seeds (padding dropped)."""
         n = len(self.seeds)
         return {label: jax.tree.map(lambda x: x[first:first + n], logs[algo])
-                for label, (algo, first) in self.groups.items()}
+                for label, (algo, first) in self.labels.items()}
 
     def plan(self, lower: bool = True, template: dict | None = None) -> dict:
         """What the program will do and hold, without compiling or running it: iterations, the width of the

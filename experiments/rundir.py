@@ -164,7 +164,7 @@ def policies_of(program, learners: Mapping[str, Any], steps: int, task: str) -> 
     """Every (label, seed) policy of a runner's ``learners`` ({algo: TrainState batched over runs, whole on this
     process}) after ``steps`` steps, in the run's order (labels, then seeds); ``meta["index"]`` is that order."""
     out = []
-    for label, (algo, first) in program.groups.items():
+    for label, (algo, first) in program.labels.items():
         trainer = program.trainers[algo]
         learner = jax.device_get(learners[algo])
         for i, seed in enumerate(program.seeds):

@@ -36,7 +36,7 @@ def run(tmp_path_factory):
         program = cli.restoring_runner(args, rundir.checkpoint_dir(out))
         runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
     states = {}
-    for label, (algo, first) in program.groups.items():
+    for label, (algo, first) in program.labels.items():
         for i in range(args.seeds):
             ts = jax.tree.map(lambda x, r=first + i: x[r], runs[algo].learner)
             states[(label, args.seed + i)] = (program.trainers[algo].learner_config, ts)

@@ -110,7 +110,7 @@ def test_resume_without_a_checkpoint_says_so(tmp_path):
 def test_a_sweep_labels_each_value_and_bad_runners_are_refused():
     runs = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
                               sweep=runner.Sweep("lambda_min", (0.25, 0.75)))
-    assert runs.groups == {"sac[lambda_min=0.25]": ("sac", 0), "sac[lambda_min=0.75]": ("sac", 2)}
+    assert runs.labels == {"sac[lambda_min=0.25]": ("sac", 0), "sac[lambda_min=0.75]": ("sac", 2)}
     assert runs.n_runs == 4 and runs.plan(lower=False)["env_batch"]["training"] == 4 * TC.envs_per_seed
     with pytest.raises(ValueError, match="one of"):
         runner.Sweep("no_such_field", (1.0,))
