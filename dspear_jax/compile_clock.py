@@ -2,7 +2,7 @@
 or loading from the persistent compilation cache, so that a chunk's time splits into preparing and running.
 
     with CompileClock() as clock:
-        runs = program.chunk(runs, 0)
+        runs = runner.chunk(runs, 0)
     clock.seconds  # of the block's wall-clock, the part spent preparing programs
 
 JAX reports each of these stages as a span of time (``jax.monitoring``); spans nest (a jitted function traced
