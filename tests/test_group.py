@@ -114,6 +114,34 @@ def test_chunk_logs_every_algorithm_batched_over_its_runs():
         np.testing.assert_array_equal(done[a].step, [0] * 3)  # no evaluation has finished yet
 
 
+def test_a_chunk_summary_is_one_function_in_a_program_and_on_the_host():
+    """train.summarise and train.chunk_log: the fused program's (jnp, iterations on axis 0) and the host loop's
+    (numpy, axis 1) give one log: the metrics averaged over the updates alone, NaN for no finished episode, a run
+    with a non-finite parameter flagged."""
+    rng = np.random.default_rng(0)
+    n_iterations, n_runs = 12, 3
+    trained = np.arange(n_iterations)[:, None] >= np.array([4, 4, 12])  # run 2 never trains
+    stats = ({"critic_loss": rng.normal(size=(n_iterations, n_runs)).astype(np.float32)}, trained,
+             (rng.normal(size=(n_iterations, n_runs)).astype(np.float32),
+              (np.arange(n_iterations)[:, None] % 5 == 4) * np.array([1.0, 1.0, 0.0], np.float32),
+              np.ones((n_iterations, n_runs), np.float32)))
+    params = {"w": np.ones((n_runs, 2, 2), np.float32), "b": np.array([[0.0], [np.nan], [0.0]], np.float32)}
+    no_eval = np.zeros((n_runs, 2), np.float32)
+    fused = jax.jit(lambda s: train.chunk_log(jnp.full(n_runs, 12), train.summarise(s, axis=0), params,
+                                              no_eval, {}))(stats)
+    host = train.chunk_log(np.full(n_runs, 12), train.summarise(jax.tree.map(lambda x: np.moveaxis(x, 0, 1), stats),
+                                                                axis=1, xp=np), params, no_eval, {}, xp=np)
+    for log in (fused, host):
+        np.testing.assert_allclose(log.metrics["critic_loss"], [stats[0]["critic_loss"][4:, 0].mean(),
+                                                                stats[0]["critic_loss"][4:, 1].mean(), 0.0],
+                                   rtol=1e-6)
+        np.testing.assert_array_equal(np.isnan(log.train_return), [False, False, True])
+        np.testing.assert_array_equal(log.finite, [True, False, True])
+        np.testing.assert_array_equal(log.train_diverged, [n_iterations] * n_runs)
+    np.testing.assert_allclose(host.train_return, fused.train_return, rtol=1e-6)
+    assert isinstance(host.train_return, np.ndarray) and isinstance(fused.train_return, jax.Array)
+
+
 def test_pipelined_evaluation_equals_the_sequential_one_and_drain_finishes_the_rest():
     """K=2: 50 iterations a chunk, horizon 100, so L=2 lanes. Chunk 0's evaluation, run in a lane during chunks 1
     and 2, returns what the sequential evaluation of the policy after chunk 0 returns; drain finishes 1 and 2."""

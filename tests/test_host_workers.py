@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dspear_jax import algorithms, host_workers, loop, runner, train
+from dspear_jax import algorithms, host_loop, host_workers, loop, runner, train
 from tests.pendulum_env import PendulumEnv
 
 # Three runs of one env each over two workers: slices of 2 and 1 envs; 3 x 2 evaluation episodes handed out.
@@ -110,6 +110,38 @@ def test_choosing_actions_returns_no_replay():
         program.close()
 
 
+def test_the_host_loop_opens_steps_and_closes_its_own_envs():
+    """HostLoop owns its banks, one per algorithm: opened once however often asked, their states out and back in
+    continue every env exactly, closed (workers ended) and opened afresh."""
+    td3 = algorithms.get("td3")
+    configs = {**sac(), "td3": dataclasses.replace(td3, hidden=(16, 16),
+                                                   replay=dataclasses.replace(td3.replay, batch_size=16))}
+    trainers = {a: train.make_train(c, TC, PendulumEnv(), host_stepped=True) for a, c in configs.items()}
+    host = host_loop.HostLoop(trainers, n_runs=2, make_env=PendulumEnv, workers=2)
+    try:
+        host.open()
+        banks = dict(host.banks)
+        host.open()
+        assert list(host.banks) == ["sac", "td3"] and all(host.banks[a] is banks[a] for a in banks)
+        runs = host.start({a: jax.vmap(t.init)(jax.random.split(jax.random.PRNGKey(0), 2))
+                           for a, t in trainers.items()}, jax.random.PRNGKey(1))
+        np.testing.assert_array_equal(runs["sac"].env_state, runs["td3"].env_state)  # the same resets
+        saved = host.env_states()
+        actions = np.full((2, 1), 0.5, np.float32)
+        expected = host.banks["sac"].step(actions).obs
+        host.set_env_states(saved)
+        np.testing.assert_array_equal(host.banks["sac"].step(actions).obs, expected)
+        host.close()
+        assert host.banks == {}
+        no_children_left()
+        host.open()
+        host.set_env_states(saved)
+        np.testing.assert_array_equal(host.banks["sac"].step(actions).obs, expected)
+    finally:
+        host.close()
+    no_children_left()
+
+
 def test_env_states_move_between_this_process_and_workers_whatever_their_count():
     """A bank's get_state in this process, set_state into 2 workers (slices of 2 and 1 envs) and back: every env
     steps on as if it had never moved. An evaluation asked to stop returns None after the episodes in play, and
@@ -143,7 +175,7 @@ def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_programs(tmp_path
     the action not, where a fresh chunk passes the reverse."""
     from jax import monitoring
 
-    from dspear_jax import checkpoint, host_loop
+    from dspear_jax import checkpoint
 
     lowered = []
     monitoring.register_event_duration_secs_listener(
