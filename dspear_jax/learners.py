@@ -130,10 +130,24 @@ class TrainState:
     action_size: int = struct.field(pytree_node=False)
 
 
+def actor_module(kind: str, hidden: tuple[int, ...], action_size: int):
+    """The actor network of ``LearnerConfig.actor`` ``kind`` (``policy`` rebuilds exported actors with it)."""
+    if kind == "tanh_gaussian":
+        return networks.TanhGaussianActor(hidden, action_size)
+    return networks.DeterministicActor(hidden, action_size)
+
+
+def deterministic_action(kind: str, actor, params, obs: jax.Array) -> jax.Array:
+    """The evaluation action of ``actor`` (``actor_module``'s, of ``kind``): tanh(mean) of the tanh-Gaussian
+    actor, μ(s) of the deterministic one; every deterministic episode acts with it (``make_policy``, ``policy``)."""
+    if kind == "tanh_gaussian":
+        mean, _ = actor.apply(params, obs)
+        return jnp.tanh(mean)
+    return actor.apply(params, obs)
+
+
 def _actor(config: LearnerConfig, action_size: int):
-    if config.actor == "tanh_gaussian":
-        return networks.TanhGaussianActor(config.hidden, action_size)
-    return networks.DeterministicActor(config.hidden, action_size)
+    return actor_module(config.actor, config.hidden, action_size)
 
 
 def _critics(config: LearnerConfig) -> networks.Critics:
@@ -282,14 +296,11 @@ def make_policy(config: LearnerConfig) -> Callable[[TrainState, jax.Array, jax.A
 
     def act(ts: TrainState, obs: jax.Array, key: jax.Array, deterministic: bool) -> jax.Array:
         actor = _actor(config, ts.action_size)
-        if config.actor == "tanh_gaussian":
-            mean, log_std = actor.apply(ts.actor_params, obs)
-            if deterministic:
-                return jnp.tanh(mean)
-            return networks.sample_tanh_gaussian(mean, log_std, key)[0]
-        action = actor.apply(ts.actor_params, obs)
         if deterministic:
-            return action
+            return deterministic_action(config.actor, actor, ts.actor_params, obs)
+        if config.actor == "tanh_gaussian":
+            return networks.sample_tanh_gaussian(*actor.apply(ts.actor_params, obs), key)[0]
+        action = actor.apply(ts.actor_params, obs)
         noise = config.exploration_noise * jax.random.normal(key, action.shape)
         return jnp.clip(action + noise, -1.0, 1.0)
 

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, traverse_util
 
-from dspear_jax import learners, networks
+from dspear_jax import learners
 
 MAGIC = b"DSPEAR-JAX POLICY\n"
 FORMAT = "dspear-jax-policy"
@@ -59,31 +59,21 @@ def library_version() -> str:
         return "unknown"
 
 
-def _actor_module(kind: str, hidden: tuple[int, ...], action_size: int):
-    # The modules learners.make_policy builds (learners._actor), so the parameter trees are the same.
-    if kind == "tanh_gaussian":
-        return networks.TanhGaussianActor(hidden, action_size)
-    return networks.DeterministicActor(hidden, action_size)
-
-
 @functools.lru_cache(maxsize=None)
 def _deterministic_action(kind: str, hidden: tuple[int, ...], action_size: int):
-    """The jitted ``(params, obs) -> action`` of ``learners.make_policy``'s deterministic=True branch, one per
-    actor shape, so that policies of one shape (every run's, every evaluation's) share one compilation."""
-    module = _actor_module(kind, hidden, action_size)
+    """The jitted ``(params, obs) -> action`` of ``learners.deterministic_action``, one per actor shape, so that
+    policies of one shape (every run's, every evaluation's) share one compilation."""
+    module = learners.actor_module(kind, hidden, action_size)
 
     def deterministic_action(params, obs):
-        if kind == "tanh_gaussian":
-            mean, _ = module.apply(params, obs)
-            return jnp.tanh(mean)
-        return module.apply(params, obs)
+        return learners.deterministic_action(kind, module, params, obs)
 
     return jax.jit(deterministic_action)
 
 
 def _param_shapes(kind: str, hidden: tuple[int, ...], obs_size: int, action_size: int) -> dict[str, tuple]:
     """{"params/MLP_0/Dense_0/kernel": (shape, dtype), ...} of the actor a header describes (no arrays made)."""
-    module = _actor_module(kind, hidden, action_size)
+    module = learners.actor_module(kind, hidden, action_size)
     template = jax.eval_shape(module.init, jax.random.PRNGKey(0), jnp.zeros((obs_size,), jnp.float32))
     return {"/".join(k): (tuple(v.shape), np.dtype(v.dtype))
             for k, v in traverse_util.flatten_dict(flax.core.unfreeze(template)).items()}
