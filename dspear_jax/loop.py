@@ -160,7 +160,7 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
     else:
         runs, start, partial_steps = runner.init(), 0, 0
     deadline = time.monotonic() + time_budget_s if time_budget_s else math.inf
-    all_logs: dict[str, list] = {label: [] for label in runner.groups}
+    all_logs: dict[str, list] = {label: [] for label in runner.labels}
     chunk_s, done, saved, stopped = 0.0, start, start, None
     first_seed = runner.seeds[0]
 

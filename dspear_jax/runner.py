@@ -13,7 +13,7 @@ steps and its evaluation) at a time:
   all algorithms' environments and evaluations as one batch (``group.Group``); a chunk's evaluation completes
   ``lag`` chunks later (``lanes.EvalLanes``).
 - ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
-  compiled learner pieces (``host_loop.HostGroup``); evaluations complete at once (``lag`` 0).
+  compiled learner pieces (``host_loop.HostLoop``); evaluations complete at once (``lag`` 0).
 Both have one ``chunk(runs, start_step, on_step, safe)``: (runs, the logs completed by this chunk, this chunk's
 logs); a host-stepped chunk can also be checkpointed and stopped within (``safe``, ``host_loop.SafePoints``), and
 ``host_state`` is what a checkpoint keeps beside the runs (the host envs' states, a chunk's progress). Nothing
@@ -68,7 +68,7 @@ class Runner:
     """What both runners share: the runs of every algorithm on a mesh, their seeds, labels and plan.
 
     Each algorithm's run axis holds, in order, the seeds of every swept value (value-major), then any padding
-    runs; ``groups`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
+    runs; ``labels`` maps each label (the algorithm, or ``algo[field=value]``) to (algorithm, first run)."""
 
     lag = 0  # chunks between a chunk and the completion of its log
     step_reports = True  # whether ``chunk`` calls its ``on_step`` within the chunk
@@ -85,7 +85,7 @@ class Runner:
         self.trainers = {a: make_train(c, train_config, env, host_stepped=host_stepped)
                          for a, c in learner_configs.items()}
         values = sweep.values if sweep else (None,)
-        self.groups = {(sweep.label(a, v) if sweep else a): (a, i * len(self.seeds))
+        self.labels = {(sweep.label(a, v) if sweep else a): (a, i * len(self.seeds))
                        for a in self.algos for i, v in enumerate(values)}
         devices = list(devices or jax.devices())
         used = len(self.seeds) * len(values)
@@ -118,7 +118,7 @@ class Runner:
     @property
     def n_logged_runs(self) -> int:
         """Runs that are logged: seeds × algorithms × swept values (padding runs excluded)."""
-        return len(self.groups) * len(self.seeds)
+        return len(self.labels) * len(self.seeds)
 
     def _place(self, array: np.ndarray) -> jax.Array:
         """A host array split along its run axis over the mesh (every process builds it whole, keeps its part)."""
@@ -151,7 +151,7 @@ class Runner:
         """Whole (gathered) per-algorithm logs -> per-label logs of the logged seeds (padding dropped)."""
         n = len(self.seeds)
         return {label: jax.tree.map(lambda x: x[first:first + n], logs[algo])
-                for label, (algo, first) in self.groups.items()}
+                for label, (algo, first) in self.labels.items()}
 
     def plan(self, lower: bool = True, template: dict | None = None) -> dict:
         """What the program will do and hold, without compiling or running it: iterations, the width of the
@@ -203,7 +203,7 @@ class Runner:
 
 
 class FusedRunner(Runner):
-    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any jittable task)."""
+    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any JAX environment)."""
 
     def __init__(self, learner_configs, train_config, env, seeds, *, step_reports: bool = True, **options):
         """``step_reports``: compile the reports of a chunk's progress (``chunk``'s ``on_step``) into the program.
@@ -272,41 +272,28 @@ class HostSteppedRunner(Runner):
         if workers > 1:
             host_workers.picklable(make_env)  # refused now rather than at the first chunk
         super().__init__(learner_configs, train_config, make_env(), seeds, host_stepped=True, **options)
-        self.make_env, self.workers = make_env, workers
-        self.host = host_loop.HostGroup(self.trainers, self.n_runs, act_ahead=act_ahead)
+        self.host = host_loop.HostLoop(self.trainers, self.n_runs, make_env, workers, act_ahead=act_ahead)
         self.restart_seed = self.seeds[0]
-        self._envs: host_workers.InProcess | host_workers.WorkerPool | None = None
         self._progress: dict | None = None  # a checkpoint's chunk in progress, for the next chunk to continue
 
     def plan(self, lower: bool = True) -> dict:
-        return {"backend": "host-stepped (environments on the host)", "workers": self.workers, **super().plan(lower)}
+        return {"backend": "host-stepped (environments on the host)", "workers": self.host.workers,
+                **super().plan(lower)}
 
     def restart(self, runs, chunks_done, host_state=None):
-        if self._envs is None:
-            runners = self.host.runners.values()
-            self._envs = host_workers.open_envs(self.make_env, [self.n_runs * self.train_config.envs_per_seed]
-                                                * len(runners), self.workers)
-            for r, envs in zip(runners, self._envs.groups):
-                r.envs = envs
+        self.host.open()
         if host_state is not None:  # the same episodes, where they were
-            for r, states in zip(self.host.runners.values(), host_state["envs"]):
-                r.envs.set_state(states)
+            self.host.set_env_states(host_state["envs"])
             self._progress = host_state["chunk"]
             return runs
         self._progress = None
-        key = jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done)
-        return {a: r.start(runs[a].replace(episode_return=jnp.zeros_like(runs[a].episode_return)), key)
-                for a, r in self.host.runners.items()}
+        return self.host.start(runs, jax.random.fold_in(jax.random.PRNGKey(self.restart_seed), chunks_done))
 
     def host_state(self, progress=None):
-        return {"envs": [r.envs.get_state() for r in self.host.runners.values()], "chunk": jax.device_get(progress)}
+        return {"envs": self.host.env_states(), "chunk": jax.device_get(progress)}
 
     def close(self):
-        if self._envs is not None:
-            self._envs.close()
-            self._envs = None
-            for r in self.host.runners.values():
-                r.envs = None
+        self.host.close()
 
     def chunk(self, runs, start_step, on_step=None, safe=None):
         progress, self._progress = self._progress, None

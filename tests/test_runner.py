@@ -126,7 +126,7 @@ def test_a_checkpoints_resume_state_reads_back_and_older_host_dicts_still_read()
 def test_a_sweep_labels_each_value_and_bad_runners_are_refused():
     runs = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0, 1],
                               sweep=runner.Sweep("lambda_min", (0.25, 0.75)))
-    assert runs.groups == {"sac[lambda_min=0.25]": ("sac", 0), "sac[lambda_min=0.75]": ("sac", 2)}
+    assert runs.labels == {"sac[lambda_min=0.25]": ("sac", 0), "sac[lambda_min=0.75]": ("sac", 2)}
     assert runs.n_runs == 4 and runs.plan(lower=False)["env_batch"]["training"] == 4 * TC.envs_per_seed
     with pytest.raises(ValueError, match="one of"):
         runner.Sweep("no_such_field", (1.0,))
