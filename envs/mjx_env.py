@@ -29,6 +29,9 @@ class MjxEnv:
     """
 
     def __init__(self, task: Task):
+        if task.config.physics.collision != "diet":
+            raise ValueError(f"MJX steps the collision diet only (physics collision={task.config.physics.collision!r}"
+                             " is C MuJoCo's): use the mujoco backend for robosuite's whole collision set")
         self.task, self.config = task, task.config
         self.mj_model, self.robosuite_env = task.mj_model, task.robosuite_env
         self.observation_size, self.action_size = task.observation_size, task.action_size

@@ -107,6 +107,9 @@ class PhysicsConfig:
       max_speed: a step whose state has any |qvel| above this (m/s or rad/s) or any non-finite qpos/qvel has
         diverged: the env restarts and reports ``metrics["diverged"] = 1`` (C MuJoCo resets at 1e10; the Panda's
         joints are limited to ~2.6 rad/s, so 100 is far beyond any sound state of these scenes).
+      collision: "diet", the collision geoms of ``DIETS`` (what MJX can step fast; docs/scene_diet.md), or
+        "robosuite", every collision geom of robosuite's scene with its own shape and contact bits, for measuring
+        what the diet changes (C MuJoCo only: MJX does not collide robosuite's cylinders with boxes).
     """
 
     timestep: float = 0.002
@@ -120,6 +123,7 @@ class PhysicsConfig:
     unrolled: bool = False
     matmul_precision: str = "highest"
     max_speed: float = 100.0
+    collision: str = "diet"
 
     def __post_init__(self):
         control_dt = self.timestep * self.substeps
@@ -133,6 +137,8 @@ class PhysicsConfig:
             raise ValueError(f"matmul_precision must be one of {_PRECISIONS}; got {self.matmul_precision!r}")
         if not self.max_speed > 0:
             raise ValueError(f"max_speed must be > 0; got {self.max_speed}")
+        if self.collision not in COLLISION_SETS:
+            raise ValueError(f"collision must be one of {COLLISION_SETS}; got {self.collision!r}")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError(f"iterations and ls_iterations must be >= 1; got {self.iterations}, "
                              f"{self.ls_iterations}")
@@ -155,6 +161,7 @@ class PhysicsConfig:
 
 
 _PRECISIONS = ("highest", "high", "default")
+COLLISION_SETS = ("diet", "robosuite")
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
@@ -214,7 +221,7 @@ def _apply(spec: mujoco.MjSpec, original: mujoco.MjModel, edit: GeomEdit) -> Non
 
 
 def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.MjModel:
-    """Compile robosuite's ``task`` scene with the collision diet and ``physics`` settings applied."""
+    """Compile robosuite's ``task`` scene with ``physics``'s collision set (the diet by default) and settings."""
     xml = robosuite_task(task).model.get_xml()
     original = mujoco.MjSpec.from_string(xml).compile()
     spec = mujoco.MjSpec.from_string(xml)
@@ -229,7 +236,9 @@ def build_model(task: str, physics: PhysicsConfig = PhysicsConfig()) -> mujoco.M
     diet = {edit.name: edit for edit in DIETS[task]}
     meshes = list(spec.meshes)  # robosuite's, before the diet adds any
     for geom in list(spec.geoms):
-        if geom.name in diet:
+        if physics.collision == "robosuite" and (geom.contype or geom.conaffinity):
+            geom.material = ""
+        elif physics.collision == "diet" and geom.name in diet:
             _apply(spec, original, diet[geom.name])
         else:
             spec.delete(geom)

@@ -70,6 +70,41 @@ def test_the_floor_catches_a_cube_dropped_beside_the_table():
     assert np.abs(data.qvel[dof:dof + 6]).max() < 0.05
 
 
+@pytest.mark.parametrize("task", ["Lift", "Door"])
+def test_robosuites_collision_set_keeps_every_colliding_geom_as_robosuite_has_it(task):
+    """``collision="robosuite"`` measures what the diet changes: every geom that collides in robosuite's scene, with
+    its shape, size and contact bits, nothing else, and the layout the diet keeps (Lift's cube has the physics'
+    one size either way: robosuite samples its size at every reset)."""
+    original = mujoco.MjSpec.from_string(scene.robosuite_task(task).model.get_xml()).compile()
+    full = scene.build_model(task, scene.PhysicsConfig(collision="robosuite"))
+    diet = scene.build_model(task)
+
+    def geoms(model, colliding_only=False):
+        return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g): (
+                    int(model.geom_type[g]), tuple(np.round(model.geom_size[g], 6)),
+                    int(model.geom_contype[g]), int(model.geom_conaffinity[g]))
+                for g in range(model.ngeom) if not colliding_only or model.geom_contype[g] or model.geom_conaffinity[g]}
+
+    full_geoms, robosuite_geoms = geoms(full), geoms(original, colliding_only=True)
+    if task == "Lift":
+        assert full_geoms.pop("cube_g0")[1] == (scene.PhysicsConfig().cube_half_size,) * 3
+        robosuite_geoms.pop("cube_g0")
+    assert full_geoms == robosuite_geoms
+    assert set(geoms(diet)) < set(geoms(full))
+    for field in ("nq", "nv", "nu", "nbody", "nsite"):
+        assert getattr(full, field) == getattr(diet, field)
+    assert (full.opt.iterations, full.opt.ls_iterations) == (diet.opt.iterations, diet.opt.ls_iterations)
+
+
+def test_mjx_refuses_robosuites_collision_set_and_a_bad_one_is_refused():
+    from envs.lift import Lift
+
+    with pytest.raises(ValueError, match="use the mujoco backend"):
+        Lift(physics=scene.PhysicsConfig(collision="robosuite"))
+    with pytest.raises(ValueError, match="collision must be one of"):
+        scene.PhysicsConfig.parse("collision=full")
+
+
 @pytest.mark.parametrize("task, probe, start", [
     pytest.param("Lift", "push_off", 0, id="the pushed cube falls off the table and rests on the floor"),
     # start 1 twisted the cube at 1.9 rad/s as the fingers closed (robosuite: 0.37) until the finger links
