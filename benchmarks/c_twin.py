@@ -1,10 +1,10 @@
-"""The training program's warm-up on the MJX scene stepped by C MuJoCo: is a divergence the model's or MJX's?
+"""The training computation's warm-up on the MJX scene stepped by C MuJoCo: is a divergence the model's or MJX's?
 
     python -m benchmarks.c_twin [--task Lift] [--seed 1] [--envs-per-seed 100] [--steps 50] [--iterations N]
                                 [--out FILE]
 
 The MJX env's own ``mj_model`` (the dieted scene, the same solver settings), its start states (``sample_initial``
-of the keys the program resets with) and the program's uniform-random warm-up actions (``warmup_actions``, the
+of the keys the training computation resets with) and its uniform-random warm-up actions (``warmup_actions``, the
 same keys as ``dspear_jax.train``), stepped by C MuJoCo in robosuite's ``lite_physics`` order by the native backend
 (``envs.native``: ``mj_step1``, the MJX task's OSC torques from C MuJoCo's mass matrix, Jacobians and bias forces,
 ``mj_step2``) at every substep, all envs as one batch. It reports the largest |qvel| each env reached and how far
@@ -31,7 +31,7 @@ def warmup_actions(seed: int, envs_per_seed: int, steps: int, action_size: int =
     ``train.make_train``'s ``init`` splits PRNGKey(seed) into (learner, env, run) keys and resets env i from the
     i-th split of the env key; each iteration's ``choose_action`` splits the run key in three (policy, random,
     next) and draws the actions from the second, then ``record`` splits the next key in two (update, next).
-    tests/test_benchmarks.py checks this against the training program's own replay."""
+    tests/test_benchmarks.py checks this against the training computation's own replay."""
     _, k_env, key = jax.random.split(jax.random.PRNGKey(seed), 3)
     actions = []
     for _ in range(steps):

@@ -81,15 +81,15 @@ def time_chunks(env, algos: list[str], seeds: int, k: int, capacity: int, eval_e
     # One chunk more than timed, so the last timed chunk is not the run's last (which would drain the lanes).
     tc = train.TrainConfig(total_steps=(n_chunks + 1) * eval_every, warmup_steps=warmup_chunks * eval_every,
                            envs_per_seed=k, eval_every=eval_every, capacity=capacity)
-    program = runner.FusedRunner(configs, tc, env, range(seeds), step_reports=False)
-    runs = jax.block_until_ready(program.init())
+    fused = runner.FusedRunner(configs, tc, env, range(seeds), step_reports=False)
+    runs = jax.block_until_ready(fused.init())
     seconds = []
     for c in range(n_chunks):
         t0 = time.perf_counter()
-        runs, _, _ = program.chunk(runs, c * eval_every)
+        runs, _, _ = fused.chunk(runs, c * eval_every)
         jax.block_until_ready(runs)
         seconds.append(time.perf_counter() - t0)
-    program.close()
+    fused.close()
     return seconds
 
 

@@ -1,13 +1,13 @@
-"""How often the MJX physics diverges under the training program's own warm-up, per matmul precision.
+"""How often the MJX physics diverges under the training computation's own warm-up, per matmul precision.
 
     python -m benchmarks.divergence [--task Lift] [--seeds 0,1,2,3,4] [--envs-per-seed 100] [--steps 100]
                                     [--precisions highest,default] [--physics OVERRIDES] [--out FILE]
 
 For each precision (``PhysicsConfig.matmul_precision``) it steps every seed's K training environments exactly as
 the table program's first chunks do (the run's keys, its resets, its uniform-random warm-up actions:
-``dspear_jax.train``'s own ``init``/``choose_action``/``record``, so the states are the program's), all seeds as
-one batch, and reports: diverged env steps (the env's ``metrics["diverged"]``, after which it restarts), the
-first one (seed, env, step), and the largest |qvel| and |observation| of the sound steps. The largest speed a
+``dspear_jax.train``'s own ``init``/``choose_action``/``record``, so the states are the training computation's),
+all seeds as one batch, and reports: diverged env steps (the env's ``metrics["diverged"]``, after which it restarts),
+the first one (seed, env, step), and the largest |qvel| and |observation| of the sound steps. The largest speed a
 sound Lift state reaches under these actions is about 1 m/s; a diverged one is flagged above ``max_speed``.
 
 On a GPU "default" lets XLA round matmul inputs to TF32; on a CPU both precisions are float32 and agree.
@@ -27,7 +27,7 @@ from benchmarks.common import physics, write_report
 from dspear_jax import algorithms, train
 
 
-def warmup_program(env, seeds, envs_per_seed: int, steps: int):
+def warmup_functions(env, seeds, envs_per_seed: int, steps: int):
     """(init(), step(runs, step) -> (runs, diverged [seeds, K], max |qvel| [seeds, K], max |obs| [seeds, K]))."""
     # One chunk of warm-up long enough for ``steps`` iterations and a first batch; seeds' keys as the runner's.
     iterations = max(steps, -(-256 // envs_per_seed))
@@ -59,7 +59,7 @@ def measure(task: str, physics_overrides: str, precision: str, seeds, envs_per_s
 
     config = dataclasses.replace(physics(physics_overrides), matmul_precision=precision)
     env = envs.make(task, backend="mjx", physics=config)
-    init, step = warmup_program(env, seeds, envs_per_seed, steps)
+    init, step = warmup_functions(env, seeds, envs_per_seed, steps)
     t0 = time.perf_counter()
     runs = init()
     diverged, qvel, obs = [], [], []

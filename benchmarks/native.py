@@ -8,7 +8,7 @@ compile-and-warm-up step; about ``--env-steps`` env-steps per batch size (at lea
 one ``envs.robosuite_env.RobosuiteEnv`` in a host loop. Both report env-steps per second of wall time and per
 second of process CPU time (all threads: the per-core rate, steadier on a shared machine), and the resident
 memory the process grew by per env: each row runs in a fresh process; native's growth is the batch's (built,
-reset, stepped, its programs compiled: an upper bound) after the shared task is built, robosuite's that of a
+reset, stepped, its batched functions compiled: an upper bound) after the shared task is built, robosuite's that of a
 second env. Prints a table and writes JSON (default benchmarks/out/native.json).
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ def bench_native(task: str, n_envs: int, env_steps: int) -> dict:
     env = make(task, backend="mujoco", n=n_envs)
     env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(0), n_envs)))
     rng = np.random.default_rng(0)
-    env.step(rng.uniform(-1.0, 1.0, (n_envs, env.action_size)))  # compiles this batch size's programs
+    env.step(rng.uniform(-1.0, 1.0, (n_envs, env.action_size)))  # compiles this batch size's batched functions
     steps = max(5, env_steps // n_envs)
     actions = rng.uniform(-1.0, 1.0, (steps, n_envs, env.action_size)).astype(np.float32)
     with Timer() as timer:

@@ -1,11 +1,11 @@
-"""What the fused program's progress report costs: a chunk's time without it, and reporting every N iterations.
+"""What the fused computation's progress report costs: a chunk's time without it, and reporting every N iterations.
 
     python -m benchmarks.progress [--algo sac] [--runs 2] [--k 1] [--iterations 500] [--hidden 16,16] [--repeats 7]
 
-The pendulum (tests/pendulum.py) in the fused program as ``runner.FusedRunner`` builds it (``group.Group``'s
+The pendulum (tests/pendulum.py) in the fused computation as ``runner.FusedRunner`` builds it (``group.Group``'s
 chunk, jitted, the state donated), one algorithm: a warm-up chunk fills the replay, then chunks of --iterations
 iterations with updates are timed --repeats times per variant, the variants interleaved so that a busy machine's
-drift hits all alike: no report (``on_steps=None``: no callback in the program), and ``jax.debug.callback``
+drift hits all alike: no report (``on_steps=None``: no callback in the computation), and ``jax.debug.callback``
 after every block of N iterations (``--every``, divisors of --iterations; default 1, 10 and
 ``runner.report_interval``'s, what FusedRunner uses). Prints the median ms per chunk and the overhead against no
 report; writes JSON.

@@ -2,7 +2,7 @@
 
     python -m benchmarks.replay [--capacity 262144] [--batch 256] [--steps 200] [--out benchmarks/out/replay.json]
 
-Every JAX variant is timed the way a training program runs it: a jitted ``lax.scan`` of ``--steps`` iterations of
+Every JAX variant is timed the way the training computation runs it: a jitted ``lax.scan`` of ``--steps`` iterations of
 (sample, write back random |δ| for the sampled critic slots), state donated, compile excluded, best of ``--repeats``.
 cpprb (C++, host) is timed per call in a Python loop. Transitions are Lift-shaped (obs 53, action 4). flashbax and
 cpprb are optional (``pip install -e .[bench]``); a missing one is reported and skipped.

@@ -1,4 +1,4 @@
-"""Scaling over devices: the sweep program (algorithms × seeds on one task) on meshes of 1, 2, 4, ... devices.
+"""Scaling over devices: one task's fused computation (algorithms × seeds) on meshes of 1, 2, 4, ... devices.
 
     python -m benchmarks.scaling --env Lift --algos dspear,sac,td3,ddpg --seeds 5 --devices 1,2,4,8
     XLA_FLAGS=--xla_force_host_platform_device_count=4 python -m benchmarks.scaling --devices 1,2,4   # CPU check
@@ -27,19 +27,19 @@ def measure(args, n_devices: int) -> dict:
                        warmup=args.chunk, envs_per_seed=args.k, eval_every=args.chunk,
                        eval_episodes=args.eval_episodes, backend="mjx", devices=n_devices, progress=False)
     run_args.validate()
-    program = cli.build_runner(run_args)
+    runner = cli.build_runner(run_args)
     t0 = time.perf_counter()
-    runs, logs, _ = program.chunk(program.init(), 0)
+    runs, logs, _ = runner.chunk(runner.init(), 0)
     jax.block_until_ready(logs)
     first_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     for c in range(1, args.repeats + 1):
-        runs, logs, _ = program.chunk(runs, c * args.chunk)
+        runs, logs, _ = runner.chunk(runs, c * args.chunk)
     jax.block_until_ready(logs)
     chunk_s = (time.perf_counter() - t0) / args.repeats
-    runs_counted = len(program.algos) * args.seeds
-    return {"devices": len(program.mesh.devices), "runs": runs_counted,
-            "runs_padded": len(program.algos) * program.n_runs, "first_chunk_s": first_s, "chunk_s": chunk_s,
+    runs_counted = len(runner.algos) * args.seeds
+    return {"devices": len(runner.mesh.devices), "runs": runs_counted,
+            "runs_padded": len(runner.algos) * runner.n_runs, "first_chunk_s": first_s, "chunk_s": chunk_s,
             "seed_env_steps_per_s": runs_counted * args.chunk / chunk_s}
 
 

@@ -7,8 +7,8 @@ tests/test_native.py's regression scenario: ``envs.make("Lift", backend="mujoco"
 ``--steps`` control steps, once per setting of ``envs.osc.spd_inverse``:
 
 - ``damped``: envs.osc as it is (near-singular inputs damped by ``osc.CONDITIONING``).
-- ``undamped``: ``osc.CONDITIONING`` set to 0 in this process while its programs are traced (the native programs
-  are rebuilt for each setting): the damped factor is then the plain one, so ``spd_inverse`` is the undamped
+- ``undamped``: ``osc.CONDITIONING`` set to 0 in this process while its functions are traced (the native batched
+  functions are rebuilt for each setting): the damped factor is then the plain one, so ``spd_inverse`` is the undamped
   Cholesky (pivots floored at 1e-12 of the largest diagonal entry), as before the fix.
 
 Per setting and env it reports C MuJoCo's mjWARN_BADCTRL count ("Nan, Inf or huge value in CTRL": C MuJoCo zeroes
@@ -42,18 +42,18 @@ SETTINGS = ("damped", "undamped")
 
 @contextlib.contextmanager
 def conditioning(setting: str):
-    """``osc.CONDITIONING`` of ``setting`` while the block runs, with the native programs traced afresh inside it
-    (``envs.native`` caches them per task; the constant is read when they are traced)."""
+    """``osc.CONDITIONING`` of ``setting`` while the block runs, with the native batched functions traced afresh
+    inside it (``envs.native`` caches them per task; the constant is read when they are traced)."""
     from envs import native, osc
 
     saved = osc.CONDITIONING
     osc.CONDITIONING = {"damped": saved, "undamped": 0.0}[setting]
-    native.clear_programs()
+    native.clear_batched_functions()
     try:
         yield osc.CONDITIONING
     finally:
         osc.CONDITIONING = saved
-        native.clear_programs()
+        native.clear_batched_functions()
 
 
 class Watch:
@@ -141,8 +141,8 @@ def main(argv=None) -> dict:
           f"{'eig min':>10}{'eig max':>9}{'max cond 6x6':>14}{'s':>7}")
     results = {"xla_flags": xla_flags, "task": "Lift", "envs": args.envs, "steps": args.steps,
                "reset_keys": f"jax.random.split(jax.random.PRNGKey(0), {args.envs})",
-               "undamped_how": "envs.osc.CONDITIONING patched to 0.0 inside this process while the native programs "
-                               "are traced (the damped factor is then the plain one)",
+               "undamped_how": "envs.osc.CONDITIONING patched to 0.0 inside this process while the native batched "
+                               "functions are traced (the damped factor is then the plain one)",
                "matrix": "J M^-1 J^T of the end-effector site over the arm dofs (float64, mj_fullM and mj_jacSite at "
                          "every substep's position stage); pos: its 3x3 position block, full: 6x6",
                "settings": {}}

@@ -3,7 +3,7 @@
     python -m benchmarks.train [--envs Lift,Door] [--runs 1,5,20,40] [--k 1,8,64] [--algo dspear] [--steps 512]
     python -m benchmarks.train --backend robosuite --envs Lift --runs 1 --k 1 --steps 300   # the CPU path
 
-For every (task, runs vmapped, K envs per run) it builds the real training program (``dspear_jax.train``) on the
+For every (task, runs vmapped, K envs per run) it builds the real training computation (``dspear_jax.train``) on the
 MJX task, fills the replay past warm-up, compiles one ``train_steps`` block of ``--steps`` environment steps per
 run (each step followed by its update: UTD 1; the evaluation lanes, ``lanes.EvalLanes``, step with them as in
 a real run), then times ``--repeats`` such blocks. Rate = runs × steps / seconds.
@@ -42,12 +42,12 @@ class HostJob:
         self.block_steps = max(steps // k, 1) * k
         tc = train.TrainConfig(total_steps=self.block_steps * 1000, warmup_steps=warmup, envs_per_seed=k,
                                eval_every=self.block_steps, eval_episodes=eval_episodes, capacity=capacity)
-        self.program = runner.HostSteppedRunner({algo: config}, tc,
-                                                functools.partial(envs.make, name, backend="robosuite"),
-                                                seeds=range(runs), act_ahead=act_ahead, workers=workers)
+        self.runner = runner.HostSteppedRunner({algo: config}, tc,
+                                               functools.partial(envs.make, name, backend="robosuite"),
+                                               seeds=range(runs), act_ahead=act_ahead, workers=workers)
         try:
-            self.host, self.algo = self.program.host, algo
-            self.state = self.program.init()[algo]  # opens the envs (and starts the workers)
+            self.host, self.algo = self.runner.host, algo
+            self.state = self.runner.init()[algo]  # opens the envs (and starts the workers)
             self.state, _, _ = self.host.train_steps(algo, self.state, 0, -(-warmup // k) * k)
             t0 = time.perf_counter()
             self.state, _, _ = self.host.train_steps(algo, self.state, warmup, k)  # compiles the update branch
@@ -68,7 +68,7 @@ class HostJob:
         return time.perf_counter() - t0
 
     def close(self) -> None:
-        self.program.close()
+        self.runner.close()
 
 
 def measure_host(name: str, algo: str, runs: int, k: int, steps: int, repeats: int, act_ahead: bool,
@@ -118,7 +118,7 @@ def main(argv=None):
     parser.add_argument("--k", default="1,8,64")
     parser.add_argument("--algo", default="dspear")
     parser.add_argument("--backend", choices=("mjx", "robosuite"), default="mjx",
-                        help="mjx: the fused program; robosuite: host-stepped robosuite (the CPU path)")
+                        help="mjx: the fused computation; robosuite: host-stepped robosuite (the CPU path)")
     parser.add_argument("--act-ahead", action="store_true", help="robosuite backend: overlap update and env step")
     parser.add_argument("--steps", type=int, default=512, help="environment steps per run per timed block")
     parser.add_argument("--repeats", type=int, default=2)

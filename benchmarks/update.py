@@ -5,7 +5,7 @@ temperature, targets) with seeds vmapped, on whatever device JAX has.
                                 [--capacity 250000] [--hidden 256,256] [--batch 256] [--together] [--out FILE]
 
 Each (algorithm, seed count) is a jitted ``lax.scan`` of ``--steps`` vmapped updates with train and replay states
-donated, the way the training program runs it; the metrics are kept as scan outputs so nothing is dropped.
+donated, the way the training computation runs it; the metrics are kept as scan outputs so nothing is dropped.
 Compile is timed separately and excluded; the rate is the best of ``--repeats`` calls. Buffers are full of random
 Lift-shaped transitions (obs 53, action 4) with random stored |δ|. seed-updates/s = seeds × updates/s.
 On CPU keep it short: ``--seeds 1,5 --algos dspear,sac --capacity 20000 --steps 50``.
@@ -48,7 +48,7 @@ def filled_states(config: learners.LearnerConfig, n_seeds: int):
 
 def bench(configs: dict[str, learners.LearnerConfig], n_seeds: int, steps: int, repeats: int) -> dict:
     """One scan of ``steps`` iterations, each doing one vmapped update of every algorithm in ``configs`` (one
-    algorithm: its own scan, as the training program has it; several: all in one loop body)."""
+    algorithm: its own scan, as the training computation has it; several: all in one loop body)."""
     updates = {a: jax.vmap(learners.make_update(c)) for a, c in configs.items()}
 
     def run(states, keys):

@@ -1,8 +1,8 @@
 """Algorithm names → ``LearnerConfig``: D-SPEAR, its baselines and ablations are settings, not code.
 
 Every entry differs from ``dspear`` or from ``sac`` only in the fields it names (docs/design.md, "Baselines and
-ablations"). Capacity is a placeholder of 250,000 slots (the paper's whole run); the training program sets the
-real one with ``dataclasses.replace(config, replay=dataclasses.replace(config.replay, capacity=...))``.
+ablations"). Capacity is a placeholder of 250,000 slots (the paper's whole run); the training computation sets
+the real one with ``dataclasses.replace(config, replay=dataclasses.replace(config.replay, capacity=...))``.
 """
 from __future__ import annotations
 

@@ -126,7 +126,7 @@ def restore(directory: str, template: Any) -> tuple[Any, dict]:
     host = _read_host_file(directory)
     if host.get("layout") != _layout(template):
         raise LayoutError(f"the checkpoint in {directory!r} holds a training state of another layout than this "
-                          "program builds (written by another version of dspear-jax, or with other settings); "
+                          "run builds (written by another version of dspear-jax, or with other settings); "
                           "resume it with the version that wrote it, or start a new run in another directory")
     leaves, treedef = jax.tree.flatten(template)
     target = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype, sharding=getattr(v, "sharding", None))

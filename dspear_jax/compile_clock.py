@@ -1,9 +1,9 @@
-"""The wall-clock JAX spends preparing programs while a block of code runs: tracing, lowering to MLIR, and compiling
+"""The wall-clock JAX spends preparing computations while a block of code runs: tracing, lowering to MLIR, and compiling
 or loading from the persistent compilation cache, so that a chunk's time splits into preparing and running.
 
     with CompileClock() as clock:
         runs = runner.chunk(runs, 0)
-    clock.seconds  # of the block's wall-clock, the part spent preparing programs
+    clock.seconds  # of the block's wall-clock, the part spent preparing computations
 
 JAX reports each of these stages as a span of time (``jax.monitoring``); spans nest (a jitted function traced
 inside another's trace), so the clock counts the union of the spans, never a second spent twice.
@@ -15,7 +15,7 @@ import time
 
 from jax import monitoring
 
-# The stages of preparing a program, as jax.monitoring names them (the backend stage includes a cache load).
+# The stages of preparing a computation, as jax.monitoring names them (the backend stage includes a cache load).
 EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
           "/jax/core/compile/backend_compile_duration")
 
@@ -42,7 +42,7 @@ def _listen() -> None:
 
 
 class CompileClock:
-    """A context manager; ``seconds`` after it exits: the time of the block spent preparing programs."""
+    """A context manager; ``seconds`` after it exits: the time of the block spent preparing computations."""
 
     def __init__(self):
         self._spans: list[tuple[float, float]] = []

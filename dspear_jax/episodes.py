@@ -7,8 +7,8 @@ at most) and the episode of a policy's deterministic action ``act(obs)`` from a 
 - on a host env (robosuite, C MuJoCo; also a JAX env stepped one call at a time): ``play`` yields its states as the
   episode goes (``experiments.render`` draws them), ``play_episode`` sums the whole episode (``host_workers``: the
   host-stepped loop's evaluations, ``experiments.evaluate``'s robosuite and mujoco backends);
-- on a JAX env, inside a program: ``play_batch`` plays many episodes at once (``experiments.evaluate``'s mjx
-  backend), summed step by step by ``count``, which the fused program's evaluation lanes (``dspear_jax.lanes``,
+- on a JAX env, inside a computation: ``play_batch`` plays many episodes at once (``experiments.evaluate``'s mjx
+  backend), summed step by step by ``count``, which the fused computation's evaluation lanes (``dspear_jax.lanes``,
   many episodes in flight inside a chunk) sum theirs with too.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from flax import struct
 def evaluation_keys(source: jax.Array | int, episodes: int, step: int | None = None) -> jax.Array:
     """The reset keys [episodes] of one evaluation's episodes, by the rule of who evaluates:
 
-    - ``source`` a JAX key (the fused program's lane: the key its run drew when the chunk ended): its split;
+    - ``source`` a JAX key (the fused computation's lane: the key its run drew when the chunk ended): its split;
     - ``source`` an int and a ``step`` (the host-stepped loop's evaluation of the chunk that started at ``step``;
       ``source`` the run's index on the run axis): ``PRNGKey(1_000_003 (step + 1) + 1_000 source + e)``;
     - ``source`` an int, no ``step`` (``experiments.evaluate`` and ``experiments.render``; ``source`` the policy's
@@ -80,11 +80,12 @@ def play_episode(env, act: Callable[[Any], Any], key) -> Played:
     return played
 
 
-# ----- JAX envs, many episodes at once inside a program ---------------------------------------------------------
+# ----- JAX envs, many episodes at once inside a computation -----------------------------------------------------
 
 @struct.dataclass
 class EpisodeSums:
-    """Episodes' sums so far inside a program, float32 of any leading shape (``lanes.EvalLanes`` has these fields)."""
+    """Episodes' sums so far inside a computation, float32 of any leading shape (``lanes.EvalLanes`` has these
+    fields)."""
 
     alive: jax.Array  # 1 until the episode's first ``done``
     total: jax.Array  # the return so far
@@ -120,7 +121,7 @@ def means(sums) -> dict[str, jax.Array]:
 def play_batch(env, act: Callable[[jax.Array], jax.Array], keys: jax.Array) -> EpisodeSums:
     """Deterministic episodes of the JAX env ``env`` from ``keys`` [episodes], all at once: ``env.horizon`` steps,
     each episode counted up to its first ``done``. ``act(obs [episodes, obs_size]) -> actions``; trace it inside a
-    program (jit)."""
+    jitted function."""
     def one(carry, _):
         states, sums = carry
         states = jax.vmap(env.step)(states, act(states.obs))

@@ -1,4 +1,4 @@
-"""Groups of algorithms: several algorithms' batches of runs on one environment as ONE compiled program.
+"""Groups of algorithms: several algorithms' batches of runs on one environment as ONE compiled computation.
 
 This module owns ``Group``: each iteration every algorithm chooses its actions, then all environments of all
 runs of all algorithms (training envs and evaluation lanes) step as one batch, then each algorithm stores and
@@ -23,7 +23,7 @@ from envs.base import Env
 
 @dataclasses.dataclass(frozen=True)
 class Group:
-    """Several algorithms' batches of runs on one environment as ONE program.
+    """Several algorithms' batches of runs on one environment as ONE computation.
 
     ``runs`` maps each algorithm to its runs batched on a leading axis (any size per algorithm). Every iteration
     each algorithm chooses its actions, then all environments of all runs of all algorithms step as one batch,
@@ -35,7 +35,7 @@ class Group:
 
     ``on_steps``: a host function that hears, from inside ``train_steps``' scan (``jax.debug.callback``), the
     environment steps per run done after every ``report_every`` iterations (a divisor of a chunk's: the scan runs
-    as blocks of that many, with no per-iteration branch); None: the program has no callback.
+    as blocks of that many, with no per-iteration branch); None: the computation has no callback.
     """
 
     trainers: Mapping[str, Trainer]

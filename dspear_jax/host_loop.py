@@ -1,6 +1,6 @@
 """Training with environments stepped on the host (robosuite itself), around the same compiled pieces.
 
-The fused program (``group.Group.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
+The fused computation (``group.Group.chunk``) steps a JAX environment inside ``lax.scan``. An environment that only runs
 on the host — robosuite, or the MJX scene in C MuJoCo, which on a CPU step faster than MJX (docs/design.md,
 "Measured facts behind the defaults") — is driven here instead: per iteration one jitted, vmapped
 ``choose_action`` for every run, a host step of each run's K environments, then one jitted,
@@ -8,7 +8,7 @@ vmapped ``record`` (store + K updates). Evaluation plays deterministic episodes 
 Where the environments run (this process, or worker processes stepping them in parallel) is
 ``dspear_jax.host_workers``'s business; the numbers are the same either way.
 
-Resume: the learner, replay and RNG are checkpointed as for the fused program, and beside them every training
+Resume: the learner, replay and RNG are checkpointed as for the fused computation, and beside them every training
 env's whole state (``HostEnvs.get_state``), so a resumed run continues the same episodes and logs what an
 uninterrupted run logs. A chunk can also be checkpointed and stopped within: at its safe points (between training
 iterations, between evaluation episodes) ``SafePoints`` asks whether to stop and saves the chunk's ``Progress``
@@ -78,7 +78,7 @@ class HostLoop:
         self.banks: dict[str, host_workers.HostEnvs] = {}  # {algo: its envs}, while open
 
         def chosen(t: Trainer):
-            # Only the runs' new keys and the actions come out: returning the whole RunState from a program that
+            # Only the runs' new keys and the actions come out: returning the whole RunState from a computation that
             # does not donate it copied every run's replay each iteration (179 of 301 ms for 5 seeds of 250,000
             # slots; benchmarks/NOTES.md §15).
             def choose(run, obs, step):
@@ -130,7 +130,7 @@ class HostLoop:
     @staticmethod
     def _placed(x, runs: RunState) -> jax.Array:
         """``x`` on the runs' device(s), committed as the runs are: the jitted steps see one placement for every
-        argument whether they come fresh from the envs, from a program or from a checkpoint (each mix of
+        argument whether they come fresh from the envs, from a computation or from a checkpoint (each mix of
         committed and uncommitted arrays compiled ``record`` once more)."""
         return jax.device_put(x, runs.step.sharding)
 

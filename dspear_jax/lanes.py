@@ -1,4 +1,5 @@
-"""Evaluation lanes: the fused program's evaluations in flight, advanced one environment step per training iteration.
+"""Evaluation lanes: the fused computation's evaluations in flight, advanced one environment step per training
+iteration.
 
 This module owns ``EvalLanes`` and the lane arithmetic (a fresh lane, one step of a lane, its completed log): a lane's
 episodes start from ``episodes.evaluation_keys`` and are summed by ``episodes.count``, as every deterministic
@@ -17,7 +18,7 @@ from dspear_jax import episodes
 
 @struct.dataclass
 class EvalLanes:
-    """The fused program's evaluations in flight: ``L`` lanes of ``eval_episodes`` environments each.
+    """The fused computation's evaluations in flight: ``L`` lanes of ``eval_episodes`` environments each.
 
     An evaluation is ``horizon`` sequential environment steps: on a GPU, where a step's latency barely depends
     on the batch, running them after each chunk would cost as much as hundreds of training iterations. So the

@@ -9,9 +9,9 @@ which samples the critic and actor batches through ``replay.sample``, takes a cr
 max_j |δ_j| back as the critic batch's priorities, takes an actor (and temperature) step on the actor batch
 and moves the targets by Polyak averaging. The caller jits it and vmaps it over seeds.
 
-Static vs traced: every ``LearnerConfig`` field is static (baked into the compiled program; a different value
+Static vs traced: every ``LearnerConfig`` field is static (baked into the compiled computation; a different value
 compiles a new one). The replay's numeric settings (α_c, β_a, λ_min, ε) are arrays in ``ReplayState.params``
-and can be varied per seed inside one vmapped program.
+and can be varied per seed inside one vmapped computation.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ class LearnerConfig:
 
     Attributes:
       replay: how the critic and actor batches are drawn (see ``replay.ReplayConfig``); its capacity is set by
-        the training program with ``dataclasses.replace``.
+        the training computation with ``dataclasses.replace``.
       actor: "tanh_gaussian" (SAC: stochastic actor, entropy bonus, tuned temperature) or "deterministic"
         (TD3/DDPG: μ(s), no entropy term, Gaussian exploration noise).
       n_critics: critics in the ensemble; the target takes their minimum (2 = twin critics, 1 = DDPG).
@@ -114,7 +114,7 @@ class TrainState:
       actor_opt_state, critic_opt_state: Adam states.
       log_alpha, alpha_opt_state: temperature log α (float32 scalar) and its Adam state; None for deterministic.
       step: int32, updates done so far (drives the policy delay).
-      key: this seed's PRNG key for the training program (acting, environment); ``update`` never reads it,
+      key: this seed's PRNG key for the training computation (acting, environment); ``update`` never reads it,
         its randomness comes from its ``key`` argument.
       action_size: dim(A).
     """

@@ -30,7 +30,7 @@ class ChunkReport:
     step: int  # environment steps per run done
     total_steps: int
     seconds: float  # this chunk's wall-clock (the first includes compilation)
-    compile_seconds: float  # the part of it JAX spent tracing, lowering and compiling (or loading) programs
+    compile_seconds: float  # the part of it JAX spent tracing, lowering and compiling (or loading) computations
     seed_env_steps: int  # environment steps of the logged runs in this chunk
     eval_returns: dict[str, float]  # label -> mean return of the evaluations completed in this chunk
 
@@ -128,7 +128,7 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     ``checkpoint_s``: also checkpoint every that many seconds of wall-clock within a host-stepped chunk (a fused
     chunk is one compiled call). ``stop()``: polled at every safe point (between chunks; within a host-stepped chunk
     between its iterations and evaluation episodes); True stops the run there, checkpointed (a host-stepped chunk
-    with its progress, which a resume continues exactly; the fused program after the chunk in flight, and its
+    with its progress, which a resume continues exactly; the fused computation after the chunk in flight, and its
     evaluations in flight as the budget's stop does), and ``Result.stopped`` says "request". ``log_fn(label, log)``
     hears every completed log (a ChunkLog batched over that label's seeds), in step order; ``progress_fn`` a
     ``ChunkReport`` per chunk, ``step_fn`` ``StepReport``s within each chunk (on the fused path from a thread of

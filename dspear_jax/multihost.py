@@ -1,6 +1,6 @@
 """The few places where several processes (hosts) must agree: start-up, gathering logs, barriers, who writes.
 
-Every process runs the same program on a mesh over all processes' devices (``jax.devices()`` is global after
+Every process runs the same computation on a mesh over all processes' devices (``jax.devices()`` is global after
 ``initialize``). With one process these are the same calls, returning at once: there is no separate code path.
 """
 from __future__ import annotations

@@ -114,7 +114,7 @@ class Policy:
       params: the actor's Flax parameters (jax arrays).
       source: the file it was loaded from, or "<memory>".
       apply: ``(params, obs) -> action``, the pure jitted function ``act`` calls (one per actor shape), for callers
-        that trace the policy inside their own program.
+        that trace the policy inside their own computation.
     """
 
     def __init__(self, actor: str, hidden: tuple[int, ...], obs_size: int, action_size: int, params,

@@ -134,7 +134,7 @@ class ReplayConfig(ReplayStatic):
 
 @struct.dataclass
 class ReplayParams:
-    """The numeric settings as arrays, so a sweep over them is one vmapped program (not one per value)."""
+    """The numeric settings as arrays, so a sweep over them is one vmapped computation (not one per value)."""
 
     alpha_critic: jax.Array
     beta_actor: jax.Array

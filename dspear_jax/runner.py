@@ -9,9 +9,9 @@
 This module owns the runners; ``dspear_jax.loop`` the loop that drives them. A runner holds every algorithm's runs (seeds, and
 values of a swept replay setting) on a mesh of devices and advances them one chunk (``eval_every`` environment
 steps and its evaluation) at a time:
-- ``FusedRunner``: a JAX environment (MJX, or any jittable task) stepped inside one compiled program per chunk,
-  all algorithms' environments and evaluations as one batch (``group.Group``); a chunk's evaluation completes
-  ``lag`` chunks later (``lanes.EvalLanes``).
+- ``FusedRunner``: a JAX environment (MJX, or any jittable task) stepped inside one compiled computation per
+  chunk, all algorithms' environments and evaluations as one batch (``group.Group``); a chunk's evaluation
+  completes ``lag`` chunks later (``lanes.EvalLanes``).
 - ``HostSteppedRunner``: environments that run only on the host (robosuite itself) stepped around the same
   compiled learner pieces (``host_loop.HostLoop``); evaluations complete at once (``lag`` 0).
 Both have one ``chunk(runs, start_step, on_step, safe)``: (runs, the logs completed by this chunk, this chunk's
@@ -49,7 +49,7 @@ def report_interval(iterations: int, platform: str) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Sweep:
-    """A numeric replay setting swept inside the one program: every algorithm runs seeds × ``values``."""
+    """A numeric replay setting swept inside the one computation: every algorithm runs seeds × ``values``."""
 
     field: str  # a field of replay.ReplayParams
     values: tuple[float, ...]
@@ -138,7 +138,7 @@ class Runner:
 
     def restart(self, runs: dict, chunks_done: int, host_state: Any = None) -> dict:
         """Runs about to continue after ``chunks_done`` chunks; ``host_state``: the checkpoint's ``host_state()``
-        (None: the fused program's, or a host-stepped checkpoint written before host states were kept, whose
+        (None: the fused computation's, or a host-stepped checkpoint written before host states were kept, whose
         envs then start new episodes)."""
         return runs
 
@@ -154,7 +154,7 @@ class Runner:
                 for label, (algo, first) in self.labels.items()}
 
     def plan(self, lower: bool = True, template: dict | None = None) -> dict:
-        """What the program will do and hold, without compiling or running it: iterations, the width of the
+        """What the runner will do and hold, without compiling or running it: iterations, the width of the
         batched env step, replay and state bytes, parameters, devices; with ``lower`` (fused only), the chunk and
         the drain traced and lowered (every shape and function checked) and the seconds that took. ``template``:
         ``self.template()`` if the caller has it (tracing ``init`` takes minutes for MJX on a CPU)."""
@@ -203,21 +203,21 @@ class Runner:
 
 
 class FusedRunner(Runner):
-    """JAX environments stepped inside one compiled program per chunk (MJX on a GPU, any JAX environment)."""
+    """JAX environments stepped inside one compiled computation per chunk (MJX on a GPU, any JAX environment)."""
 
     def __init__(self, learner_configs, train_config, env, seeds, *, step_reports: bool = True, **options):
-        """``step_reports``: compile the reports of a chunk's progress (``chunk``'s ``on_step``) into the program.
-        Off, the program holds no host callback, so JAX's persistent compilation cache can keep it for the next
-        process (it keys a program by its callbacks, which are new objects in every process: a program with one
+        """``step_reports``: compile the reports of a chunk's progress (``chunk``'s ``on_step``) into the computation.
+        Off, the computation holds no host callback, so JAX's persistent compilation cache can keep it for the next
+        process (it keys a computation by its callbacks, which are new objects in every process: a computation with one
         compiles afresh each time)."""
         super().__init__(learner_configs, train_config, env, seeds, **options)
         self.step_reports = step_reports
-        # All algorithms' environments step as one batch; the program tells the host its step every few
+        # All algorithms' environments step as one batch; the computation tells the host its step every few
         # iterations (report_interval), unless a chunk is too short to report within.
         every = report_interval(train_config.eval_every // train_config.envs_per_seed,
                                 self.mesh.devices.flat[0].platform) if step_reports else 0
-        # The compiled program calls back into the latest chunk's ``on_step`` (a chunk's callbacks can run after
-        # ``chunk`` returned: the program runs asynchronously).
+        # The compiled computation calls back into the latest chunk's ``on_step`` (a chunk's callbacks can run after
+        # ``chunk`` returned: the computation runs asynchronously).
         self._on_step = None
         group = Group(self.trainers, on_steps=(lambda step: self._report(self._on_step, int(step))) if every else None,
                       report_every=every or 1)
@@ -232,7 +232,7 @@ class FusedRunner(Runner):
 
     def plan(self, lower: bool = True) -> dict:
         template = self.template()
-        plan = {"backend": "fused (environment inside the compiled program)", **super().plan(lower, template)}
+        plan = {"backend": "fused (environment inside the compiled computation)", **super().plan(lower, template)}
         nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
         # Device memory: the state (donated, so held once) plus one batched env step's transients, which in MJX
         # are a few times the env state they update (4x is a rough, conservative multiple).
@@ -305,9 +305,9 @@ class HostSteppedRunner(Runner):
 @dataclasses.dataclass(frozen=True)
 class StepReport:
     """What a chunk's ``on_step`` hears: every ``host_loop.REPORT_EVERY_S`` seconds and after each evaluation
-    episode on the host path, every ``report_interval(iterations)`` iterations from inside the fused program."""
+    episode on the host path, every ``report_interval(iterations)`` iterations from inside the fused computation."""
 
     step: int  # environment steps per run done (several host-stepped algorithms: their mean)
     total_steps: int
     episodes_done: int = 0  # host path, evaluating: the chunk's evaluation episodes played so far (all runs)
-    episodes: int = 0  # ... and how many it plays (0: not evaluating, or the fused program's lanes)
+    episodes: int = 0  # ... and how many it plays (0: not evaluating, or the fused computation's lanes)

@@ -1,6 +1,6 @@
-"""The single run: its config, state and logs, and the pure pieces of one run's training program. This module owns
+"""The single run: its config, state and logs, and the pure pieces of one run's training computation. This module owns
 ``TrainConfig``, ``RunState``, ``ChunkLog`` (built by ``chunk_log`` on both paths) and ``make_train``; everything that
-runs many of them is built on it: ``dspear_jax.group`` (several algorithms' batches of runs as one compiled program,
+runs many of them is built on it: ``dspear_jax.group`` (several algorithms' batches of runs as one compiled computation,
 chunk by chunk, evaluations in ``dspear_jax.lanes``), ``dspear_jax.host_loop`` (environments stepped on the host)
 and ``dspear_jax.runner`` (the loop that trains, checkpoints and logs them). Nothing here imports those.
 
@@ -116,7 +116,7 @@ class ChunkLog:
 def summarise(stats, axis: int, xp=jnp) -> tuple[dict, tuple]:
     """Iterations' statistics from ``Trainer.record`` (each run's, stacked on ``axis``) -> (learner metrics averaged
     over each run's updates, (sum and count of each run's finished training-episode returns, count of its diverged
-    env steps)). ``xp``: ``jnp`` inside a program, ``np`` on the host, where numpy sums the iterations (its
+    env steps)). ``xp``: ``jnp`` inside a computation, ``np`` on the host, where numpy sums the iterations (its
     pairwise sums along ``axis`` 1 are what the host-stepped runs have always logged)."""
     metrics, trained, (ret_sum, ret_count, diverged) = stats
     weight = trained.astype(xp.float32)
@@ -126,7 +126,7 @@ def summarise(stats, axis: int, xp=jnp) -> tuple[dict, tuple]:
 
 def chunk_log(step, summary: tuple[dict, tuple], params, eval_returns, eval_metrics: dict, xp=jnp) -> ChunkLog:
     """The log of a chunk of runs (leading axis: runs) at ``step``: its iterations' ``summary`` (``summarise``'s),
-    whether every leaf of ``params`` is finite per run, and its evaluation (zeros where the fused program's lanes
+    whether every leaf of ``params`` is finite per run, and its evaluation (zeros where the fused computation's lanes
     fill it in later). ``xp`` as for ``summarise``."""
     metrics, (ret_sum, count, diverged) = summary
     finite = xp.all(xp.stack([xp.all(xp.isfinite(x), axis=tuple(range(1, x.ndim))) for x in jax.tree.leaves(params)]),
@@ -138,7 +138,7 @@ def chunk_log(step, summary: tuple[dict, tuple], params, eval_returns, eval_metr
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """The pure pieces of one run's training program; see the module docstring."""
+    """The pure pieces of one run's training computation; see the module docstring."""
 
     learner_config: learners.LearnerConfig
     train_config: TrainConfig
@@ -147,7 +147,7 @@ class Trainer:
     choose_action: Callable[..., tuple[RunState, jax.Array]]  # (run, obs, step) -> (run, K actions)
     record: Callable[..., tuple[RunState, tuple]]  # (run, action, K env States, step): store K transitions, K updates
     act: Callable[..., jax.Array]  # (learner, obs, key, deterministic) -> actions
-    lanes: int  # evaluation lanes L a fused program needs (``lanes.EvalLanes``)
+    lanes: int  # evaluation lanes L a fused computation needs (``lanes.EvalLanes``)
 
 
 def _check_env(env) -> None:
@@ -160,9 +160,9 @@ def _check_env(env) -> None:
 
 def make_train(learner_config: learners.LearnerConfig, train_config: TrainConfig, env: Env,
                host_stepped: bool = False) -> Trainer:
-    """Build one run's training program for ``env`` (jit and vmap its functions at the call site).
+    """Build one run's training computation for ``env`` (jit and vmap its functions at the call site).
 
-    ``host_stepped``: ``env`` is stepped outside the program (robosuite: ``dspear_jax.host_loop``); then ``init``
+    ``host_stepped``: ``env`` is stepped outside the computation (robosuite: ``dspear_jax.host_loop``); then ``init``
     leaves ``RunState.env_state`` as the K current observations (zeros until the host resets its envs) and
     only ``choose_action``/``record`` are used.
     """

@@ -1,4 +1,4 @@
-"""The environment contract shared by every backend (MJX, C MuJoCo, robosuite) and by the training program.
+"""The environment contract shared by every backend (MJX, C MuJoCo, robosuite) and by the training computation.
 
 An environment is an object with ``reset(key) -> State``, ``step(state, action) -> State`` and
 ``reset_to(qpos, qvel, key) -> State`` plus the sizes ``observation_size`` and ``action_size`` and its
@@ -43,7 +43,7 @@ class State:
 
 
 class Env(Protocol):
-    """What the training program (``dspear_jax.train.make_train``) needs from an environment: its states need
+    """What the training computation (``dspear_jax.train.make_train``) needs from an environment: its states need
     ``obs``, ``reward``, ``done``, ``truncated``, ``info["final_obs"]`` and may have ``metrics["diverged"]``,
     as ``State``'s (any class with those fields will do, e.g. tests/pendulum_env.py's)."""
 

@@ -36,7 +36,7 @@ class MjxEnv:
 
     @property
     def horizon(self) -> int:
-        """Control steps per episode (the training program's evaluation length)."""
+        """Control steps per episode (the training computation's evaluation length)."""
         return self.config.horizon
 
     def episode_model(self, placement: dict[str, jax.Array]) -> mjx.Model:

@@ -117,7 +117,7 @@ class NativeEnv:
         self.placement: dict[str, np.ndarray] = {}
         self.obs: np.ndarray | None = None
         self.metrics: dict[str, np.ndarray] = {}
-        self._programs = _programs(task)
+        self._functions = _batched_functions(task)
 
     @property
     def horizon(self) -> int:
@@ -134,7 +134,7 @@ class NativeEnv:
         if keys.shape != (self.n, 2):
             raise ValueError(f"NativeEnv.reset: keys has shape {keys.shape}, expected ({self.n}, 2) (one raw PRNG "
                              "key per env, e.g. jax.random.split(key, n))")
-        qpos, placement, rng = self._programs.sample(keys)
+        qpos, placement, rng = self._functions.sample(keys)
         self.placement = {k: np.array(v) for k, v in placement.items()}
         qpos, rng = np.asarray(qpos), np.asarray(rng)
         for e in range(self.n):
@@ -169,7 +169,7 @@ class NativeEnv:
         if actions.shape != (self.n, self.action_size):
             raise ValueError(f"NativeEnv.step: actions has shape {actions.shape}, expected ({self.n}, "
                              f"{self.action_size}) (one action per env of the batch)")
-        p = self._programs
+        p = self._functions
         c_resets = self._c_resets()
         for substep in range(self.config.physics.substeps):
             self.position_stage()
@@ -231,7 +231,7 @@ class NativeEnv:
         self.initial_joint, self.obs = stacked("initial_joint"), stacked("obs")
         self.placement = {k: np.stack([s["placement"][k] for s in states]) for k in states[0]["placement"]}
         self.metrics = {k: np.stack([s["metrics"][k] for s in states]) for k in states[0]["metrics"]}
-        self._contact_slots = max(s["contact_slots"] for s in states)  # the outcome program's padded shape as it was
+        self._contact_slots = max(s["contact_slots"] for s in states)  # the outcome function's padded shape as it was
         for e, (data, state) in enumerate(zip(self.datas, states)):
             mujoco.mj_resetData(self.model, data)
             mujoco.mj_setState(self.model, data, state["physics"], PHYSICS_STATE)
@@ -260,7 +260,7 @@ class NativeEnv:
 
     def _observe_starts(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Every env's observation and metrics (diverged 0) of its current state, as an episode start reports."""
-        obs, metrics = jax.device_get(self._programs.start(self._snapshot(OUTCOME_FIELDS), self._contacts()))
+        obs, metrics = jax.device_get(self._functions.start(self._snapshot(OUTCOME_FIELDS), self._contacts()))
         return np.array(obs), {k: np.array(v) for k, v in metrics.items()}
 
     def position_stage(self) -> None:
@@ -296,7 +296,7 @@ class NativeEnv:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Programs:
+class _BatchedFunctions:
     """The task's functions, jitted and vmapped over a batch (traced at ``physics.matmul_precision``)."""
 
     sample: callable  # keys [n, 2] -> (qpos, placement, next keys)
@@ -306,25 +306,25 @@ class _Programs:
     outcome: callable  # (Snapshot, Contacts, previous obs, C reset) -> (obs, reward, metrics, diverged)
 
 
-_PROGRAMS: dict = {}
+_BATCHED_FUNCTIONS: dict = {}
 
 
-def clear_programs() -> None:
-    """Forget the traced programs: the next batch traces its task's functions afresh (benchmarks/ that change a
+def clear_batched_functions() -> None:
+    """Forget the traced functions: the next batch traces its task's functions afresh (benchmarks/ that change a
     module constant the functions read, such as ``osc.CONDITIONING``)."""
-    _PROGRAMS.clear()
+    _BATCHED_FUNCTIONS.clear()
 
 
-def _programs(task: Task) -> _Programs:
-    """One set per task class and config up to the horizon (which no program reads), so batches, their
+def _batched_functions(task: Task) -> _BatchedFunctions:
+    """One set per task class and config up to the horizon (which no function reads), so batches, their
     evaluation envs and tasks of other horizons share the traced and compiled functions."""
     key = (type(task), dataclasses.replace(task.config, horizon=1))
-    if key not in _PROGRAMS:
-        _PROGRAMS[key] = _build_programs(task)
-    return _PROGRAMS[key]
+    if key not in _BATCHED_FUNCTIONS:
+        _BATCHED_FUNCTIONS[key] = _build_batched_functions(task)
+    return _BATCHED_FUNCTIONS[key]
 
 
-def _build_programs(task: Task) -> _Programs:
+def _build_batched_functions(task: Task) -> _BatchedFunctions:
     precision = task.config.physics.matmul_precision
     nu = task.mj_model.nu
 
@@ -346,8 +346,8 @@ def _build_programs(task: Task) -> _Programs:
         diverged = task.diverged(snapshot) | c_reset
         return *task.outcome(snapshot, contacts, previous_obs, diverged), diverged
 
-    return _Programs(sample=batched(task.sample_initial), start=batched(task.start), control=batched(control),
-                     torques=batched(torques), outcome=batched(outcome))
+    return _BatchedFunctions(sample=batched(task.sample_initial), start=batched(task.start), control=batched(control),
+                             torques=batched(torques), outcome=batched(outcome))
 
 
 class NativeSingle:

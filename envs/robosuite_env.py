@@ -119,7 +119,7 @@ class RobosuiteEnv:
 
     @property
     def horizon(self) -> int:
-        """Control steps per episode (the training program's evaluation length)."""
+        """Control steps per episode (the training computation's evaluation length)."""
         return self.config.horizon
 
     @staticmethod

@@ -6,7 +6,7 @@ hands its predicate to the host before the next kernel can launch; 25 substeps Ã
 search steps) make about 1,150 such waits per control step of one environment, which matches its measured
 latency (~110 ms on an H100; benchmarks/NOTES.md). ``solve`` here takes every trip (``iterations`` and
 ``ls_iterations``, unrolled) and keeps converged values with selects, so its result is MJX's bit for bit where MJX
-stops early (the same arithmetic, the converged trips discarded) and the step is one straight-line program.
+stops early (the same arithmetic, the converged trips discarded) and the step is one straight-line computation.
 
 It uses MJX 3.8's solver internals (``Context``, ``_linesearch``, ``_update_constraint``, ``_update_gradient``,
 ``_rescale``); the test suite checks it against ``mjx.solve``.

@@ -1,7 +1,7 @@
-"""The one typed CLI: train algorithms × seeds on a task in one compiled program, log, checkpoint, report.
+"""The one typed CLI: train algorithms × seeds on a task in one compiled computation, log, checkpoint, report.
 
     python -m experiments.lift --seeds 5                       # D-SPEAR, paper protocol
-    python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one program
+    python -m experiments.lift --algo dspear,sac,td3,ddpg      # side by side in one computation
     python -m experiments.lift --resume runs/lift              # continue a stopped run
     python -m experiments.lift --seeds 1 --steps 2000 --warmup 1000 --eval-every 1000 --eval-episodes 2 --out runs/smoke
                                                                # a smoke: every output of a run, small
@@ -29,7 +29,8 @@ import sys
 import jax
 import tyro
 
-from dspear_jax import checkpoint, host_workers, loop, multihost, runner
+from dspear_jax import checkpoint, host_workers, loop, multihost
+from dspear_jax.runner import FusedRunner, HostSteppedRunner, Runner, StepReport, Sweep
 from envs.scene import PhysicsConfig
 from experiments import logs, report, resume, rundir
 from experiments.run_args import RunArgs, UsageError, task_name
@@ -39,28 +40,28 @@ STOPPED = 3  # exit status of a run stopped, resumable, by --time-budget
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # stop a run cleanly; its exit status is then 128 + the signal
 
 
-def build_runner(args: RunArgs, physics: PhysicsConfig | None = None, n_runs: int | None = None) -> runner.Runner:
+def build_runner(args: RunArgs, physics: PhysicsConfig | None = None, n_runs: int | None = None) -> Runner:
     """The library runner of ``args``: fused (MJX) or host-stepped (robosuite, mujoco), the MJX scene (mjx, mujoco)
     simulated with ``physics`` (default: ``args.physics_config``). ``n_runs``: runs per algorithm (a checkpoint's,
     whatever this machine's device count; default from seeds and devices)."""
     backend, physics = args.resolved_backend(), physics or args.physics_config
     configs = {a: args.learner_config(a) for a in args.algos()}
     field, values = args.sweep()
-    options = dict(sweep=runner.Sweep(field, values) if field else None, n_runs=n_runs,
+    options = dict(sweep=Sweep(field, values) if field else None, n_runs=n_runs,
                    devices=jax.devices()[:args.devices or None])
     seeds = range(args.seed, args.seed + args.seeds)
     if backend == "mjx":
-        # No progress bar, no step reports: the program is then kept by the compilation cache for a resume.
-        return runner.FusedRunner(configs, args.train_config(), make_env(args.env, backend, physics), seeds,
-                                  step_reports=args.progress, **options)
+        # No progress bar, no step reports: the computation is then kept by the compilation cache for a resume.
+        return FusedRunner(configs, args.train_config(), make_env(args.env, backend, physics), seeds,
+                           step_reports=args.progress, **options)
     # Picklable makers (a partial of a module-level function, a dataclass): the worker processes build their envs.
     make = (native_factory(args.env, physics) if backend == "mujoco"
             else functools.partial(make_env, args.env, backend))
-    return runner.HostSteppedRunner(configs, args.train_config(), make, seeds, act_ahead=args.act_ahead,
-                                    workers=args.resolved_workers(), **options)
+    return HostSteppedRunner(configs, args.train_config(), make, seeds, act_ahead=args.act_ahead,
+                             workers=args.resolved_workers(), **options)
 
 
-def restoring_runner(args: RunArgs, state: loop.ResumeState, physics: PhysicsConfig | None = None) -> runner.Runner:
+def restoring_runner(args: RunArgs, state: loop.ResumeState, physics: PhysicsConfig | None = None) -> Runner:
     """The runner of the checkpoint ``state`` describes: its run count, whatever this machine's device count
     (``physics``: as ``build_runner``'s)."""
     return build_runner(args, physics, state.runs or args.seeds)
@@ -112,19 +113,19 @@ def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) 
     done_chunks = state.chunks_done if state else 0
     if writer_process:
         print_summary(args, done_chunks)
-    program = restoring_runner(args, state, physics) if state else build_runner(args, physics)
-    if state and isinstance(program, runner.HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
+    runner = restoring_runner(args, state, physics) if state else build_runner(args, physics)
+    if state and isinstance(runner, HostSteppedRunner) and checkpoint.read_host_state(ckpt_dir) is None:
         print(f"note: the checkpoint in {ckpt_dir} holds no host env states (written by an older version): the "
               "resumed run starts new training episodes", file=sys.stderr)
     if writer_process and not args.resume:
         rundir.write_config(out, {
             "args": args.flags(), "train": dataclasses.asdict(tc),
-            "algorithms": {a: repr(program.trainers[a].learner_config) for a in program.algos},
+            "algorithms": {a: repr(runner.trainers[a].learner_config) for a in runner.algos},
             "backend": args.resolved_backend(),
             # the MJX scene's simulation as this version resolves --physics (its defaults may change later)
             "physics": dataclasses.asdict(physics) if args.resolved_backend() in ("mjx", "mujoco") else None,
             "device": str(jax.devices()[0]),
-            "device_kind": jax.devices()[0].device_kind, "devices": len(program.mesh.devices),
+            "device_kind": jax.devices()[0].device_kind, "devices": len(runner.mesh.devices),
             "processes": jax.process_count(), "jax": jax.__version__})
     elif writer_process and args.steps != resume.saved_args(out).steps:  # extended: the config says how far it goes
         config = rundir.read_config(out)
@@ -133,7 +134,7 @@ def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) 
         rundir.write_config(out, config)
     # Logs run behind the chunks by the runner's lag (the pipelined evaluation), unless the checkpoint's
     # evaluations were finished (a finished run, also when it is extended; a stop with --drain-on-stop).
-    logged_chunks = state.logged(program.lag) if state else 0
+    logged_chunks = state.logged(runner.lag) if state else 0
     writer = (logs.RunLogger(out, truncate_after_step=logged_chunks * tc.eval_every,
                              timing_after_step=done_chunks * tc.eval_every) if writer_process else None)
     bar = logs.Progress(total=tc.total_steps, initial=done_chunks * tc.eval_every,
@@ -144,7 +145,7 @@ def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) 
             writer.write_timing(report.step, report.seconds, report.seed_env_steps, report.compile_seconds)
         bar.chunk_done(report.step, report.seconds, report.eval_returns, report.compile_seconds)
 
-    def moved(report: runner.StepReport):
+    def moved(report: StepReport):
         bar.advance(report.step, f"eval {report.episodes_done}/{report.episodes}" if report.episodes else "")
 
     def export_policies(runs: dict, steps: int):
@@ -153,15 +154,15 @@ def run(args: RunArgs, physics: PhysicsConfig, stop: StopSignals | None = None) 
         several), written by process 0."""
         learners = multihost.gather({a: r.learner for a, r in runs.items()})
         if writer_process:
-            rundir.write_policies(out, rundir.policies_of(program, learners, steps, args.env))
+            rundir.write_policies(out, rundir.policies_of(runner, learners, steps, args.env))
 
     try:
-        result = loop.train(program, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
+        result = loop.train(runner, checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every,
                               resume=state is not None, time_budget_s=60 * args.time_budget or None,
                               drain_on_stop=args.drain_on_stop, checkpoint_s=60 * args.checkpoint_minutes or None,
                               stop=stop and stop.requested,
                               log_fn=(lambda label, log: writer.write(label, args.seed, log)) if writer else None,
-                              progress_fn=progress, step_fn=moved if program.step_reports else None,
+                              progress_fn=progress, step_fn=moved if runner.step_reports else None,
                               checkpoint_fn=export_policies)
     finally:
         if writer:
@@ -183,7 +184,7 @@ def print_summary(args: RunArgs, done_chunks: int) -> None:
     field, values = args.sweep()
     if backend == "mjx":
         devices = jax.devices()[:args.devices or None]
-        where = f"inside the compiled program on {len(devices)} x {devices[0].device_kind}"
+        where = f"inside the compiled computation on {len(devices)} x {devices[0].device_kind}"
     else:
         workers = args.resolved_workers()
         where = f"in {workers} worker processes" if workers > 1 else "in this process"
@@ -209,8 +210,9 @@ def mjx_on_cpu_note(args: RunArgs) -> str | None:
     if args.resolved_backend() != "mjx" or jax.default_backend() != "cpu" or (args.dry_run and not args.lower):
         return None
     if args.dry_run:
-        return "note: --dry-run traces and lowers the MJX program, minutes on a CPU; --no-lower prints the plan in seconds"
-    return ("note: --backend mjx on a CPU compiles its program for many minutes (several GB of memory) before the "
+        return ("note: --dry-run traces and lowers the MJX computation, minutes on a CPU; --no-lower prints the plan "
+                "in seconds")
+    return ("note: --backend mjx on a CPU compiles its computation for many minutes (several GB of memory) before the "
             "first step and then steps slower than robosuite; --backend mujoco is the fast CPU path (the same MJX "
             "scene in C MuJoCo)")
 
@@ -222,12 +224,12 @@ def print_note(args: RunArgs) -> None:
         print(note, file=sys.stderr, flush=True)
 
 
-def print_plan(program: runner.Runner, args: RunArgs) -> None:
+def print_plan(runner: Runner, args: RunArgs) -> None:
     """``--dry-run``'s report: the plan, one line per quantity, bytes in MiB/GiB."""
     def size(n):
         return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
 
-    plan = program.plan(lower=args.lower)
+    plan = runner.plan(lower=args.lower)
     print(f"dry run of {args.env} into {args.out_dir()}{' (resumed)' if args.resume else ''}: nothing was compiled "
           "or run")
     for name, value in plan.items():

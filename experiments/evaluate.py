@@ -4,7 +4,7 @@
     python -m experiments.evaluate RUN_DIR/policies/dspear_seed0.policy [--backend mjx] [--episodes 10]
 
 Only the policy files are read (RUN_DIR/policies, written at every checkpoint, so a stopped or killed run has its
-latest): never the checkpoint, the replay or the training program, so a run trained on either backend is evaluated
+latest): never the checkpoint, the replay or the training computation, so a run trained on either backend is evaluated
 on either. Each policy plays ``--episodes`` deterministic episodes from the resets of its seed s,
 ``PRNGKey(10_000 s + e)`` (``dspear_jax.episodes.evaluation_keys``' offline rule, which ``experiments.render``
 shares).

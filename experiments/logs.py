@@ -41,7 +41,7 @@ class RunLogger:
 
     def __init__(self, out: str, truncate_after_step: int, timing_after_step: int | None = None):
         """A resumed run first drops the rows logged after its checkpoint: metrics and episodes after
-        ``truncate_after_step``, timings after ``timing_after_step`` (default the same; the fused program's
+        ``truncate_after_step``, timings after ``timing_after_step`` (default the same; the fused computation's
         metrics lag its chunks by the evaluations in flight)."""
         self.metrics_path = os.path.join(out, METRICS_CSV)
         self.episodes_path = os.path.join(out, EPISODES_CSV)
@@ -74,9 +74,9 @@ class RunLogger:
                 self.tb.add_scalar(f"{algo}/{key}", float(np.nanmean(values)), step)
 
     def write_timing(self, step: int, chunk_s: float, seed_env_steps: int, compile_s: float) -> None:
-        """The chunk ending at ``step``: its wall-clock, the environment steps per second summed over every run in
-        the program (seeds × algorithms, padding excluded), and the part of the wall-clock spent preparing programs
-        (a launch's first chunk compiles or loads the chunk's program, the last one the drain's)."""
+        """The chunk ending at ``step``: its wall-clock, the environment steps per second summed over every run
+        (seeds × algorithms, padding excluded), and the part of the wall-clock spent preparing computations (a
+        launch's first chunk compiles or loads the chunk's computation, the last one the drain's)."""
         self._append(self.timing_path, TIMING_FIELDS, [{"step": step, "chunk_s": round(chunk_s, 3),
                                                         "seed_env_steps_per_s": round(seed_env_steps / chunk_s, 1),
                                                         "compile_s": round(compile_s, 3)}])
@@ -150,7 +150,7 @@ class Progress:
     (``Eta``), moved within each chunk by the runner's step reports; beside it the evaluation in progress and the
     latest evaluation return per algorithm. Until the first report it says the launch is preparing (building
     envs, compiling); its clock moves every second, reports or not. Safe to call from the thread that the fused
-    program's reports arrive on."""
+    computation's reports arrive on."""
 
     def __init__(self, total: int, initial: int, enabled: bool, lines: bool = False, warmup: int = 0):
         """``enabled``: the bar; ``lines``: instead, one plain line per chunk (for logs of batch jobs);
@@ -192,7 +192,7 @@ class Progress:
 
     def chunk_done(self, step: int, seconds: float, eval_returns: dict[str, float], compile_seconds: float = 0.0
                    ) -> None:
-        """A chunk ended at ``step`` after ``seconds`` (``compile_seconds`` of them preparing programs), completing
+        """A chunk ended at ``step`` after ``seconds`` (``compile_seconds`` of them preparing computations), completing
         these evaluations (algorithm -> mean return)."""
         with self._lock:
             steps, self.done = step - self.done, step

@@ -117,9 +117,9 @@ class RunArgs:
     env: Annotated[str, tyro.conf.arg(metavar="{Lift,Door}")] = "Lift"
     """Task (any case: --env lift)."""
     algo: str = "dspear"
-    """Algorithm, or a comma list run side by side in one program (names: see dspear_jax.algorithms)."""
+    """Algorithm, or a comma list run side by side in one computation (names: see dspear_jax.algorithms)."""
     seeds: int = 5
-    """Seeds per algorithm, vmapped in one program."""
+    """Seeds per algorithm, vmapped in one computation."""
     seed: int = 0
     """Base seed; run i of every algorithm uses seed + i."""
     steps: int = 250_000
@@ -133,9 +133,9 @@ class RunArgs:
     eval_episodes: int = 10
     """Evaluation episodes per evaluation (a batch of parallel envs)."""
     capacity: int = 0
-    """Replay slots per run (0 = --steps: no transition is ever overwritten, as in the paper). The program's
-    shapes depend on it, not on --steps, so a short run with the capacity of a long one compiles the same
-    program (a smoke test that fills the compilation cache)."""
+    """Replay slots per run (0 = --steps: no transition is ever overwritten, as in the paper). The compiled
+    computation's shapes depend on it, not on --steps, so a short run with the capacity of a long one compiles
+    the same computation (a smoke test that fills the compilation cache)."""
     hidden: str = "256,256"
     """Hidden layer widths of every network (the paper: 256,256; smaller nets make CPU runs faster)."""
     batch_size: int = 256
@@ -148,11 +148,11 @@ class RunArgs:
     """Replay settings (dspear_jax.replay.ReplayConfig) set on every algorithm; unset, each algorithm keeps its
     own, the paper's, which --help shows."""
     replay_sweep: str = ""
-    """A numeric replay setting swept inside the one program, e.g. "lambda_min=0.25,0.5,0.75" (fields:
-    alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped program, the
+    """A numeric replay setting swept inside the one computation, e.g. "lambda_min=0.25,0.5,0.75" (fields:
+    alpha_critic, beta_actor, lambda_min, eps): every algorithm runs seeds × values as one vmapped computation, the
     same seeds for every value, logged as e.g. dspear[lambda_min=0.25]."""
     backend: Literal["auto", "mjx", "robosuite", "mujoco"] = "auto"
-    """Simulator for training: mjx (fused into the compiled program), robosuite (robosuite itself, stepped on the
+    """Simulator for training: mjx (fused into the compiled computation), robosuite (robosuite itself, stepped on the
     host around compiled learner steps), mujoco (the MJX scene in MuJoCo's C engine, a batch of envs stepped on the
     host). auto = mjx on a GPU; on a CPU robosuite for one env per seed (the reference simulator, about as fast as
     mujoco for one env) and mujoco for more (a batch steps several times faster per core than as many robosuite
@@ -202,11 +202,11 @@ class RunArgs:
     """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
     the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""
     dry_run: bool = False
-    """Check every flag, build the program (environments, learners, replay, evaluation lanes), trace and lower
+    """Check every flag, build the runner (environments, learners, replay, evaluation lanes), trace and lower
     one chunk and the drain without compiling or running them, print the plan (iterations, env batch width,
     replay and state bytes, parameters, devices, predicted device memory) and exit 0."""
     lower: bool = True
-    """With --dry-run: trace and lower the fused program (minutes for MJX on a CPU); --no-lower stops after
+    """With --dry-run: trace and lower the fused computation (minutes for MJX on a CPU); --no-lower stops after
     building it."""
     distributed: bool = False
     """Join a multi-process (multi-host) run: every process runs the same command, the runs are split over all
@@ -299,7 +299,7 @@ class RunArgs:
             raise UsageError(f"--workers must be >= 0 (0 or 1: every env in this process), got {self.workers}")
         if self.workers is not None and self.resolved_backend() == "mjx":
             raise UsageError("--workers applies to the host-stepped backends (robosuite, mujoco) only; MJX steps "
-                             "inside the compiled program")
+                             "inside the compiled computation")
         if self.distributed and self.resolved_backend() != "mjx":
             raise UsageError("--distributed needs --backend mjx: host-stepped envs run in one process")
         if self.warmup < self.batch_size:
@@ -322,7 +322,7 @@ class RunArgs:
         if self.backend != "auto":
             return self.backend, f"--backend {self.backend}"
         if jax.default_backend() == "gpu":
-            return "mjx", "auto on a GPU: the envs step inside the compiled program"
+            return "mjx", "auto on a GPU: the envs step inside the compiled computation"
         if self.envs_per_seed == 1:
             return "robosuite", ("auto on a CPU with one env per seed: robosuite itself, the reference simulator, "
                                  "on the host")

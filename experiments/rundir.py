@@ -9,7 +9,7 @@
 
 Every other module names these files through this one. Policies are written at every checkpoint, so a run stopped
 by its time budget or killed has its latest; evaluation and rendering read those files alone (never the replay or
-the training program).
+the training computation).
 """
 from __future__ import annotations
 
@@ -156,14 +156,14 @@ def policy_filename(label: str, seed: int) -> str:
     return f"{re.sub(r'[^A-Za-z0-9._-]+', '_', label).strip('_')}_seed{seed}{policy_lib.SUFFIX}"
 
 
-def policies_of(program, learners: Mapping[str, Any], steps: int, task: str) -> list[policy_lib.Policy]:
+def policies_of(runner, learners: Mapping[str, Any], steps: int, task: str) -> list[policy_lib.Policy]:
     """Every (label, seed) policy of a runner's ``learners`` ({algo: TrainState batched over runs, whole on this
     process}) after ``steps`` steps, in the run's order (labels, then seeds); ``meta["index"]`` is that order."""
     out = []
-    for label, (algo, first) in program.labels.items():
-        trainer = program.trainers[algo]
+    for label, (algo, first) in runner.labels.items():
+        trainer = runner.trainers[algo]
         learner = jax.device_get(learners[algo])
-        for i, seed in enumerate(program.seeds):
+        for i, seed in enumerate(runner.seeds):
             ts = jax.tree.map(lambda x, r=first + i: x[r], learner)
             meta = {"algorithm": label, "learner": algo, "seed": int(seed), "task": task, "steps": int(steps),
                     "index": len(out)}

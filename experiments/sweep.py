@@ -5,7 +5,7 @@
         --out runs/ablation                                                             # the ablation figure
 
 Every other flag is a training flag (``python -m experiments.lift --help``) and applies to every task. Each task
-runs as one program in ``OUT/<env>``; ``OUT/table.md`` and ``OUT/curves.png`` (``ablation.png`` when the algorithms
+runs as one computation in ``OUT/<env>``; ``OUT/table.md`` and ``OUT/curves.png`` (``ablation.png`` when the algorithms
 include ablations) cover all tasks. ``--time-budget M`` bounds the whole sweep (exit status 3 when it stops);
 ``--resume`` continues each task from its checkpoint and starts the tasks not begun.
 """

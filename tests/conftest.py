@@ -1,16 +1,16 @@
 """Test-wide settings: quicker compiles, and a persistent XLA compilation cache.
 
-The suite is compile-bound on a CPU (most tests build a small training program and run it briefly), so XLA's
-LLVM back end runs at -O1: the pendulum programs compile ~40% faster and run as fast (benchmarks/NOTES.md §14;
+The suite is compile-bound on a CPU (most tests build a small training computation and run it briefly), so XLA's
+LLVM back end runs at -O1: the pendulum computations compile ~40% faster and run as fast (benchmarks/NOTES.md §14;
 -O0 compiles faster still, but MJX's reset_to then ran for over 5 minutes), and XLA:CPU emits its fusions with its
 older LLVM IR emitters instead of the MLIR fusion emitters (``--xla_cpu_use_fusion_emitters=false``): the same
-programs, 1.75x fewer CPU-seconds for the learner, parity and group tests (benchmarks/NOTES.md §24). Tests compare
-programs built under the same flags; XLA_FLAGS that already set either flag win. Subprocesses the tests start
+computations, 1.75x fewer CPU-seconds for the learner, parity and group tests (benchmarks/NOTES.md §24). Tests compare
+computations built under the same flags; XLA_FLAGS that already set either flag win. Subprocesses the tests start
 inherit the flags.
 
-The cache keeps every program, however quickly it compiled (JAX's default keeps those over 1 s only): a test
+The cache keeps every computation, however quickly it compiled (JAX's default keeps those over 1 s only): a test
 that launches a run several times (killed and resumed, in this process or in a fresh one) then compiles each of
-its sub-second programs once instead of at every launch. A clean CI run compiles everything once; the cache
+its sub-second computations once instead of at every launch. A clean CI run compiles everything once; the cache
 saves later runs on the same machine too. Set JAX_COMPILATION_CACHE_DIR to move it.
 """
 import os
@@ -21,7 +21,7 @@ for flag, value in (("xla_backend_optimization_level", "1"), ("xla_cpu_use_fusio
     if flag not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{flag}={value}".strip()
 
-# An environment variable, so that the subprocesses the tests start keep every program too.
+# An environment variable, so that the subprocesses the tests start keep every computation too.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jax  # noqa: E402
@@ -33,7 +33,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",  # also where ja
 
 import pytest  # noqa: E402
 
-# Files whose tests compile the same programs share one worker and run one after the other, so the later file's
+# Files whose tests compile the same computations share one worker and run one after the other, so the later file's
 # compiles are hits in the persistent cache instead of running at the same time on both cores: test_envs_mjx and
 # test_parity (MJX Lift's and Door's reset_to and Lift's step, about a minute of compiling each), test_evaluate and
 # test_policy (the fused pendulum run of tests/pendulum_env.READ_RUN_FLAGS). Every other file is a group of its

@@ -1,4 +1,4 @@
-"""tests/pendulum.py behind the training program's Env protocol (auto-reset, final_obs), for train tests."""
+"""tests/pendulum.py behind the training computation's Env protocol (auto-reset, final_obs), for train tests."""
 from __future__ import annotations
 
 import jax
@@ -47,7 +47,7 @@ def _step(state: PendulumState, action) -> PendulumState:
 
 class PendulumEnv:
     """Jitted reset and step: the host-stepped path calls them once per env step, where the eager ops would cost
-    ~40x (1.9 ms a step against 0.05 ms on a CPU); inside the fused program they are traced as before."""
+    ~40x (1.9 ms a step against 0.05 ms on a CPU); inside the fused computation they are traced as before."""
 
     observation_size = pendulum.OBS_SIZE
     action_size = pendulum.ACTION_SIZE
@@ -61,7 +61,7 @@ class PendulumEnv:
 
 
 # A tiny run of both actor kinds (D-SPEAR's tanh-Gaussian, TD3's deterministic), 2 seeds, 200 updates: the tests that
-# read a finished run's files train it with these flags, so on the fused backend they compile one program (a cache
+# read a finished run's files train it with these flags, so on the fused backend they compile one computation (a cache
 # hit after the first; tests/conftest.py gives their files one worker).
 READ_RUN_FLAGS = ["--steps", "400", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
                   "--hidden", "64,64", "--batch-size", "32", "--no-progress", "--seeds", "2", "--algo", "dspear,td3"]

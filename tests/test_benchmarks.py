@@ -1,4 +1,4 @@
-"""Benchmarks that replay the training program outside it must replay it exactly; the timing harnesses
+"""Benchmarks that replay the training computation outside it must replay it exactly; the timing harnesses
 report what they ran."""
 import dataclasses
 import json
@@ -15,9 +15,9 @@ from dspear_jax import algorithms, group, train
 from tests.pendulum_env import PendulumEnv
 
 
-def test_c_twin_replays_the_programs_warmup_keys_and_actions():
-    """benchmarks.c_twin derives run ``seed``'s resets and warm-up actions by hand; the program's replay is the
-    oracle (seed 3, K = 4, 6 iterations, the runner's per-seed PRNGKey)."""
+def test_c_twin_replays_the_training_computations_warmup_keys_and_actions():
+    """benchmarks.c_twin derives run ``seed``'s resets and warm-up actions by hand; the training computation's
+    replay is the oracle (seed 3, K = 4, 6 iterations, the runner's per-seed PRNGKey)."""
     seed, k_envs, steps = 3, 4, 6
     config = algorithms.get("sac")
     config = dataclasses.replace(config, hidden=(8,), replay=dataclasses.replace(config.replay, batch_size=8))
@@ -52,8 +52,8 @@ def test_wall_times_a_command_and_sizes_the_folder_it_wrote_and_refuses_an_exist
 
 def test_singular_poses_reports_the_undamped_inverse_and_restores_the_damped_one(tmp_path):
     """benchmarks.singular_poses at a tiny size (2 envs, 5 steps, the undamped setting: its one compile) gives its
-    JSON's structure and restores envs.osc's constant and the native programs after the A/B. The damped inverse's
-    500 steps free of bad controls are tests/test_native.py's regression test."""
+    JSON's structure and restores envs.osc's constant and the native batched functions after the A/B. The damped
+    inverse's 500 steps free of bad controls are tests/test_native.py's regression test."""
     from benchmarks import singular_poses
     from envs import native, osc
 
@@ -64,7 +64,7 @@ def test_singular_poses_reports_the_undamped_inverse_and_restores_the_damped_one
     results = report["results"]
     assert results["envs"] == 2 and results["steps"] == 5 and "xla_backend_optimization_level" in results["xla_flags"]
     assert set(results["settings"]) == {"undamped"} and results["settings"]["undamped"]["conditioning"] == 0.0
-    assert osc.CONDITIONING == 1e-5 and not native._PROGRAMS
+    assert osc.CONDITIONING == 1e-5 and not native._BATCHED_FUNCTIONS
     rows = results["settings"]["undamped"]["envs"]
     assert [row["env"] for row in rows] == [0, 1]
     for row in rows:
@@ -133,7 +133,7 @@ def test_envs_batch_shapes_are_flat_nested_or_one_unbatched_env():
         batch_shape("4x0")
 
 
-def test_chunk_times_warm_up_and_learning_chunks_of_the_fused_program(tmp_path):
+def test_chunk_times_warm_up_and_learning_chunks_of_the_fused_computation(tmp_path):
     from benchmarks import chunk
 
     out = tmp_path / "chunk.json"

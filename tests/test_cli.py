@@ -88,9 +88,10 @@ def test_mjx_on_a_cpu_says_before_compiling_that_it_takes_minutes_and_names_the_
     assert "note:" not in capsys.readouterr().err  # nothing compiled or lowered
     flags = ["--backend", "mjx", "--out", str(tmp_path / "r"), *TINY]
     training = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags))
-    assert "compiles its program for many minutes" in training and "--backend mujoco is the fast CPU path" in training
+    assert "compiles its computation for many minutes" in training
+    assert "--backend mujoco is the fast CPU path" in training
     lowering = cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=[*flags, "--dry-run"]))
-    assert "--dry-run traces and lowers the MJX program" in lowering and "--no-lower" in lowering
+    assert "--dry-run traces and lowers the MJX computation" in lowering and "--no-lower" in lowering
     assert cli.mjx_on_cpu_note(tyro.cli(run_args.RunArgs, args=flags[2:])) is None  # robosuite: nothing compiles long
 
 

@@ -9,19 +9,19 @@ from dspear_jax.compile_clock import CompileClock
 
 
 def chain(x):
-    for i in range(150):  # a program that takes a visible time to trace and compile
+    for i in range(150):  # a computation that takes a visible time to trace and compile
         x = jnp.sin(x) * 1.01 + i
     return x
 
 
-def test_the_clock_counts_preparing_a_program_once_and_running_it_not_at_all():
-    program = jax.jit(chain)
+def test_the_clock_counts_preparing_a_computation_once_and_running_it_not_at_all():
+    jitted = jax.jit(chain)
     with CompileClock() as first:
         t0 = time.time()
-        program(jnp.ones(3)).block_until_ready()
+        jitted(jnp.ones(3)).block_until_ready()
         first_wall = time.time() - t0
     with CompileClock() as second:
-        program(jnp.ones(3)).block_until_ready()
+        jitted(jnp.ones(3)).block_until_ready()
     assert 0.01 < first.seconds <= first_wall and second.seconds == 0.0
 
 

@@ -30,7 +30,7 @@ def robosuite_obs(rs_env):
 
 @pytest.fixture(scope="module")
 def lift():
-    env = Lift()  # the default config: its jitted step is the program tests/test_parity.py compiles too
+    env = Lift()  # the default config: its jitted step is the computation tests/test_parity.py compiles too
     rs = scene.robosuite_task("Lift")
     np.random.seed(0)
     rs.reset()

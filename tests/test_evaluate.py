@@ -42,7 +42,7 @@ def greedy_returns(path: str, seed: int, episodes: int) -> list[float]:
 @pytest.mark.parametrize("backend", ["mjx", "robosuite"])
 def test_a_run_of_either_backend_is_evaluated_in_either_from_its_policy_files_alone(trained, backend, runs, tmp_path,
                                                                                     capsys):
-    """Regression: evaluate rebuilt the training program and restored the whole checkpoint (replay included) to
+    """Regression: evaluate rebuilt the runner and restored the whole checkpoint (replay included) to
     read actor parameters, and evaluated in the training env (--backend mjx on a CPU-trained run failed)."""
     run = str(tmp_path / "run")
     shutil.copytree(runs[trained], run)
@@ -77,15 +77,15 @@ def test_a_policy_file_is_evaluated_alone_and_acts_as_its_checkpoint(runs, capsy
     out = runs["mjx"]
     assert sorted(os.listdir(os.path.join(out, "policies"))) == [f"{a}_seed{s}.policy" for a in ("dspear", "td3")
                                                                  for s in (0, 1)]
-    # The file's actor is the checkpoint's learner's (restored through the program that wrote it).
+    # The file's actor is the checkpoint's learner's (restored through the runner that wrote it).
     args = resume.saved_args(out)
-    program = cli.restoring_runner(args, rundir.resume_state(out))
-    restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
+    runner = cli.restoring_runner(args, rundir.resume_state(out))
+    restored, _ = checkpoint.restore(rundir.checkpoint_dir(out), runner.template())
     learner = jax.tree.map(lambda x: x[1], restored["td3"].learner)
     obs = np.random.default_rng(0).normal(size=(5, PendulumEnv.observation_size)).astype(np.float32)
     path = os.path.join(out, "policies", "td3_seed1.policy")
     np.testing.assert_allclose(policy.load(path).act(obs),
-                               program.trainers["td3"].act(learner, obs, jax.random.PRNGKey(0), True), atol=1e-6)
+                               runner.trainers["td3"].act(learner, obs, jax.random.PRNGKey(0), True), atol=1e-6)
     capsys.readouterr()
     assert evaluate.main([path, "--episodes", "2", "--workers", "1"]) == 0
     assert f"mean return {np.mean(greedy_returns(path, 1, 2)):.2f}" in capsys.readouterr().out

@@ -114,8 +114,8 @@ def test_chunk_logs_every_algorithm_batched_over_its_runs():
         np.testing.assert_array_equal(done[a].step, [0] * 3)  # no evaluation has finished yet
 
 
-def test_a_chunk_summary_is_one_function_in_a_program_and_on_the_host():
-    """train.summarise and train.chunk_log: the fused program's (jnp, iterations on axis 0) and the host loop's
+def test_a_chunk_summary_is_one_function_in_a_computation_and_on_the_host():
+    """train.summarise and train.chunk_log: the fused computation's (jnp, iterations on axis 0) and the host loop's
     (numpy, axis 1) give one log: the metrics averaged over the updates alone, NaN for no finished episode, a run
     with a non-finite parameter flagged."""
     rng = np.random.default_rng(0)
@@ -199,7 +199,7 @@ def test_group_needs_one_train_config_and_one_env():
 
 
 class CountingEnv(PendulumEnv):
-    """The pendulum, counting how often its ``step`` is traced into a program."""
+    """The pendulum, counting how often its ``step`` is traced into a computation."""
 
     traced = 0
 
@@ -249,7 +249,7 @@ class PendulumWithEmptyArrays(PendulumEnv):
 
 def test_a_chunk_with_lanes_handles_zero_size_state_arrays():
     """Regression: joining the lanes to the training envs reshaped with -1, undefined for a zero-size array, so
-    the fused program could not even be traced for MJX Lift (found by --dry-run)."""
+    the fused computation could not even be traced for MJX Lift (found by --dry-run)."""
     env = PendulumWithEmptyArrays()
     t = trainer("dspear", env=env)
     runs = {"dspear": init(t, [0, 1])}

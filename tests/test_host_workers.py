@@ -49,8 +49,8 @@ def test_workers_train_and_evaluate_exactly_as_in_process():
     workers log what one process logs, bit for bit (training returns, updates, evaluation returns and metrics)."""
     logs = {}
     for workers in (0, 2):
-        program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1, 2], workers=workers)
-        logs[workers] = loop.train(program).logs["sac"]
+        stepped = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1, 2], workers=workers)
+        logs[workers] = loop.train(stepped).logs["sac"]
         no_children_left()
     assert len(logs[0]) == len(logs[2]) == 3
     for alone, spread in zip(logs[0], logs[2]):
@@ -73,9 +73,9 @@ def test_a_dying_worker_is_named_in_one_line_and_no_process_is_left():
 
 
 def test_a_failing_env_reports_the_error_and_train_closes_the_workers():
-    program = runner.HostSteppedRunner(sac(), TC, FailingPendulum, seeds=[0, 1], workers=2)
+    stepped = runner.HostSteppedRunner(sac(), TC, FailingPendulum, seeds=[0, 1], workers=2)
     with pytest.raises(host_workers.WorkerError) as err:
-        loop.train(program)
+        loop.train(stepped)
     assert str(err.value).startswith("host env worker 0 (pid ")
     assert str(err.value).endswith("failed: ValueError: the pendulum broke")
     no_children_left()
@@ -85,9 +85,9 @@ def test_train_closes_the_workers_when_a_callback_raises():
     def stop(report):
         raise KeyboardInterrupt
 
-    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=2)
+    stepped = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=2)
     with pytest.raises(KeyboardInterrupt):
-        loop.train(program, progress_fn=stop)
+        loop.train(stepped, progress_fn=stop)
     no_children_left()
 
 
@@ -101,13 +101,13 @@ def test_workers_need_a_picklable_make_env():
 def test_choosing_actions_returns_no_replay():
     """Regression: the host loop's jitted action choice returned the whole RunState without donating it, so XLA
     copied every run's replay at every iteration (3.5x slower at 250,000 slots). Only keys and actions come out."""
-    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
+    stepped = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
     try:
-        runs, host = program.init()["sac"], program.host
+        runs, host = stepped.init()["sac"], stepped.host
         key, action = jax.eval_shape(host._choose["sac"], runs, runs.env_state, jnp.int32(0))
         assert key.shape == runs.key.shape and action.shape == (2, TC.envs_per_seed, PendulumEnv.action_size)
     finally:
-        program.close()
+        stepped.close()
 
 
 def test_the_host_loop_opens_steps_and_closes_its_own_envs():
@@ -168,9 +168,9 @@ def test_env_states_move_between_this_process_and_workers_whatever_their_count()
     no_children_left()
 
 
-def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_programs(tmp_path):
+def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_computations(tmp_path):
     """A chunk stopped at a safe point and continued from what a checkpoint gives back (the runs restored, the
-    pending action as numpy) lowers no program again: every argument keeps the runs' placement. It lowered two
+    pending action as numpy) lowers no computation again: every argument keeps the runs' placement. It lowered two
     (``record`` among them: a learner compile per resume), the restored observations committed to the device and
     the action not, where a fresh chunk passes the reverse."""
     from jax import monitoring
@@ -180,17 +180,17 @@ def test_a_chunk_resumed_from_a_checkpoint_reuses_the_compiled_programs(tmp_path
     lowered = []
     monitoring.register_event_duration_secs_listener(
         lambda name, secs, **kw: lowered.append(name) if "jaxpr_to_mlir_module" in name else None)
-    program = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
+    stepped = runner.HostSteppedRunner(sac(), TC, PendulumEnv, seeds=[0, 1], workers=0)
     try:
-        host = program.host
-        runs = host.start(program.init(), jax.random.PRNGKey(0))["sac"]
+        host = stepped.host
+        runs = host.start(stepped.init(), jax.random.PRNGKey(0))["sac"]
         runs, progress = host.train_from("sac", runs, 0, 100, host_loop.Progress(),
                                          safe_point=lambda r, p: p.iterations == 3)
-        assert progress.iterations == 3 and lowered  # the fresh chunk lowered its programs
+        assert progress.iterations == 3 and lowered  # the fresh chunk lowered its computations
         checkpoint.save(str(tmp_path / "ckpt"), runs, {})
         restored, _ = checkpoint.restore(str(tmp_path / "ckpt"), runs)
         lowered.clear()
         host.train_from("sac", restored, 0, 100, jax.device_get(progress))
         assert lowered == []
     finally:
-        program.close()
+        stepped.close()

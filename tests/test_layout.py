@@ -75,7 +75,7 @@ def _imports(tree: ast.Module) -> list[tuple[str, list[str]]]:
 
 def _library(tree: ast.Module) -> ast.Module:
     """The module without its command-line entry point ``main`` (``python -m envs.fidelity`` loads trained policies
-    through dspear_jax: the program's import, not the library's)."""
+    through dspear_jax: the entry point's import, not the library's)."""
     return ast.Module([node for node in tree.body if not (isinstance(node, ast.FunctionDef) and node.name == "main")],
                       type_ignores=[])
 

@@ -22,7 +22,7 @@ def small(config: learners.LearnerConfig, **changes) -> learners.LearnerConfig:
 
 
 # Set-up runs eagerly: JAX caches each small op's executable by shape, so after the first algorithm the others'
-# set-up is nearly free, where a jitted set-up would compile a new program for every config.
+# set-up is nearly free, where a jitted set-up would compile a new computation for every config.
 def init_state(config: learners.LearnerConfig, key) -> learners.TrainState:
     return learners.init_train_state(config, OBS, ACT, key)
 
@@ -86,7 +86,7 @@ def test_update_runs_vmapped_under_jit_without_recompiling_and_seeds_differ(name
     update = vmapped_update(name)
     ts1, rs1, metrics = update(ts, rs, keys)
     ts2, rs2, metrics2 = update(ts1, rs1, keys)
-    assert update.traces == 1 and update.jitted._cache_size() == 1  # the second call reused the program
+    assert update.traces == 1 and update.jitted._cache_size() == 1  # the second call reused the computation
 
     assert set(metrics) == {"critic_loss", "actor_loss", "alpha", "entropy", "lam", "cv",
                             "td_critic", "td_actor", "q_mean"}
@@ -197,7 +197,7 @@ def test_policy_explores_and_evaluates_in_bounds(name):
         np.testing.assert_allclose(jnp.std((explore - greedy)[inside]), 0.1, rtol=0.05)
 
 
-# --- Learning for real: pendulum swing-up, one compiled program per run. -----------------------------------
+# --- Learning for real: pendulum swing-up, one compiled computation per run. -------------------------------
 
 def pendulum_run(config: learners.LearnerConfig, steps: int, warmup: int, seed: int = 0):
     """Train for ``steps`` environment steps (the first ``warmup`` uniform-random, no updates; then one update
@@ -241,7 +241,7 @@ def pendulum_run(config: learners.LearnerConfig, steps: int, warmup: int, seed: 
         trained = carry[0]
         return evaluate(lambda obs, k: act(trained, obs, k, True), k_eval), evaluate(random_policy, k_eval)
 
-    # Initialised outside the compiled program: flax's init costs more to compile than to run eagerly.
+    # Initialised outside the compiled computation: flax's init costs more to compile than to run eagerly.
     k_init, k_train = jax.random.split(jax.random.key(seed))
     example = Transition(jnp.zeros(pendulum.OBS_SIZE), jnp.zeros(pendulum.ACTION_SIZE), jnp.float32(0),
                          jnp.zeros(pendulum.OBS_SIZE), jnp.float32(0), jnp.float32(0))

@@ -1,4 +1,4 @@
-"""Two processes (jax.distributed on localhost) run one program over their devices' mesh: the same results as one
+"""Two processes (jax.distributed on localhost) run one computation over their devices' mesh: the same results as one
 process on one device, process 0 alone writing, and a resume across processes. The fast test splits two tiny runs
 over one device per process; the slow ones split four over two devices per process and resume."""
 import csv

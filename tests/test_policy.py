@@ -33,13 +33,13 @@ def run(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "make_env", lambda name, backend, physics=None: PendulumEnv())
         args = resume.saved_args(out)
-        program = cli.restoring_runner(args, rundir.resume_state(out))
-        runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), program.template())
+        runner = cli.restoring_runner(args, rundir.resume_state(out))
+        runs, _ = checkpoint.restore(rundir.checkpoint_dir(out), runner.template())
     states = {}
-    for label, (algo, first) in program.labels.items():
+    for label, (algo, first) in runner.labels.items():
         for i in range(args.seeds):
             ts = jax.tree.map(lambda x, r=first + i: x[r], runs[algo].learner)
-            states[(label, args.seed + i)] = (program.trainers[algo].learner_config, ts)
+            states[(label, args.seed + i)] = (runner.trainers[algo].learner_config, ts)
     return out, paths, states
 
 

@@ -45,17 +45,17 @@ def test_the_smoke_is_the_full_program_for_two_chunks():
 
 
 def test_the_compiled_chunk_depends_on_the_capacity_not_on_the_steps(monkeypatch):
-    """What lets the smoke fill the compilation cache for the full run: the same lowered program."""
+    """What lets the smoke fill the compilation cache for the full run: the same lowered computation."""
     monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: PendulumEnv())
     texts = []
     for steps in ("800", "4000"):
         args = run_args.RunArgs(env="Lift", algo="dspear,sac", seeds=2, steps=int(steps), warmup=200, eval_every=400,
                            eval_episodes=2, hidden="16,16", batch_size=16, capacity=4000, backend="mjx")
-        program = cli.build_runner(args)
+        runner = cli.build_runner(args)
         import jax
         import jax.numpy as jnp
 
-        texts.append(program._chunk.lower(program.template(), jax.ShapeDtypeStruct((), jnp.int32)).as_text())
+        texts.append(runner._chunk.lower(runner.template(), jax.ShapeDtypeStruct((), jnp.int32)).as_text())
     assert texts[0] == texts[1]
 
 

@@ -85,7 +85,7 @@ def test_an_evaluated_run_gets_its_report_and_one_without_stops_the_batch_before
     assert all(os.path.exists(os.path.join(done, f)) for f in ("table.md", "curves.png", "stability.png"))
 
 
-def test_the_training_programs_report_skips_a_run_without_evaluation(tmp_path):
+def test_the_training_clis_report_skips_a_run_without_evaluation(tmp_path):
     run = make_run(tmp_path / "lift")
     report.write_report(run)  # what experiments.cli.run calls at its end, e.g. after a --time-budget stop
     assert sorted(os.listdir(run)) == ["config.json", "eval_episodes.csv", "metrics.csv", "timing.csv"]

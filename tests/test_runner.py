@@ -81,25 +81,25 @@ def cache_hits():
 
 @pytest.mark.parametrize("step_reports", [False, pytest.param(True, marks=pytest.mark.slow)])  # True: 2 compiles
 def test_a_chunk_without_step_reports_is_kept_by_the_compilation_cache(cache_hits, step_reports, monkeypatch):
-    """Regression: every fused chunk program long enough to report held the step reports' host callback, and JAX's
-    persistent cache never keeps a program with one, so each process (a resumed run, the program after its
-    smoke) compiled its chunk afresh: on a GPU, minutes of MJX compile per call. Without step reports a second
+    """Regression: every fused chunk computation long enough to report held the step reports' host callback, and
+    JAX's persistent cache never keeps a computation with one, so each process (a resumed run, a results program
+    after its smoke) compiled its chunk afresh: on a GPU, minutes of MJX compile per call. Without step reports a second
     runner of the same flags, as a resumed process builds, finds its chunk in the cache; with them it cannot."""
     monkeypatch.setitem(runner.MIN_ITERATIONS_PER_REPORT, "cpu", 10)  # 100-iteration chunks: a report every 10
 
     def chunk_of_a_new_runner():
-        program = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=step_reports)
-        runs = program.init()
-        return lambda: program.chunk(runs, 0)
+        fused = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=step_reports)
+        runs = fused.init()
+        return lambda: fused.chunk(runs, 0)
 
     cache_hits(chunk_of_a_new_runner())  # compiled (or found from an earlier run)
     assert cache_hits(chunk_of_a_new_runner()) == (0 if step_reports else 1)
 
 
 def test_a_step_fn_needs_a_runner_with_step_reports():
-    program = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=False)
+    fused = runner.FusedRunner(configs("sac"), TC, PendulumEnv(), seeds=[0], step_reports=False)
     with pytest.raises(ValueError, match="step_reports=True"):
-        loop.train(program, step_fn=print)
+        loop.train(fused, step_fn=print)
 
 
 def test_resume_without_a_checkpoint_says_so(tmp_path):
@@ -147,7 +147,7 @@ class TickingClock:
 
 @pytest.mark.parametrize("kind", ["fused", "host"])
 def test_step_reports_arrive_within_every_chunk(kind, monkeypatch):
-    """The progress bar's hook: several reports inside each chunk (the fused program's from a callback inside its
+    """The progress bar's hook: several reports inside each chunk (the fused computation's from a callback inside its
     scan), steps never going back; the host path also reports each evaluation episode."""
     monkeypatch.setattr(host_loop, "time", TickingClock())
     monkeypatch.setitem(runner.MIN_ITERATIONS_PER_REPORT, "cpu", 10)  # 100-iteration chunks: a report every 10
@@ -173,8 +173,8 @@ def test_a_sweeps_values_are_what_the_state_says_it_ran_with():
     sweep = runner.Sweep("lambda_min", (0.25, 0.75))
     fixed = {"dspear": dataclasses.replace(configs("dspear")["dspear"], replay=dataclasses.replace(
         configs("dspear")["dspear"].replay, anchor="fixed"))}  # λ = λ_min: the sampler shows the value it used
-    program = runner.FusedRunner(fixed, TC, PendulumEnv(), seeds=[0, 1], sweep=sweep)
-    buffer = program.init()["dspear"].buffer
+    fused = runner.FusedRunner(fixed, TC, PendulumEnv(), seeds=[0, 1], sweep=sweep)
+    buffer = fused.init()["dspear"].buffer
     np.testing.assert_array_equal(buffer.params.lambda_min, [0.25, 0.25, 0.75, 0.75])
     assert not hasattr(buffer.config, "lambda_min") and not hasattr(buffer.config, "alpha_critic")
     example = jax.tree.map(lambda x: x[0, :32], buffer.data)
@@ -187,8 +187,8 @@ def test_a_sweeps_values_are_what_the_state_says_it_ran_with():
 def test_act_ahead_host_path_trains():
     """The --act-ahead host path, small (the CLI's kill-and-resume of it is slow): acting with the learner one update
     old, every chunk is logged with finite losses and the priorities move the anchor ratio."""
-    program = runner.HostSteppedRunner(configs("dspear"), TC, PendulumEnv, seeds=[0], act_ahead=True, workers=0)
-    logs = loop.train(program).logs["dspear"]
+    stepped = runner.HostSteppedRunner(configs("dspear"), TC, PendulumEnv, seeds=[0], act_ahead=True, workers=0)
+    logs = loop.train(stepped).logs["dspear"]
     assert [int(np.asarray(log.step)[0]) for log in logs] == [200, 400, 600]
     assert all(np.isfinite(np.asarray(log.metrics["critic_loss"])).all() for log in logs)
     assert float(np.asarray(logs[-1].metrics["lam"])[0]) < 1.0
@@ -205,18 +205,18 @@ def test_a_host_run_stopped_within_a_chunk_resumes_exactly(tmp_path, act_ahead, 
 
     from dspear_jax import checkpoint
 
-    def program(**options):
+    def new_runner(**options):
         return runner.HostSteppedRunner(configs("sac"), TC, PendulumEnv, seeds=[0, 1], act_ahead=act_ahead,
                                         workers=0, **options)
 
-    whole = loop.train(program()).logs["sac"]
+    whole = loop.train(new_runner()).logs["sac"]
     ckpt, polls = str(tmp_path / "ckpt"), itertools.count(1)
-    first = loop.train(program(), checkpoint_dir=ckpt, stop=lambda: next(polls) == stop_at)
+    first = loop.train(new_runner(), checkpoint_dir=ckpt, stop=lambda: next(polls) == stop_at)
     assert first.stopped == "request"
     assert (first.chunks_done, first.steps_done) == ((1, 200 + 44 * 2) if stop_at == 150 else (0, 200))
     host = checkpoint.read_host(ckpt)
     assert (host["chunks_done"], host["chunk_steps"]) == (first.chunks_done, first.steps_done % 200 or 200)
-    rest = loop.train(program(n_runs=loop.resume_state(ckpt, TC.n_chunks).runs), checkpoint_dir=ckpt, resume=True)
+    rest = loop.train(new_runner(n_runs=loop.resume_state(ckpt, TC.n_chunks).runs), checkpoint_dir=ckpt, resume=True)
     assert rest.stopped is None and rest.steps_done == 600
     resumed = first.logs["sac"] + rest.logs["sac"]
     assert [int(np.asarray(log.step)[0]) for log in resumed] == [200, 400, 600]

@@ -63,7 +63,7 @@ def assert_same_runs(a, b):
     for ra, rb in zip(first_chunk, b):
         assert ra["train_return"] == rb["train_return"]
         assert float(ra["eval_return"]) == pytest.approx(float(rb["eval_return"]), rel=1e-3)
-    # After 400 updates: the same learning, up to rounding differences of partitioned and whole programs, which
+    # After 400 updates: the same learning, up to rounding differences of partitioned and whole computations, which
     # compound over updates (a run on the wrong device, or a seed's key on another run, is off by far more).
     for ra, rb in zip(a[len(first_chunk):], b[len(first_chunk):]):
         for key in ("critic_loss", "q_mean", "alpha"):

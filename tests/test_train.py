@@ -1,4 +1,4 @@
-"""The training program through the CLI, on the pure-JAX pendulum: outputs, resume, seeds, errors, K > 1, table."""
+"""Training through the CLI, on the pure-JAX pendulum: outputs, resume, seeds, errors, K > 1, table."""
 import csv
 import dataclasses
 import json
@@ -19,7 +19,7 @@ from tests.pendulum_env import PendulumEnv, cli_main_on_pendulum
 
 SMALL = ["--steps", "1200", "--warmup", "200", "--eval-every", "400", "--eval-episodes", "2",
          "--hidden", "32,32", "--batch-size", "32", "--no-progress", "--backend", "mjx"]
-# --backend mjx: the fused program, with the JAX pendulum standing in for MJX; "robosuite" drives it on the host.
+# --backend mjx: the fused computation, with the JAX pendulum standing in for MJX; "robosuite" drives it on the host.
 
 
 @pytest.fixture(autouse=True)
@@ -61,7 +61,7 @@ def test_smoke_run_writes_every_output(reference_run):
     for r in timing:  # 2 logged runs x 400 steps per chunk
         assert float(r["seed_env_steps_per_s"]) == pytest.approx(800 / float(r["chunk_s"]), rel=0.01)
         assert 0 <= float(r["compile_s"]) <= float(r["chunk_s"])
-    # The first chunk prepares the program (here from the suite's compilation cache at the least: tracing,
+    # The first chunk prepares the computation (here from the suite's compilation cache at the least: tracing,
     # lowering, loading); the second runs what is compiled.
     assert float(timing[0]["compile_s"]) > 0.05 and float(timing[1]["compile_s"]) < 0.05
     # Seeds differ.
@@ -156,8 +156,8 @@ def test_a_budget_stop_with_drain_on_stop_logs_every_chunk_run_and_resumes_as_un
 def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, monkeypatch):
     """K=8: 50 iterations a chunk, so an evaluation (horizon 100) spans 2 chunks; a run killed after its second
     checkpoint (one chunk logged) and resumed logs what the uninterrupted run logs, every chunk included. The
-    uninterrupted run also shows K > 1 keeping the step budget with two algorithms side by side (one program
-    for both facts: its compile is most of this test)."""
+    uninterrupted run also shows K > 1 keeping the step budget with two algorithms side by side (one
+    computation for both facts: its compile is most of this test)."""
     flags = ["--seeds", "2", "--algo", "sac,ddpg", "--envs-per-seed", "8", *SMALL]
     whole, resumed = str(tmp_path / "whole"), str(tmp_path / "resumed")
     assert cli.main(["--out", whole, *flags]) == 0
@@ -169,7 +169,7 @@ def test_evaluations_in_flight_over_several_chunks_resume_and_drain(tmp_path, mo
 
 
 def test_resume_of_a_checkpoint_with_another_layout_fails_in_one_line(reference_run, tmp_path, capsys):
-    """A checkpoint whose state does not match the program (another version, say) is refused before orbax is
+    """A checkpoint whose state does not match the runner's (another version, say) is refused before orbax is
     asked to fill the template, with what to do."""
     import shutil
 
@@ -206,7 +206,7 @@ def test_sweep_resumes_each_task_within_one_time_budget(tmp_path, monkeypatch):
 
 @pytest.mark.slow  # the sweep's every value taking effect stays fast (the test above)
 def test_replay_sweep_of_the_default_value_is_the_plain_run(reference_run, tmp_path):
-    # The swept setting is an array of the replay state: one value equal to the config's gives the same program.
+    # The swept setting is an array of the replay state: one value equal to the config's gives the same computation.
     out = str(tmp_path / "one-value")
     assert cli.main(["--seeds", "2", "--algo", "dspear", "--replay-sweep", "lambda_min=0.5", "--out", out,
                      *SMALL]) == 0
@@ -216,7 +216,7 @@ def test_replay_sweep_of_the_default_value_is_the_plain_run(reference_run, tmp_p
     assert {r.pop("algo") for r in plain} == {"dspear"} and swept == plain
 
 
-def test_replay_sweep_runs_every_value_in_one_program_and_each_takes_effect(tmp_path):
+def test_replay_sweep_runs_every_value_in_one_computation_and_each_takes_effect(tmp_path):
     out = str(tmp_path / "sweep")
     assert cli.main(["--seeds", "2", "--algo", "dspear", "--replay-sweep", "lambda_min=0.1,0.9", "--out", out,
                      *SMALL]) == 0
@@ -424,7 +424,7 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_then_overwritten(ref
     shutil.copytree(reference_run, out)
     (tmp_path / "taken" / "notes.txt").write_text("mine")
     before = open(os.path.join(out, "metrics.csv")).read()
-    # The reference run's program (compiled already) on other seeds: the new run's rows are told apart by them.
+    # The reference run's computation (compiled already) on other seeds: the new run's rows are told apart by them.
     flags = ["--seeds", "2", "--seed", "5", "--algo", "dspear", "--out", out, *SMALL]
     assert cli_main_on_pendulum(flags) == 2
     err = capsys.readouterr().err
