@@ -18,7 +18,7 @@
 # JOB_MINUTES=M: the call's work runs as a job detached from the call (its own process session), which the machine
 # keeps running between calls: the first call starts it with M minutes for all of it; this call and every later one
 # on the same machine follow it for MINUTES and bring back its outputs so far (OUT_DIR/job.log, results.tgz, a
-# partial run's CSVs too). No restart, checkpoint restore or program reload between calls. Exit status 3 while the
+# partial run's CSVs too). No restart, checkpoint restore or reload of compiled computations between calls. Exit status 3 while the
 # job runs (call again at once), then the job's own; a finished job is reported again, not rerun.
 #
 # The first call on a machine installs, checks the imports, runs the program's smoke (the same program for two

@@ -2,7 +2,7 @@
 #   source tools/offline_env.sh BUNDLE_DIR SITE_DIR
 # Required wheels and the trimmed robosuite go into SITE_DIR once (a later call on the same machine reuses them);
 # an optional package is installed only where its import fails. Sets PYTHONPATH (SITE_DIR, then this repo) and a
-# persistent JAX compilation cache under SITE_DIR (MJX programs compile for minutes; a later process reuses them).
+# persistent JAX compilation cache under SITE_DIR (MJX computations compile for minutes; a later process reuses them).
 offline_bundle=${1:?usage: source tools/offline_env.sh BUNDLE_DIR SITE_DIR}
 offline_site=${2:?usage: source tools/offline_env.sh BUNDLE_DIR SITE_DIR}
 if [ ! -f "$offline_site/.installed" ]; then
