@@ -9,6 +9,7 @@ one run, so there is one mechanism, and one meaning of a chunk (``Group.chunk``;
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Mapping
 
 import jax
@@ -64,23 +65,32 @@ class Group:
         return next(iter(self.trainers.values())).lanes
 
     def _step_together(self, env_states: dict, actions: dict) -> dict:
-        """One ``env.step`` over every (algorithm, run, env) at once; each algorithm's new states back."""
+        """One ``env.step`` over every (algorithm, run, env) at once, as one flat batch (one ``vmap``, not one
+        nested per axis); each algorithm's new states back."""
         names = list(self.trainers)
         sizes = [jax.tree.leaves(env_states[a])[0].shape[0] for a in names]
-        step = jax.vmap(jax.vmap(self._env.step))  # over runs, then K envs
         if len(names) == 1:  # nothing to join: no stacked copy of the states
-            return {names[0]: step(env_states[names[0]], actions[names[0]])}
+            return {names[0]: self._flat_step(env_states[names[0]], actions[names[0]], 2)}
         if len(set(sizes)) == 1:
-            # Stacked on a new leading axis, so each algorithm's run axis keeps its sharding over devices
-            # (concatenating sharded run axes would move runs between devices every step).
-            stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
-            stepped = jax.vmap(step)(stack([env_states[a] for a in names]), stack([actions[a] for a in names]))
-            return {a: jax.tree.map(lambda x, i=i: x[i], stepped) for i, a in enumerate(names)}
+            # Stacked on a new second axis, so the run axis stays first and keeps its sharding over devices (the
+            # flat batch splits into contiguous blocks of whole runs; concatenating sharded run axes would move
+            # runs between devices every step).
+            stack = lambda trees: jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *trees)  # noqa: E731
+            stepped = self._flat_step(stack([env_states[a] for a in names]), stack([actions[a] for a in names]), 3)
+            return {a: jax.tree.map(lambda x, i=i: x[:, i], stepped) for i, a in enumerate(names)}
         concat = lambda trees: jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)  # noqa: E731
-        stepped = step(concat([env_states[a] for a in names]), concat([actions[a] for a in names]))
+        stepped = self._flat_step(concat([env_states[a] for a in names]), concat([actions[a] for a in names]), 2)
         offsets = np.cumsum([0] + sizes)
         return {a: jax.tree.map(lambda x, o=o, n=n: x[o:o + n], stepped)
                 for a, o, n in zip(names, offsets[:-1], sizes)}
+
+    def _flat_step(self, env_states, actions: jax.Array, batch_axes: int):
+        """``env.step`` over the first ``batch_axes`` axes of the states and actions, merged into one."""
+        shape = actions.shape[:batch_axes]
+        # Sizes spelled out, not -1: MJX states hold zero-size arrays, for which -1 is undefined.
+        flat = lambda x: x.reshape((math.prod(shape),) + x.shape[batch_axes:])  # noqa: E731
+        stepped = jax.vmap(self._env.step)(jax.tree.map(flat, env_states), flat(actions))
+        return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), stepped)
 
     def _lane_actions(self, learners_: dict, evals: dict) -> dict:
         """Each lane's deterministic actions from its own policy snapshot: {algo: [runs, L, episodes, A]}."""
