@@ -266,9 +266,13 @@ class Compared:
             self.env = make(task, backend="mujoco", n=1, physics=self.physics).single()
         else:
             self.env = make(task, backend="mjx", physics=self.physics)
-            # one compiled batched step for every play: MJX's step is what takes minutes to compile on a CPU,
-            # the behaviours beside it are small
-            self._step, self._reset_to = jax.jit(jax.vmap(self.env.step)), jax.jit(jax.vmap(self.env.reset_to))
+            # One compiled step for every play: MJX's step is what takes minutes to compile on a CPU, the behaviours
+            # beside it are small. Batched over the starts on an accelerator; one start at a time on a CPU, where
+            # XLA runs the vmapped step's while loops and gathers so slowly that ten starts took over an hour a
+            # play (the unbatched step: 67 ms, ~6 minutes a play of 10 x 500 steps; benchmarks/NOTES.md §33).
+            self._batched = jax.default_backend() != "cpu"
+            batch = jax.vmap if self._batched else (lambda f: f)
+            self._step, self._reset_to = jax.jit(batch(self.env.step)), jax.jit(batch(self.env.reset_to))
 
     def play(self, states: list[tuple], act, steps: int) -> Play:
         """``act`` from each of robosuite's ``states`` (MJX: all of them as one batch)."""
@@ -278,23 +282,39 @@ class Compared:
         return self._mjx_play(states, act, steps)
 
     def _mjx_play(self, states, act, steps: int) -> Play:
-        placements = [s[3] for s in states]
-        placement = ({k: jnp.stack([jnp.asarray(p[k], jnp.float32) for p in placements]) for k in placements[0]}
-                     if placements[0] else None)
-        state = self._reset_to(jnp.stack([jnp.asarray(s[0], jnp.float32) for s in states]),
-                               jnp.stack([jnp.asarray(s[1], jnp.float32) for s in states]),
-                               jnp.stack([s[2] for s in states]), placement)
-        actions = jax.jit(jax.vmap(act, in_axes=(0, None)))
-        first, records = np.asarray(state.obs), []
-        for t in range(steps):
-            state = self._step(state, actions(state.obs, t))
-            records.append([np.asarray(x) for x in (state.info["final_obs"], state.reward,
-                                                     state.metrics["success"], state.metrics["diverged"],
-                                                     state.done)])
-        obs, rewards, successes, diverged, dones = (np.stack(column) for column in zip(*records))
+        if self._batched:
+            first, *columns = self._mjx_records(states, jax.jit(jax.vmap(act, in_axes=(0, None))), steps)
+        else:  # each start alone, as a batch of one
+            policy = jax.jit(act)
+            one = [self._mjx_records([s], policy, steps) for s in states]
+            first, *columns = (np.concatenate(arrays, axis=min(i, 1)) for i, arrays in enumerate(zip(*one)))
+        obs, rewards, successes, diverged, dones = columns
         rows = [_play_rows(self.task, [first[e], *obs[:, e]], rewards[:, e], successes[:, e], diverged[:, e],
                            dones[:, e]) for e in range(len(states))]
         return _collect(rows)
+
+    def _mjx_records(self, states, policy, steps: int) -> list[np.ndarray]:
+        """``policy`` played from ``states`` (a batch, or one start unbatched): the first observations [E, obs]
+        and each step's final observations, rewards, successes, diverged flags and dones [steps, E, ...]."""
+        def starts(values):
+            return jnp.stack(values) if self._batched else values[0]
+
+        placements = [s[3] for s in states]
+        placement = ({k: starts([jnp.asarray(p[k], jnp.float32) for p in placements]) for k in placements[0]}
+                     if placements[0] else None)
+        state = self._reset_to(starts([jnp.asarray(s[0], jnp.float32) for s in states]),
+                               starts([jnp.asarray(s[1], jnp.float32) for s in states]),
+                               starts([s[2] for s in states]), placement)
+        first, records = np.asarray(state.obs), []
+        for t in range(steps):
+            state = self._step(state, policy(state.obs, t))
+            records.append([np.asarray(x) for x in (state.info["final_obs"], state.reward,
+                                                     state.metrics["success"], state.metrics["diverged"],
+                                                     state.done)])
+        columns = [first, *(np.stack(column) for column in zip(*records))]
+        if self._batched:
+            return columns
+        return [columns[0][None], *(c[:, None] for c in columns[1:])]
 
 
 # ----- the gates ------------------------------------------------------------------------------------------------
