@@ -425,7 +425,9 @@ def run_gates(task: str, backend: str, physics=("",), starts: int = 10, policies
 
 
 def main(argv=None) -> int:
-    from dspear_jax import policy as policy_lib
+    from dspear_jax import compile_cache, policy as policy_lib
+
+    compile_cache.enable()
 
     parser = argparse.ArgumentParser(prog="python -m envs.fidelity", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True, choices=("Lift", "Door"))

@@ -223,6 +223,9 @@ def plot(trace: ParityTrace, path: pathlib.Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> ParityTrace:
+    from dspear_jax import compile_cache  # the command line's, not the library's
+
+    compile_cache.enable()
     parser = argparse.ArgumentParser(prog="python -m envs.parity", description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", required=True, choices=("Lift", "Door"), help="task")
     parser.add_argument("--steps", type=int, default=200, help="control steps to compare")

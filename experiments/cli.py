@@ -29,7 +29,7 @@ import sys
 import jax
 import tyro
 
-from dspear_jax import checkpoint, host_workers, loop, multihost
+from dspear_jax import checkpoint, compile_cache, host_workers, loop, multihost
 from dspear_jax.runner import FusedRunner, HostSteppedRunner, Runner, StepReport, Sweep
 from envs.scene import PhysicsConfig
 from experiments import logs, report, resume, rundir
@@ -241,6 +241,7 @@ def print_plan(runner: Runner, args: RunArgs) -> None:
 def main(argv=None, env: str | None = None) -> int:
     """Entry point: parse flags (``env`` fixes the task for experiments.lift/door), run, exit status."""
     defaults = RunArgs(env=env) if env else RunArgs()
+    compile_cache.enable()
     try:
         prog = f"python -m experiments.{env.lower() if env else 'cli'}"  # not the file path argparse would show
         args = tyro.cli(RunArgs, args=argv, default=defaults, description=__doc__, prog=prog)

@@ -28,7 +28,7 @@ import sys
 import jax
 import numpy as np
 
-from dspear_jax import episodes as episodes_lib, host_workers, policy as policy_lib
+from dspear_jax import compile_cache, episodes as episodes_lib, host_workers, policy as policy_lib
 from envs.scene import PhysicsConfig
 from experiments import report, rundir
 from experiments.logs import EPISODE_FIELDS
@@ -88,6 +88,7 @@ def _check_task(policies: list[policy_lib.Policy], source: str) -> str:
 
 
 def main(argv=None) -> int:
+    compile_cache.enable()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                                      prog="python -m experiments.evaluate")
     parser.add_argument("source", metavar="RUN_DIR_OR_POLICY_FILE")

@@ -37,7 +37,7 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dspear_jax import episodes as episodes_lib, policy as policy_lib  # noqa: E402
+from dspear_jax import compile_cache, episodes as episodes_lib, policy as policy_lib  # noqa: E402
 from experiments import rundir  # noqa: E402
 
 BACKENDS = ("robosuite", "mjx")
@@ -364,6 +364,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    compile_cache.enable()
     a = _parser().parse_args(argv)
     try:
         if not a.out and not a.still:

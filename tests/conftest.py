@@ -14,7 +14,6 @@ its sub-second computations once instead of at every launch. A clean CI run comp
 saves later runs on the same machine too. Set JAX_COMPILATION_CACHE_DIR to move it.
 """
 import os
-import pathlib
 
 # Read when the backend starts; a flag the user's XLA_FLAGS already sets wins.
 for flag, value in (("xla_backend_optimization_level", "1"), ("xla_cpu_use_fusion_emitters", "false")):
@@ -26,8 +25,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jax  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir", os.environ.get(
-    "JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "dspear_jax" / "xla")))
+from dspear_jax import compile_cache  # noqa: E402
+
+compile_cache.enable()  # the command lines' folder (dspear_jax/compile_cache.py), or JAX_COMPILATION_CACHE_DIR's
 jax.config.update("jax_persistent_cache_min_compile_time_secs",  # also where jax was imported before this file
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
