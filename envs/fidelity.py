@@ -275,7 +275,8 @@ class Compared:
             self._step, self._reset_to = jax.jit(batch(self.env.step)), jax.jit(batch(self.env.reset_to))
 
     def play(self, states: list[tuple], act, steps: int) -> Play:
-        """``act`` from each of robosuite's ``states`` (MJX: all of them as one batch)."""
+        """``act`` from each of robosuite's ``states`` (MJX: all of them as one batch on an accelerator, one after
+        another on a CPU)."""
         if self.backend == "mujoco":
             return _host_play(self.task, self.env, range(len(states)), lambda j: self.env.reset_to(*states[j]),
                               act, steps)
@@ -284,7 +285,7 @@ class Compared:
     def _mjx_play(self, states, act, steps: int) -> Play:
         if self._batched:
             first, *columns = self._mjx_records(states, jax.jit(jax.vmap(act, in_axes=(0, None))), steps)
-        else:  # each start alone, as a batch of one
+        else:  # each start alone, unbatched; the starts joined on the batch's axis
             policy = jax.jit(act)
             one = [self._mjx_records([s], policy, steps) for s in states]
             first, *columns = (np.concatenate(arrays, axis=min(i, 1)) for i, arrays in enumerate(zip(*one)))
