@@ -177,3 +177,18 @@ def test_update_times_each_algorithm_and_with_together_all_in_one_loop(tmp_path)
     both = rows["sac+ddpg"]
     assert both["ms_in_own_loops"] == rows["sac"]["ms_per_update"] + rows["ddpg"]["ms_per_update"]
     assert both["speedup_over_own_loops"] == both["ms_in_own_loops"] / both["ms_per_update"]
+
+
+def test_contacts_counts_penetrating_contacts_per_pair_touching_the_object():
+    import mujoco
+
+    from benchmarks import contacts
+    from envs import scene
+
+    model = scene.build_model("Lift")
+    cube, table, pad = (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)
+                        for n in ("cube_g0", "table_collision", "gripper0_right_finger1_pad_collision"))
+    counts = contacts.pair_counts(model, [cube, table, pad, pad, table], [table, cube, cube, table, pad],
+                                  [-1e-3, -2e-4, 5e-3, -1e-3, -1e-3], contacts.OBJECTS["Lift"])
+    # the pad's contact with the cube is not penetrating; the pad on the table does not touch the object
+    assert counts == {"cube_g0/table_collision": 2}
