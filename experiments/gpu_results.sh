@@ -4,7 +4,7 @@
 #   bash experiments/gpu_results.sh OUT_DIR PROGRAM [BUNDLE_DIR]
 #
 # OUT_DIR: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
-# figures, policies; never checkpoints; the tar holds one folder named after the task, which is
+# figures, policies; never checkpoints; the tar holds one folder named as PROGRAM's last part, which is
 # experiments/results/PROGRAM). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
 # BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
 # Environment: MINUTES (this whole call, default 9), START_MINUTES (start the program after the smoke only with
@@ -47,7 +47,9 @@ SMOKE=$WORK/smoke/$PROGRAM
 # Minutes of this call left, less $1; never 0, which as a --time-budget means no limit.
 minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }
 bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
-  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb -czf "$OUT_DIR/results.tgz" "$(basename "$RUN")"
+  # its one folder is named as the program's last part (lift, lift-dspear): experiments/results/PROGRAM
+  [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb --transform "s,^$TASK,$(basename "$PROGRAM")," \
+    -czf "$OUT_DIR/results.tgz" "$TASK"
 }
 if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
   JOB=$WORK/job/$(echo "$PROGRAM" | tr / -)

@@ -61,6 +61,12 @@ PROGRAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {  # name -> (task, algo
     **{f"envs_per_seed/mujoco_k{k}": ("Lift", "dspear,sac", cpu_k("mujoco", k, 5)) for k in (1, 100)},
     "envs_per_seed/robosuite_k1": ("Lift", "dspear,sac", cpu_k("robosuite", 1, 3)),
     **{f"envs_per_seed/mjx_k{k}": ("Lift", "dspear,sac", mjx_k(k)) for k in (10, 100)},
+    # One algorithm of a table or an ablation, a quarter of its envs: a task's whole table takes ~40 minutes of an
+    # H100 at the default physics (benchmarks/NOTES.md §34), more than a lease holds; each algorithm's program fits
+    # one, and experiments.paper joins a study's run folders of one task into its table as if one program made them.
+    **{f"{study}/{task.lower()}-{algo}": (task, algo, COMMON)
+       for study, algos in (("table", BASELINES), ("ablation", ABLATIONS)) for task in ("Lift", "Door")
+       for algo in algos.split(",")},
 }
 
 

@@ -211,11 +211,13 @@ def plot_stability(run_dir: str, path: str) -> None:
 
 
 def protocols(run_dirs: list[str]) -> dict[str, str]:
-    """env -> ``protocol_text`` of its run directories (joined where an env has several)."""
-    out = defaultdict(list)
+    """env -> ``protocol_text`` of its run directories (the different ones joined where an env has several: a table
+    run one algorithm a program states its protocol once)."""
+    out = defaultdict(dict)  # env -> texts in order, each once
     for run_dir in run_dirs:
         args = read_config(run_dir)["args"]
-        out[args["env"]].append(protocol_text(args, last_evaluations(read_csv(os.path.join(run_dir, EPISODES_CSV)))))
+        text = protocol_text(args, last_evaluations(read_csv(os.path.join(run_dir, EPISODES_CSV))))
+        out[args["env"]][text] = None
     return {env: "; ".join(texts) for env, texts in out.items()}
 
 

@@ -109,6 +109,19 @@ def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_rea
     assert paper.main([results]) == 0 and open(readme).read() == text  # regenerating changes nothing
 
 
+def test_a_table_run_one_algorithm_a_program_is_the_table_of_one_program(tmp_path):
+    """experiments.programs' per-algorithm programs (table/lift-dspear, ...) land one run folder per algorithm; the
+    table's rows and intervals are those of the one program that ran them all."""
+    finals = {"dspear": [300, 310, 320], "sac": [150, 160, 170], "td3": [305, 315, 310]}
+    whole, split = str(tmp_path / "whole"), str(tmp_path / "split")
+    write_run(os.path.join(whole, "table", "lift"), "Lift", finals)
+    for algo, returns in finals.items():
+        write_run(os.path.join(split, "table", f"lift-{algo}"), "Lift", {algo: returns})
+    table = lambda results: paper.generate(results)[0].split("Made by:")[0]  # noqa: E731 (the run list differs)
+    assert "| Lift | 310.00 ± 8.16 | 305.44 | 160.00 ± 8.16 |" in table(whole)
+    assert table(split) == table(whole)
+
+
 def test_generate_fails_cleanly_without_runs_or_markers(tmp_path, results, capsys):
     assert paper.main([str(tmp_path / "empty")]) == 2
     assert "no run directories" in capsys.readouterr().err

@@ -37,6 +37,14 @@ def test_a_program_that_the_cli_refuses_fails_the_check(monkeypatch):
         programs.check("table/lift")
 
 
+@pytest.mark.parametrize("study", ["table/lift", "table/door", "ablation/lift", "ablation/door"])
+def test_a_studys_one_algorithm_programs_are_its_program_split_by_algorithm(study):
+    task, algos, flags = programs.PROGRAMS[study]
+    parts = {name: programs.PROGRAMS[name] for name in programs.PROGRAMS if name.startswith(f"{study}-")}
+    assert [part[1] for part in parts.values()] == algos.split(",")
+    assert all(part[0] == task and part[2] == flags for part in parts.values())
+
+
 def test_the_smoke_is_the_full_program_for_two_chunks():
     full, smoke = programs.argv("table/lift"), programs.argv("table/lift", smoke=True)
     differ = [i for i, (a, b) in enumerate(zip(full, smoke)) if a != b]
