@@ -71,7 +71,8 @@ def stages(env, n_envs: int, reps: int) -> list[dict]:
     }
     rows, substeps = [], env.config.physics.substeps
     for name, fn in fns.items():
-        wall, cpu = timed_in_loop(fn, data, (goal_pos, goal_mat, initial), reps)
+        with env.physics_context():  # the stages trace with the env's contact points (its data's contact rows)
+            wall, cpu = timed_in_loop(fn, data, (goal_pos, goal_mat, initial), reps)
         rows.append(dict(stage=name, n_envs=n_envs, ms=wall, cpu_ms=cpu, per_control_step_ms=wall * substeps))
     actions = jnp.zeros((n_envs, 4))
     wall, cpu = timed(step, (state, actions), max(reps // 10, 3))

@@ -6,7 +6,8 @@ Two MJX colliders make more points than C MuJoCo (and so robosuite) does at the 
   spread over ~1.5 cm where a robosuite finger touches the cube, where C MuJoCo makes one point, the deepest of
   MJX's (the same depth and normal);
 - two boxes (``box_box``): always four points, which are C MuJoCo's points with one of them repeated (a finger pad
-  on the cube: C's two points, one of them three times in MJX), so that one point pressed three times as stiffly.
+  on the cube or on the door's handle: C's two points, one of them twice or three times in MJX, equal to ~1e-7 m),
+  so that one point pressed two or three times as stiffly.
 Those extra points held the cube otherwise than robosuite's fingers: a policy learned in robosuite lost its
 highest lifts on MJX (docs/design.md, "Task-level fidelity"). ``mujoco_points()`` swaps MJX's colliders of those
 pairs for ones that keep the deepest point of a mesh pair (one contact row per pair instead of four) and only the
@@ -28,6 +29,7 @@ from mujoco.mjx._src.types import GeomType
 MESH_PAIRS = ((GeomType.BOX, GeomType.MESH), (GeomType.MESH, GeomType.MESH))
 BOX_PAIR = (GeomType.BOX, GeomType.BOX)
 _NO_CONTACT = jnp.finfo(jnp.float32).max  # the distance MJX's colliders give a point that is not a contact
+_SAME_POINT = 1e-6  # m: two points of a pair closer than this are one point
 
 
 def deepest_point(collide):
@@ -51,7 +53,8 @@ def distinct_points(collide):
     def distinct(m, d, key, geom):
         dist, pos, frame = collide(m, d, key, geom)
         points = pos.reshape(-1, ncon, 3)
-        same = jnp.all(points[:, :, None, :] == points[:, None, :, :], axis=-1)  # [pair, point, other point]
+        # [pair, point, other point]; MJX's repeats agree to ~1e-7 m (float rounding), distinct points are mm apart
+        same = jnp.linalg.norm(points[:, :, None, :] - points[:, None, :, :], axis=-1) < _SAME_POINT
         repeat = jnp.any(jnp.tril(same, k=-1), axis=-1).reshape(-1)  # equals a point before it
         return jnp.where(repeat, _NO_CONTACT, dist), pos, frame
 

@@ -9,11 +9,13 @@ after the last integration and kinematics/contacts from the last substep's posit
 """
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from envs import solver
+from envs import contact_points, solver
 from envs.base import State
 from envs.task import EnvConfig, Task
 
@@ -57,7 +59,7 @@ class MjxEnv:
     # ----- public API -----------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> State:
         """A new episode from the task's ``sample_initial(key)``."""
-        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+        with self.physics_context():
             return self._sample_start(key, complete=True)
 
     def _sample_start(self, key: jax.Array, complete: bool) -> State:
@@ -74,7 +76,7 @@ class MjxEnv:
         is sampled from ``key`` (the task's ``placement_for``). ``key`` also seeds the episodes that follow.
         """
         placement, k_next = self.task.placement_for(qpos, key, placement)
-        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+        with self.physics_context():
             return self._start(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), placement, k_next)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -91,7 +93,7 @@ class MjxEnv:
         if jnp.shape(action) != (self.action_size,):
             raise ValueError(f"{self.task.name}.step: action has shape {tuple(jnp.shape(action))}, expected "
                              f"({self.action_size},) (one env's action; vmap step over a batch of envs)")
-        with jax.default_matmul_precision(self.config.physics.matmul_precision):
+        with self.physics_context():
             return self._step(state, action)
 
     def arm_torques(self, model: mjx.Model, data: mjx.Data, goal_pos: jax.Array, goal_mat: jax.Array,
@@ -101,6 +103,15 @@ class MjxEnv:
         jac_pos, jac_ori = mjx.jac(model, data, data.site_xpos[task.eef_site], task.eef_site_body)
         return task.osc_torques(mjx.full_m(model, data), jac_pos.T, jac_ori.T, data, goal_pos, goal_mat,
                                 initial_joint)
+
+    @contextlib.contextmanager
+    def physics_context(self):
+        """What MJX calls on this env's model are traced under: the physics' matmul precision and contact points
+        (``envs.contact_points``). The env's own methods enter it; enter it around any other such call."""
+        physics = self.config.physics
+        with (jax.default_matmul_precision(physics.matmul_precision),
+              contact_points.contact_points(physics.contact_points)):
+            yield
 
     # ----- internals ------------------------------------------------------------------------------
     def _step(self, state: State, action: jax.Array) -> State:

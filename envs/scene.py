@@ -30,6 +30,10 @@ LATCH_TIP = dict(contype=0, conaffinity=4)
 # robosuite's start 0, so that there the prism is the cylinder's distance from the post; between vertices it lies
 # just inside the rim.
 LATCH_TIP_SIDES = 16
+# The handle base (a cylinder the hand and fingers press on) as a prism too: as a capsule its rounded ends pressed the
+# hand otherwise than robosuite's flat ones (Door's seed-0 policy 73.1 on C MuJoCo, 79.4 as the prism, robosuite's
+# 88.5; docs/design.md, "Task-level fidelity").
+HANDLE_BASE_SIDES = 16
 FRAME = dict(contype=4, conaffinity=0)
 TABLE = dict(contype=0, conaffinity=1 | 2)
 FLOOR = dict(contype=0, conaffinity=1)       # robosuite's arena plane at z = 0, for objects (the arm cannot reach it)
@@ -71,7 +75,7 @@ LIFT_DIET = _GRIPPER_GEOMS + (GeomEdit("cube_g0", OBJECT),)
 DOOR_DIET = _GRIPPER_GEOMS + (
     GeomEdit("Door_panel", FIXTURE),
     GeomEdit("Door_handle", FIXTURE),
-    GeomEdit("Door_handle_base", FIXTURE, shape=("capsule", (0.025, 0.09375))),
+    GeomEdit("Door_handle_base", FIXTURE, shape=("prism", (HANDLE_BASE_SIDES,))),
     GeomEdit("Door_latch", LATCH),
     GeomEdit("Door_latch_tip", LATCH_TIP, shape=("prism", (LATCH_TIP_SIDES,))),
     GeomEdit("Door_l_frame", FRAME, shape=("capsule", (0.03, 0.3))),
@@ -110,6 +114,10 @@ class PhysicsConfig:
       collision: "diet", the collision geoms of ``DIETS`` (what MJX can step fast; docs/scene_diet.md), or
         "robosuite", every collision geom of robosuite's scene with its own shape and contact bits, for measuring
         what the diet changes (C MuJoCo only: MJX does not collide robosuite's cylinders with boxes).
+      contact_points: the points MJX's contacts of box and mesh pairs keep: "mujoco", those C MuJoCo (and so
+        robosuite) makes, a mesh pair's deepest point and a box pair's distinct points; "mjx", MJX's own four a
+        pair, which held the cube otherwise than robosuite's fingers (``envs.contact_points``). C MuJoCo's
+        backend makes its own points either way.
     """
 
     timestep: float = 0.002
@@ -124,6 +132,7 @@ class PhysicsConfig:
     matmul_precision: str = "highest"
     max_speed: float = 100.0
     collision: str = "diet"
+    contact_points: str = "mujoco"
 
     def __post_init__(self):
         control_dt = self.timestep * self.substeps
@@ -139,6 +148,8 @@ class PhysicsConfig:
             raise ValueError(f"max_speed must be > 0; got {self.max_speed}")
         if self.collision not in COLLISION_SETS:
             raise ValueError(f"collision must be one of {COLLISION_SETS}; got {self.collision!r}")
+        if self.contact_points not in CONTACT_POINTS:
+            raise ValueError(f"contact_points must be one of {CONTACT_POINTS}; got {self.contact_points!r}")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError(f"iterations and ls_iterations must be >= 1; got {self.iterations}, "
                              f"{self.ls_iterations}")
@@ -162,6 +173,7 @@ class PhysicsConfig:
 
 _PRECISIONS = ("highest", "high", "default")
 COLLISION_SETS = ("diet", "robosuite")
+CONTACT_POINTS = ("mujoco", "mjx")
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 

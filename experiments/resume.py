@@ -51,6 +51,11 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
     return dataclasses.replace(given, capacity=capacity if given.steps != saved.steps else saved.capacity)
 
 
+# Physics fields added after runs began recording theirs, with the value such a run simulated under: before
+# ``contact_points`` existed, MJX kept its own contact points.
+SIMULATED_BEFORE_RECORDED = {"contact_points": "mjx"}
+
+
 def recorded_physics(args: RunArgs) -> PhysicsConfig:
     """The simulation settings of the resumed run ``args``: those its config.json recorded, so that a changed default
     never changes a run halfway (noted on stderr where they differ from what its ``--physics`` gives under this
@@ -58,6 +63,7 @@ def recorded_physics(args: RunArgs) -> PhysicsConfig:
     recorded = rundir.read_config(args.resume).get("physics")
     if not recorded:  # the robosuite backend, or a run from before config.json recorded it
         return args.physics_config
+    recorded = {**SIMULATED_BEFORE_RECORDED, **recorded}
     try:
         physics = PhysicsConfig(**recorded)
     except (TypeError, ValueError) as err:  # a field this version lacks, or a value it refuses

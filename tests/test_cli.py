@@ -251,6 +251,9 @@ def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_
                                                "'ls_iterations=4,unrolled=True'); this version's defaults differ")
     assert resumed_with(dataclasses.asdict(PhysicsConfig())) == PhysicsConfig() and not capsys.readouterr().err
     assert resumed_with(None) == PhysicsConfig()  # robosuite's runs record none
+    before_points = {k: v for k, v in dataclasses.asdict(PhysicsConfig()).items() if k != "contact_points"}
+    assert resumed_with(before_points) == PhysicsConfig(contact_points="mjx")  # as MJX simulated before the field
+    assert "'contact_points=mjx'" in capsys.readouterr().err
     with pytest.raises(run_args.UsageError, match="records physics this version cannot simulate"):
         resumed_with({**older, "no_such_setting": 1})
 

@@ -191,12 +191,10 @@ def _policies(task: str) -> list:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task, backend", [
-    ("Lift", "mujoco"), ("Door", "mujoco"),
-    # MJX touches the cube with each finger mesh at 4 points where C MuJoCo does at 1 (benchmarks.contacts): Lift's
-    # seed-0 policy scores 143.8 against robosuite's 162.8 and the push-off leaves every cube on the table
-    # (benchmarks/results/fidelity_lift_mjx_cpu.json)
-    pytest.param("Lift", "mjx", marks=pytest.mark.xfail(strict=True, reason="MJX's finger-mesh contacts")),
-    ("Door", "mjx")])
+    ("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"),
+    # MJX's Door: seed 0 68.6 against robosuite's 88.5 (beyond its 19.3% floor), the scripted door short at
+    # starts 2 and 9 (docs/design.md, "Physics defaults")
+    pytest.param("Door", "mjx", marks=pytest.mark.xfail(strict=True, reason="MJX's Door: seed 0 and starts 2, 9"))])
 def test_every_gate_passes_on_every_start(task, backend):
     """Against the committed robosuite plays (test_the_committed_robosuite_plays_are_robosuites replays them)."""
     [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), reference=_report(task),

@@ -13,6 +13,7 @@ THIRD_PARTY = {
     "_impl": "mujoco.mjx.Data: MJX keeps contacts and constraint rows there",
     **dict.fromkeys(("_while_loop_scan", "_rescale", "_linesearch", "_update_constraint", "_update_gradient"),
                     "mujoco.mjx's solver, which envs/solver.py unrolls"),
+    "_COLLISION_FUNC": "mujoco.mjx's collider table, whose box and mesh entries envs/contact_points.py swaps",
     **dict.fromkeys(("_model", "_data"), "robosuite's MjSim wrappers: the mujoco.MjModel/MjData they hold"),
     **dict.fromkeys(("_check_success", "_check_grasp", "_gripper_to_target", "_gripper_to_handle", "_obs_cache",
                      "_observables", "_get_observations", "_ref_joint_pos_indexes"),
