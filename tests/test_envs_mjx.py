@@ -72,18 +72,19 @@ def test_diet_keeps_robosuite_layout_and_few_primitive_pairs(task, n_pairs):
     original = scene.robosuite_task(task).sim.model._model
     assert (model.nq, model.nv, model.nu) == (original.nq, original.nv, original.nu)
     np.testing.assert_allclose(model.body_mass[: model.nbody], original.body_mass, atol=0.01)  # cube size only
-    # the meshes: robosuite's convex hand and finger meshes, as robosuite has them, and Door's latch tip as a small
-    # convex prism (MJX collides it exactly; see the latch test below)
+    # the meshes: robosuite's convex hand and finger meshes, as robosuite has them, and Door's handle base and latch
+    # tip, cylinders in robosuite, as convex prisms (MJX collides them exactly; see the latch test below)
     meshes = [model.geom(g).name for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
     gripper = [f"gripper0_right_{part}_collision" for part in ("hand", "finger1", "finger2")]
-    assert meshes == gripper + (["Door_latch_tip"] if task == "Door" else [])
+    assert meshes == gripper + (["Door_handle_base", "Door_latch_tip"] if task == "Door" else [])
     for name in gripper:
         mine, theirs = model.geom(name), original.geom(name)
         np.testing.assert_array_equal(mine.pos, theirs.pos)
         a, b = model.mesh(mine.dataid[0]), original.mesh(theirs.dataid[0])
         np.testing.assert_array_equal(model.mesh_vert[a.vertadr[0]:][:a.vertnum[0]],
                                       original.mesh_vert[b.vertadr[0]:][:b.vertnum[0]])
-    assert list(model.mesh_vertnum) == [102, 18] + ([2 * scene.LATCH_TIP_SIDES] if task == "Door" else [])
+    prisms = [2 * scene.HANDLE_BASE_SIDES, 2 * scene.LATCH_TIP_SIDES] if task == "Door" else []
+    assert list(model.mesh_vertnum) == [102, 18] + prisms
     mjx.put_model(model)  # raises where a candidate pair is one MJX cannot collide (a cylinder with a box)
     assert model.geom("floor").type == mujoco.mjtGeom.mjGEOM_PLANE and model.geom("floor").pos[2] == 0.0
     # robosuite's air is kept: the hand sliding on the door panel needs it to move as in robosuite
