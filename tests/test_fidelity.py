@@ -191,10 +191,7 @@ def _policies(task: str) -> list:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task, backend", [
-    ("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"),
-    # MJX's Door: seed 0 68.6 against robosuite's 88.5 (beyond its 19.3% floor), the scripted door short at
-    # starts 2 and 9 (docs/design.md, "Physics defaults")
-    pytest.param("Door", "mjx", marks=pytest.mark.xfail(strict=True, reason="MJX's Door: seed 0 and starts 2, 9"))])
+    ("Lift", "mujoco"), ("Door", "mujoco"), ("Lift", "mjx"), ("Door", "mjx")])
 def test_every_gate_passes_on_every_start(task, backend):
     """Against the committed robosuite plays (test_the_committed_robosuite_plays_are_robosuites replays them)."""
     [report] = fidelity.run_gates(task, backend, ("",), 10, _policies(task), reference=_report(task),
