@@ -62,14 +62,18 @@ def config(run_dir: str) -> dict:
 
 
 def protocol_lines(dirs: list[str]) -> list[str]:
-    """One line per run directory: what made it (task, algorithms, seeds, steps, K, backend, device)."""
+    """One line per run directory: what made it (task, algorithms, seeds, steps and how far it ran, K, backend, the
+    device's kind)."""
     lines = []
     for d in dirs:
         c = config(d)
         a = c["args"]
+        episodes = os.path.join(d, rundir.EPISODES_CSV)
+        reached = max((int(r["step"]) for r in report.read_csv(episodes)), default=0) if os.path.exists(episodes) else 0
+        partial = f" (stopped at {reached:,}: partial)" if reached < a["steps"] else ""
         lines.append(f"- `{os.path.relpath(d, os.path.dirname(os.path.dirname(d)))}`: {a['env']}, {a['algo']}, "
-                     f"{a['seeds']} seeds × {a['steps']:,} steps, K={a['envs_per_seed']}, "
-                     f"backend {c['backend']}, {c['device']}, jax {c['jax']}")
+                     f"{a['seeds']} seeds × {a['steps']:,} steps{partial}, K={a['envs_per_seed']}, "
+                     f"backend {c['backend']}, {c.get('device_kind', c['device'])}, jax {c['jax']}")
     return lines
 
 
@@ -278,7 +282,9 @@ def generate(results: str) -> tuple[str, list[str]]:
         ours, robosuite = report.collect(table)
         lines += ["## Final performance", "", report.table_markdown(ours, robosuite or None, report.protocols(table),
                                                                    published.load()).rstrip()]
-        lines += ["", "D-SPEAR against each baseline, over seeds:", ""] + differences_markdown(ours)
+        differences = differences_markdown(ours)
+        if differences:  # a table of D-SPEAR alone (one algorithm's program so far) has no baseline to subtract
+            lines += ["", "D-SPEAR against each baseline, over seeds:", ""] + differences
         report.plot_curves(table, os.path.join(results, "curves.png"))
         written.append("curves.png")
         lines += ["", "![curves](curves.png)", "", "Made by:"] + protocol_lines(table)

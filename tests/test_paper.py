@@ -122,6 +122,22 @@ def test_a_table_run_one_algorithm_a_program_is_the_table_of_one_program(tmp_pat
     assert table(split) == table(whole)
 
 
+def test_a_program_stopped_before_its_steps_is_marked_partial_with_its_card_and_no_empty_difference_list(tmp_path):
+    """A lease's time budget stops a program mid-run (table/lift-dspear at 185,000 of 250,000 on an H200): its line
+    under "Made by" says where it stopped and on which card; D-SPEAR alone has no baseline to subtract."""
+    run = str(tmp_path / "results" / "table" / "lift-dspear")
+    write_run(run, "Lift", {"dspear": [300, 310, 320]})
+    with open(os.path.join(run, "config.json")) as f:
+        c = json.load(f)
+    c["args"]["steps"], c["device_kind"] = 250_000, "NVIDIA H200"
+    with open(os.path.join(run, "config.json"), "w") as f:
+        json.dump(c, f)
+    block = paper.generate(str(tmp_path / "results"))[0]
+    assert ("- `table/lift-dspear`: Lift, dspear, 3 seeds × 250,000 steps (stopped at 2,000: partial), K=1, backend "
+            "mjx, NVIDIA H200, jax 0.11.2") in block
+    assert "against each baseline" not in block
+
+
 def test_generate_fails_cleanly_without_runs_or_markers(tmp_path, results, capsys):
     assert paper.main([str(tmp_path / "empty")]) == 2
     assert "no run directories" in capsys.readouterr().err
