@@ -222,14 +222,22 @@ def protocols(run_dirs: list[str]) -> dict[str, str]:
 
 
 def collect(run_dirs: list[str]):
-    """(ours, robosuite): env -> algo -> seed -> final score, from each run directory's CSVs."""
-    ours, robosuite = {}, {}
+    """(ours, robosuite): env -> algo -> seed -> final score, from each run directory's CSVs. Two directories holding
+    one task's algorithm at one seed (say a whole table and one algorithm's program of it, on other physics) raise a
+    one-line ValueError: one table row is never two runs' scores merged."""
+    ours, robosuite, held = {}, {}, {}
     for run_dir in run_dirs:
         env = _env_of(run_dir)
-        ours.setdefault(env, {}).update(final_scores(read_csv(os.path.join(run_dir, EPISODES_CSV))))
+        for algo, by_seed in final_scores(read_csv(os.path.join(run_dir, EPISODES_CSV))).items():
+            for seed in by_seed:
+                if (other := held.setdefault((env, algo, seed), run_dir)) != run_dir:
+                    raise ValueError(f"{other} and {run_dir} both hold {env} {algo} seed {seed}; move one out of "
+                                     "the results folder")
+            ours.setdefault(env, {}).setdefault(algo, {}).update(by_seed)
         rs_path = os.path.join(run_dir, ROBOSUITE_CSV)
         if os.path.exists(rs_path):
-            robosuite.setdefault(env, {}).update(final_scores(read_csv(rs_path)))
+            for algo, by_seed in final_scores(read_csv(rs_path)).items():
+                robosuite.setdefault(env, {}).setdefault(algo, {}).update(by_seed)
     return ours, robosuite
 
 

@@ -138,6 +138,21 @@ def test_a_program_stopped_before_its_steps_is_marked_partial_with_its_card_and_
     assert "against each baseline" not in block
 
 
+def test_a_table_joins_one_algorithms_seeds_run_apart_and_refuses_one_seed_held_twice(tmp_path, capsys):
+    """Seeds 0–2 and 3–4 of D-SPEAR run as two programs are one row of five seeds; a second run of D-SPEAR seed 0 (a
+    whole table beside one algorithm's program of it, say) is refused in one line, never merged or dropped."""
+    results = str(tmp_path / "results")
+    write_run(os.path.join(results, "table", "lift-dspear"), "Lift", {"dspear": [300, 310, 320]})
+    write_run(os.path.join(results, "table", "lift-dspear-more"), "Lift", {"dspear": [330, 340]}, first_seed=3)
+    assert "| Lift | 320.00 ± 14.14 | 305.44 |" in paper.generate(results)[0]
+    write_run(os.path.join(results, "table", "lift"), "Lift", {"dspear": [100], "sac": [150]})
+    open(os.path.join(results, "README.md"), "w").write(f"{paper.BEGIN}\n{paper.END}\n")
+    assert paper.main([results]) == 2
+    said = capsys.readouterr().err.strip()
+    assert said.endswith("table/lift-dspear both hold Lift dspear seed 0; move one out of the results folder")
+    assert "\n" not in said
+
+
 def test_generate_fails_cleanly_without_runs_or_markers(tmp_path, results, capsys):
     assert paper.main([str(tmp_path / "empty")]) == 2
     assert "no run directories" in capsys.readouterr().err
