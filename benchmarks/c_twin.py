@@ -68,8 +68,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     import envs
 
-    physics = PhysicsConfig(max_speed=float("inf"),  # only non-finite states restart: the speeds are the report
-                            **({"iterations": args.iterations} if args.iterations else {}))
+    physics = PhysicsConfig.for_engine("mjx", max_speed=float("inf"),  # only non-finite states restart: the speeds
+                                       **({"iterations": args.iterations} if args.iterations else {}))  # are the report
     env = envs.make(args.task, backend="mjx", physics=physics)
     reset_keys, actions = warmup_actions(args.seed, args.envs_per_seed, args.steps)
     starts = np.asarray(jax.vmap(lambda k: env.task.sample_initial(k)[0])(reset_keys))

@@ -40,10 +40,11 @@ def write_report(path, args, results) -> None:
 
 
 def physics(variant: str):
-    """``envs.scene.PhysicsConfig`` from ``"field=value,..."`` overrides ("" is the default config)."""
+    """The MJX scene's ``envs.scene.PhysicsConfig`` from ``"field=value,..."`` overrides of MJX's defaults ("" is
+    MJX's default config)."""
     from envs.scene import PhysicsConfig
 
     try:
-        return PhysicsConfig.parse(variant)
+        return PhysicsConfig.parse(variant, engine="mjx")
     except ValueError as err:
         raise SystemExit(str(err)) from None

@@ -150,7 +150,7 @@ def main(argv=None) -> dict:
                 natives = {"native": envs.make(task, backend="mujoco", n=1).single()}
                 for overrides in args.physics:
                     natives[f"native {overrides}"] = envs.make(
-                        task, backend="mujoco", n=1, physics=PhysicsConfig.parse(overrides)).single()
+                        task, backend="mujoco", n=1, physics=PhysicsConfig.parse(overrides, engine="mujoco")).single()
                 replayers[task] = (RobosuiteEnv(task), natives)
             replay_in_robosuite(records, history, args.replay, *replayers[task])
         joints = collections.Counter(r["joint"] for r in records)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from envs.mjx_env import MjxEnv
+from envs.mjx_env import MjxEnv, mjx_config
 from envs.task import EnvConfig, Sampler, Task
 
 
@@ -59,7 +59,8 @@ class Door(MjxEnv):
     """Open the latched door: pure JAX, jit/vmap over any batch, auto-reset inside ``step``.
 
     Construct with keyword settings, ``Door(horizon=500, init_noise=0.02, physics=PhysicsConfig(...),
-    osc=OscConfig(...))`` (fields of ``envs.task.EnvConfig``; defaults are the paper's protocol).
+    osc=OscConfig(...))`` (fields of ``envs.task.EnvConfig``; defaults are the paper's protocol, the physics
+    MJX's: ``PhysicsConfig.for_engine("mjx")``).
 
     Contract (shared with the robosuite backend):
       reset(key) -> State; step(state, action[4] in [-1, 1]) -> State;
@@ -80,4 +81,4 @@ class Door(MjxEnv):
     """
 
     def __init__(self, **config):
-        super().__init__(DoorTask(EnvConfig(**config)))
+        super().__init__(DoorTask(mjx_config(**config)))

@@ -261,7 +261,7 @@ class Compared:
 
         if backend not in COMPARED:
             raise ValueError(f"unknown compared backend {backend!r}; valid: {', '.join(COMPARED)}")
-        self.task, self.backend, self.physics = task, backend, PhysicsConfig.parse(physics)
+        self.task, self.backend, self.physics = task, backend, PhysicsConfig.parse(physics, engine=backend)
         if backend == "mujoco":
             self.env = make(task, backend="mujoco", n=1, physics=self.physics).single()
         else:

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.mjx_env import MjxEnv
+from envs.mjx_env import MjxEnv, mjx_config
 from envs.task import EnvConfig, Sampler, Task, wxyz_to_xyzw
 
 
@@ -52,7 +52,8 @@ class Lift(MjxEnv):
     """Lift the cube: pure JAX, jit/vmap over any batch, auto-reset inside ``step``.
 
     Construct with keyword settings, ``Lift(horizon=500, init_noise=0.02, physics=PhysicsConfig(...),
-    osc=OscConfig(...))`` (fields of ``envs.task.EnvConfig``; defaults are the paper's protocol).
+    osc=OscConfig(...))`` (fields of ``envs.task.EnvConfig``; defaults are the paper's protocol, the physics
+    MJX's: ``PhysicsConfig.for_engine("mjx")``).
 
     Contract (shared with the robosuite backend):
       reset(key) -> State; step(state, action[4] in [-1, 1]) -> State;
@@ -72,4 +73,4 @@ class Lift(MjxEnv):
     """
 
     def __init__(self, **config):
-        super().__init__(LiftTask(EnvConfig(**config)))
+        super().__init__(LiftTask(mjx_config(**config)))

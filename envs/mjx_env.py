@@ -15,11 +15,17 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from envs import contact_points, solver
+from envs import contact_points, scene, solver
 from envs.base import State
 from envs.task import EnvConfig, Task
 
-__all__ = ["EnvConfig", "MjxEnv"]  # EnvConfig lives in envs.task; callers also import it from here
+__all__ = ["EnvConfig", "MjxEnv", "mjx_config"]  # EnvConfig lives in envs.task; callers also import it from here
+
+
+def mjx_config(**config) -> EnvConfig:
+    """The ``EnvConfig`` of ``config``'s fields, simulated at MJX's physics defaults where ``physics`` is not given
+    (``scene.PhysicsConfig.for_engine``; EnvConfig's own default is C MuJoCo's)."""
+    return EnvConfig(**{"physics": scene.PhysicsConfig.for_engine("mjx"), **config})
 
 
 class MjxEnv:

@@ -86,7 +86,8 @@ CONTROL_DT = 0.05  # s: robosuite's 20 Hz control
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    """Simulation settings of the scene on MJX and C MuJoCo (defaults pass the task-level fidelity gates).
+    """Simulation settings of the scene on MJX and C MuJoCo. The field defaults are C MuJoCo's; ``for_engine`` gives
+    each engine's (``ENGINE_DEFAULTS``): each passes the task-level fidelity gates on its engine.
 
     Fields:
       timestep: physics step in seconds (robosuite: 0.002).
@@ -95,8 +96,8 @@ class PhysicsConfig:
       iterations: constraint solver iterations (robosuite: 100). 10, with 50 line-search iterations, is the
         cheapest setting that passes the task-level fidelity gates on C MuJoCo (``envs.fidelity``): the solves
         converge within 10 there, so 10 and 100 step alike. What fewer do: docs/design.md, "Physics defaults".
-      ls_iterations: line-search iterations per solver iteration (robosuite: 50). MJX runs them as a
-        fixed-length scan, all of them under vmap, so they are most of the solver's cost on a GPU.
+      ls_iterations: line-search iterations per solver iteration (robosuite: 50; MJX's default 8). MJX runs them
+        as a fixed-length scan, all of them under vmap, so they are most of the solver's cost on a GPU.
       tolerance: solver early-exit tolerance (robosuite: 1e-8).
       cone: friction cone, "elliptic" (robosuite) or "pyramidal".
       unrolled: run the constraint solver with every iteration and line-search trip taken, unrolled, converged
@@ -155,8 +156,16 @@ class PhysicsConfig:
                              f"{self.ls_iterations}")
 
     @classmethod
-    def parse(cls, overrides: str) -> "PhysicsConfig":
-        """A config from ``"field=value,..."`` overrides of the defaults ("" is the default config)."""
+    def for_engine(cls, engine: str, **fields) -> "PhysicsConfig":
+        """The config ``engine`` ("mjx" | "mujoco") simulates with by default (``ENGINE_DEFAULTS`` over the field
+        defaults above), with ``fields`` over it."""
+        if engine not in ENGINE_DEFAULTS:
+            raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(ENGINE_DEFAULTS)}")
+        return cls(**{**ENGINE_DEFAULTS[engine], **fields})
+
+    @classmethod
+    def parse(cls, overrides: str, *, engine: str) -> "PhysicsConfig":
+        """A config from ``"field=value,..."`` overrides of ``engine``'s defaults ("" is its default config)."""
         types = {f.name: type(getattr(cls(), f.name)) for f in dataclasses.fields(cls)}
         values = {}
         for item in filter(None, overrides.split(",")):
@@ -168,9 +177,13 @@ class PhysicsConfig:
             except (KeyError, ValueError):
                 raise ValueError(f"bad physics override {item!r}: use field=value with field one of "
                                  f"{', '.join(types)}") from None
-        return cls(**values)
+        return cls.for_engine(engine, **values)
 
 
+# Where an engine's default differs from the field defaults of PhysicsConfig (C MuJoCo's): the cheapest setting that
+# passes every task-level fidelity gate on that engine (``envs.fidelity``). MJX's line search passes them at 8 trips,
+# which halves its step on a GPU; C MuJoCo's throws the cube there (docs/design.md, "Physics defaults").
+ENGINE_DEFAULTS = {"mujoco": {}, "mjx": {"ls_iterations": 8}}
 _PRECISIONS = ("highest", "high", "default")
 COLLISION_SETS = ("diet", "robosuite")
 CONTACT_POINTS = ("mujoco", "mjx")

@@ -29,7 +29,8 @@ class EnvConfig:
     Fields:
       horizon: control steps per episode; reaching it truncates (``truncated=1``), it is not a terminal.
       init_noise: std of the gaussian noise on the 7 initial arm joints (robosuite's "default" noise).
-      physics: timestep, substeps and solver settings (``envs.scene.PhysicsConfig``).
+      physics: timestep, substeps and solver settings (``envs.scene.PhysicsConfig``; C MuJoCo's defaults here, MJX's
+        where ``envs.lift.Lift`` or ``envs.door.Door`` is built without it).
       osc: controller gains and scaling (``envs.osc.OscConfig``).
     """
 

@@ -74,8 +74,8 @@ def returns(policies: list[policy_lib.Policy], task: str, backend: str, episodes
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "mjx":
-        return jax_returns(policies, make_env(task, backend, PhysicsConfig.parse(physics)), episodes)
-    make = (native_factory(task, PhysicsConfig.parse(physics)) if backend == "mujoco"
+        return jax_returns(policies, make_env(task, backend, PhysicsConfig.parse(physics, engine="mjx")), episodes)
+    make = (native_factory(task, PhysicsConfig.parse(physics, engine="mujoco")) if backend == "mujoco"
             else functools.partial(make_env, task, backend))
     return host_returns(policies, make, episodes, workers)
 

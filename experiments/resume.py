@@ -60,7 +60,8 @@ def recorded_physics(args: RunArgs) -> PhysicsConfig:
     """The simulation settings of the resumed run ``args``: those its config.json recorded, so that a changed default
     never changes a run halfway (noted on stderr where they differ from what its ``--physics`` gives under this
     version's defaults); its ``physics_config`` where none were recorded."""
-    recorded = rundir.read_config(args.resume).get("physics")
+    config = rundir.read_config(args.resume)
+    recorded = config.get("physics")
     if not recorded:  # the robosuite backend, or a run from before config.json recorded it
         return args.physics_config
     recorded = {**SIMULATED_BEFORE_RECORDED, **recorded}
@@ -70,7 +71,7 @@ def recorded_physics(args: RunArgs) -> PhysicsConfig:
         raise UsageError(f"--resume {args.resume}: its config.json records physics this version cannot simulate "
                          f"({err}); resume it with the version that wrote it") from None
     if physics != args.physics_config:
-        defaults = dataclasses.asdict(PhysicsConfig())
+        defaults = dataclasses.asdict(PhysicsConfig.for_engine(config.get("backend") or args.resolved_backend()))
         overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
         print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
               f"defaults differ", file=sys.stderr)

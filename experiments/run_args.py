@@ -368,6 +368,7 @@ class RunArgs:
         once; a one-line UsageError for a bad value. A resumed run simulates with what it recorded instead
         (``experiments.resume.recorded_physics``)."""
         try:
-            return PhysicsConfig.parse(self.physics)
+            # robosuite simulates with its own settings (--physics is refused there): C MuJoCo's stand in, unused
+            return PhysicsConfig.parse(self.physics, engine="mjx" if self.resolved_backend() == "mjx" else "mujoco")
         except ValueError as err:
             raise UsageError(f"--physics {self.physics!r}: {err}") from None

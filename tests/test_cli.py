@@ -263,12 +263,15 @@ def test_physics_is_parsed_once_into_the_config_the_runner_gets(monkeypatch):
 
     args = run_args.RunArgs(backend="mjx", physics="timestep=0.0025,substeps=20", steps=800, warmup=200,
                             eval_every=400, eval_episodes=2, hidden="16,16", batch_size=16, seeds=1, algo="sac")
-    assert args.physics_config is args.physics_config == PhysicsConfig(timestep=0.0025, substeps=20)
+    mjx = PhysicsConfig(timestep=0.0025, substeps=20, ls_iterations=8)  # over MJX's defaults
+    assert args.physics_config is args.physics_config == mjx
     made = []
     monkeypatch.setattr(cli, "make_env", lambda name, backend, physics=None: made.append(physics) or
                         pendulum_env.PendulumEnv())
     cli.build_runner(args)
-    assert made == [PhysicsConfig(timestep=0.0025, substeps=20)]
+    assert made == [mjx]
+    native = run_args.RunArgs(backend="mujoco", physics="timestep=0.0025,substeps=20")
+    assert native.physics_config == PhysicsConfig(timestep=0.0025, substeps=20)  # over C MuJoCo's
 
 
 # config.json's "args" as the CLI wrote it before the hyperparameters' flags were derived from the library's configs

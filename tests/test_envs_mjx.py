@@ -341,13 +341,13 @@ def test_step_jit_vmap_over_two_envs_and_auto_reset(cls):
 def test_physics_config_parses_overrides_and_keeps_the_20hz_control_step():
     from envs.scene import PhysicsConfig
 
-    config = PhysicsConfig.parse("timestep=0.002,substeps=25,iterations=10")
+    config = PhysicsConfig.parse("timestep=0.002,substeps=25,iterations=10", engine="mujoco")
     assert (config.timestep, config.substeps, config.iterations) == (0.002, 25, 10)
-    assert PhysicsConfig.parse("") == PhysicsConfig()
+    assert PhysicsConfig.parse("", engine="mujoco") == PhysicsConfig()
     with pytest.raises(ValueError, match="20 Hz"):
-        PhysicsConfig.parse("timestep=0.004,substeps=10")
+        PhysicsConfig.parse("timestep=0.004,substeps=10", engine="mjx")
     with pytest.raises(ValueError, match="field one of timestep"):
-        PhysicsConfig.parse("dt=0.001")
+        PhysicsConfig.parse("dt=0.001", engine="mjx")
     with pytest.raises(ValueError, match="solver must be one of"):
         PhysicsConfig(solver="pgs")
 
@@ -365,7 +365,7 @@ def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop(lift, p
 
     from envs import solver
 
-    m = Lift(physics=scene.PhysicsConfig.parse(physics)).model
+    m = Lift(physics=scene.PhysicsConfig.parse(physics, engine="mjx")).model
     start = lift["reset_to"](lift["qpos"], lift["qvel"], jax.random.PRNGKey(0))
     d = lift["step"](start, jnp.zeros(4)).pipeline_state
     ref, out = jax.jit(mjx.solve)(m, d), jax.jit(solver.solve)(m, d)
@@ -380,6 +380,27 @@ def test_unrolled_solver_equals_mjx_solve_and_has_no_data_dependent_loop(lift, p
 def test_unrolled_physics_is_a_physics_override():
     from envs.scene import PhysicsConfig
 
-    assert PhysicsConfig.parse("unrolled=1").unrolled and not PhysicsConfig.parse("unrolled=false").unrolled
+    assert (PhysicsConfig.parse("unrolled=1", engine="mjx").unrolled
+            and not PhysicsConfig.parse("unrolled=false", engine="mjx").unrolled)
     with pytest.raises(ValueError, match="bad physics override"):
-        PhysicsConfig.parse("unrolled=maybe")
+        PhysicsConfig.parse("unrolled=maybe", engine="mjx")
+
+
+def test_each_engine_simulates_at_its_own_defaults_and_overrides_go_over_them(lift):
+    """MJX's line search passes the fidelity gates at 8 trips, C MuJoCo's needs 50 (docs/design.md, "Physics
+    defaults"): an MJX env built without physics takes MJX's, a native env C MuJoCo's, and an override of either
+    engine's defaults is kept as given."""
+    from envs import make
+    from envs.scene import ENGINE_DEFAULTS, PhysicsConfig
+
+    assert ENGINE_DEFAULTS["mjx"] == {"ls_iterations": 8} and ENGINE_DEFAULTS["mujoco"] == {}
+    assert lift["env"].config.physics == PhysicsConfig.for_engine("mjx") == PhysicsConfig(ls_iterations=8)
+    assert lift["env"].model.opt.ls_iterations == 8  # what MJX steps with
+    native = make("Lift", backend="mujoco")
+    assert native.task.config.physics == PhysicsConfig.for_engine("mujoco") == PhysicsConfig()
+    assert native.task.mj_model.opt.ls_iterations == 50
+    assert PhysicsConfig.parse("ls_iterations=50", engine="mjx") == PhysicsConfig()
+    assert PhysicsConfig.parse("iterations=20", engine="mjx") == PhysicsConfig(iterations=20, ls_iterations=8)
+    assert Lift(physics=PhysicsConfig()).config.physics.ls_iterations == 50  # one given whole is kept whole
+    with pytest.raises(ValueError, match="unknown engine 'robosuite'; valid: mujoco, mjx"):
+        PhysicsConfig.for_engine("robosuite")

@@ -102,7 +102,7 @@ def test_mjx_refuses_robosuites_collision_set_and_a_bad_one_is_refused():
     with pytest.raises(ValueError, match="use the mujoco backend"):
         Lift(physics=scene.PhysicsConfig(collision="robosuite"))
     with pytest.raises(ValueError, match="collision must be one of"):
-        scene.PhysicsConfig.parse("collision=full")
+        scene.PhysicsConfig.parse("collision=full", engine="mujoco")
 
 
 @pytest.mark.parametrize("task, probe, start", [
