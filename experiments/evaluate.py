@@ -14,8 +14,9 @@ shares).
   while its GPU stays free. A run directory's returns go to RUN_DIR/robosuite_eval.csv (eval_episodes.csv's
   layout) and its report is rewritten with a "(robosuite)" column beside ours.
 - ``mjx``: a policy's episodes as one jitted batch (minutes of compilation on a CPU, once per actor shape);
-  ``mujoco``: the same scene in MuJoCo's C engine on the host (``envs.native``). Both use the run's own
-  ``--physics`` where it trained on that scene; printed, nothing written.
+  ``mujoco``: the same scene in MuJoCo's C engine on the host (``envs.native``). On the engine a run trained on,
+  the physics its config.json recorded; on the other, its ``--physics`` over that engine's defaults
+  (``run_physics``); printed, nothing written.
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ import numpy as np
 
 from dspear_jax import compile_cache, episodes as episodes_lib, host_workers, policy as policy_lib
 from envs.scene import PhysicsConfig
-from experiments import report, rundir
+from experiments import report, resume, rundir
 from experiments.logs import EPISODE_FIELDS
 from experiments.tasks import make_env, native_factory  # the envs (tests stand the pendulum in for make_env)
 
@@ -68,16 +69,30 @@ def jax_returns(policies: list[policy_lib.Policy], env, episodes: int) -> list[l
 
 
 def returns(policies: list[policy_lib.Policy], task: str, backend: str, episodes: int, workers: int = 1,
-            physics: str = "") -> list[list[float]]:
+            physics: PhysicsConfig | None = None) -> list[list[float]]:
     """Each policy's deterministic returns on ``task`` in ``backend`` ("robosuite", "mujoco": host envs over
-    ``workers`` processes; "mjx": batched in JAX), the MJX scene's with the overrides ``physics``."""
+    ``workers`` processes; "mjx": batched in JAX), the MJX scene's simulated with ``physics`` (None: the engine's
+    defaults)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "mjx":
-        return jax_returns(policies, make_env(task, backend, PhysicsConfig.parse(physics, engine="mjx")), episodes)
-    make = (native_factory(task, PhysicsConfig.parse(physics, engine="mujoco")) if backend == "mujoco"
-            else functools.partial(make_env, task, backend))
+        return jax_returns(policies, make_env(task, backend, physics), episodes)
+    make = (native_factory(task, physics) if backend == "mujoco" else functools.partial(make_env, task, backend))
     return host_returns(policies, make, episodes, workers)
+
+
+def run_physics(config: dict, backend: str) -> PhysicsConfig | None:
+    """The simulation a run's policies play with on ``backend``, from its config.json (``config``): on the engine it
+    trained on, the physics it recorded (a later change of the defaults never changes its scene); on the other
+    engine, its --physics over that engine's defaults (MJX's line search passes the gates at 8 trips, C MuJoCo's
+    throws the cube there); None (the defaults) for robosuite, or a run of robosuite's."""
+    if backend == "robosuite":
+        return None
+    trained_on = config.get("backend")
+    if trained_on == backend and (recorded := resume.physics_recorded(config)) is not None:
+        return recorded
+    return PhysicsConfig.parse(config["args"].get("physics", "") if trained_on in ("mjx", "mujoco") else "",
+                               engine=backend)
 
 
 def _check_task(policies: list[policy_lib.Policy], source: str) -> str:
@@ -105,10 +120,9 @@ def main(argv=None) -> int:
     try:
         policies = rundir.read_policies(a.source) if is_run else [policy_lib.load(a.source)]
         task = _check_task(policies, a.source)
-        physics = ""
+        physics = None
         if is_run and os.path.isfile(rundir.path(a.source, rundir.CONFIG)):
-            config = rundir.read_config(a.source)
-            physics = config["args"].get("physics", "") if config.get("backend") in ("mjx", "mujoco") else ""
+            physics = run_physics(rundir.read_config(a.source), a.backend)
         results = returns(policies, task, a.backend, a.episodes, a.workers or os.cpu_count() or 1, physics)
     except (ValueError, OSError, host_workers.WorkerError) as err:
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)

@@ -56,23 +56,33 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
 SIMULATED_BEFORE_RECORDED = {"contact_points": "mjx"}
 
 
+def physics_recorded(config: dict) -> PhysicsConfig | None:
+    """The simulation a run's config.json (``config``) recorded, fields it predates at what simulated before them;
+    None where it recorded none (robosuite's runs, runs older than the record). ValueError for a field this version
+    lacks or a value it refuses."""
+    if not config.get("physics"):
+        return None
+    try:
+        return PhysicsConfig(**{**SIMULATED_BEFORE_RECORDED, **config["physics"]})
+    except TypeError as err:  # a field this version lacks
+        raise ValueError(str(err)) from None
+
+
 def recorded_physics(args: RunArgs) -> PhysicsConfig:
     """The simulation settings of the resumed run ``args``: those its config.json recorded, so that a changed default
     never changes a run halfway (noted on stderr where they differ from what its ``--physics`` gives under this
     version's defaults); its ``physics_config`` where none were recorded."""
     config = rundir.read_config(args.resume)
-    recorded = config.get("physics")
-    if not recorded:  # the robosuite backend, or a run from before config.json recorded it
-        return args.physics_config
-    recorded = {**SIMULATED_BEFORE_RECORDED, **recorded}
     try:
-        physics = PhysicsConfig(**recorded)
-    except (TypeError, ValueError) as err:  # a field this version lacks, or a value it refuses
+        physics = physics_recorded(config)
+    except ValueError as err:  # a field this version lacks, or a value it refuses
         raise UsageError(f"--resume {args.resume}: its config.json records physics this version cannot simulate "
                          f"({err}); resume it with the version that wrote it") from None
+    if physics is None:  # the robosuite backend, or a run from before config.json recorded it
+        return args.physics_config
     if physics != args.physics_config:
         defaults = dataclasses.asdict(PhysicsConfig.for_engine(config.get("backend") or args.resolved_backend()))
-        overrides = ",".join(f"{k}={v}" for k, v in recorded.items() if v != defaults.get(k))
+        overrides = ",".join(f"{k}={v}" for k, v in dataclasses.asdict(physics).items() if v != defaults.get(k))
         print(f"note: --resume {args.resume} simulates as the run did (--physics {overrides!r}); this version's "
               f"defaults differ", file=sys.stderr)
     return physics

@@ -95,3 +95,24 @@ def test_a_folder_without_policies_is_refused_in_one_line(tmp_path, capsys):
     assert evaluate.main([str(tmp_path), "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err and "no policies" in err and "not a run directory" in err
+
+
+def test_a_runs_policies_play_its_recorded_physics_on_its_engine_and_the_other_engines_defaults_there():
+    """An MJX run recorded before MJX's default became 10 / 8 plays on MJX at its recorded 10 / 50 (a changed default
+    never changes its scene); on C MuJoCo at C MuJoCo's defaults with its --physics over them (MJX's 8 line-search
+    trips throw C MuJoCo's cube); robosuite simulates with its own."""
+    import dataclasses
+
+    from envs.scene import PhysicsConfig
+
+    recorded = dataclasses.asdict(PhysicsConfig())  # 10 / 50, as table/lift-dspear recorded it
+    config = {"args": {"physics": "iterations=20"}, "backend": "mjx", "physics": recorded}
+    assert evaluate.run_physics(config, "mjx") == PhysicsConfig() != PhysicsConfig.for_engine("mjx")
+    assert evaluate.run_physics(config, "mujoco") == PhysicsConfig(iterations=20)
+    assert evaluate.run_physics(config, "robosuite") is None
+    older = {"args": {"physics": "iterations=20"}, "backend": "mjx"}  # no record: its flag over the defaults
+    assert evaluate.run_physics(older, "mjx") == PhysicsConfig.for_engine("mjx", iterations=20)
+    robosuites = {"args": {"physics": ""}, "backend": "robosuite", "physics": None}
+    assert evaluate.run_physics(robosuites, "mujoco") == PhysicsConfig()
+    with pytest.raises(ValueError, match="no_such_setting"):
+        evaluate.run_physics({**config, "physics": {**recorded, "no_such_setting": 1}}, "mjx")
