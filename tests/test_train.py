@@ -46,8 +46,8 @@ def test_smoke_run_writes_every_output(reference_run):
     # config.json names the replay the run allocated (its 1,200 steps), not the registry's placeholder
     config = json.load(open(os.path.join(reference_run, "config.json")))
     assert "capacity=1200," in config["algorithms"]["dspear"]
-    # and the simulation settings the run resolved, not only its --physics overrides ("")
-    assert config["physics"]["iterations"] == 10 and config["physics"]["ls_iterations"] == 50
+    # and the simulation settings the run resolved (an MJX run: MJX's defaults), not only its --physics overrides ("")
+    assert config["physics"]["iterations"] == 10 and config["physics"]["ls_iterations"] == 8
     assert checkpoint.exists(os.path.join(reference_run, "checkpoint"))
     metrics = rows(reference_run)
     assert [(int(r["step"]), int(r["seed"])) for r in metrics] == [(s, i) for s in (400, 800, 1200) for i in (0, 1)]
