@@ -124,7 +124,8 @@ def train(runner: Runner, *, checkpoint_dir: str | None = None, checkpoint_every
     ``resume``: continue from it (build the runner with ``n_runs=resume_state(dir, n_chunks).runs``).
     ``time_budget_s``: stop, checkpointed, before a chunk that would end past it (judged by the last chunk's time);
     ``drain_on_stop``: the budget's stop first finishes the evaluations in flight, so every chunk done is logged
-    (when the checkpoint cannot outlive the machine; the drain takes one evaluation's time past the budget).
+    (when the checkpoint cannot outlive the machine); the drain steps up to ``runner.lag`` chunks' evaluations, so
+    the budget keeps that many chunks' time for it and stops the run so much earlier: the drain ends inside it.
     ``checkpoint_s``: also checkpoint every that many seconds of wall-clock within a host-stepped chunk (a fused
     chunk is one compiled call). ``stop()``: polled at every safe point (between chunks; within a host-stepped chunk
     between its iterations and evaluation episodes); True stops the run there, checkpointed (a host-stepped chunk
@@ -197,9 +198,12 @@ def _train(runner, checkpoint_dir, checkpoint_every, resume, time_budget_s, drai
                 evaluated[label] = float(np.mean(log.eval_returns))
         return evaluated
 
+    # A drain is at most ``lag`` chunks of evaluation steps, each no longer than a chunk (the step is the same, the
+    # updates are not run): the budget holds the next chunk and, for a stop that drains, that drain after it.
+    chunks_reserved = 1 + (runner.lag if drain_on_stop else 0)
     for c in range(start, tc.n_chunks):
         # Every process stops at the same chunk: process 0's clock (and its stop request) decides.
-        over_budget = c > start and multihost.agree(time.monotonic() + chunk_s > deadline)
+        over_budget = c > start and multihost.agree(time.monotonic() + chunks_reserved * chunk_s > deadline)
         if over_budget or multihost.agree(bool(stop and stop())):
             stopped = "budget" if over_budget else "request"
             if drain_on_stop and done > start:

@@ -94,9 +94,9 @@ print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1
 quiet() { grep --line-buffered -v -e "robosuite INFO" -e "robosuite WARNING" -e "robosuite_logs" -e "Failed to import" \
   -e "RuntimeWarning" -e "c_arg = "; }
 # DRAIN=1 (a job, unless DRAIN=0: its stop is the machine's end): the budget's stop finishes the evaluations in
-# flight, so every chunk run is logged; they take one evaluation's time, so the program stops 3 minutes before the
-# end, not 1.
-if [ "${DRAIN:-0}" = 1 ]; then STOP=(--drain-on-stop) RESERVE=3; else STOP=() RESERVE=1; fi
+# flight, so every chunk run is logged; the program's budget holds that drain, and the drained checkpoint and the
+# reports after it take the second minute kept here.
+if [ "${DRAIN:-0}" = 1 ]; then STOP=(--drain-on-stop) RESERVE=2; else STOP=() RESERVE=1; fi
 code=0
 PASSED=$WORK/smoke/$(echo "$PROGRAM" | tr / -).passed  # this machine ran the program's smoke (or skipped it)
 if [ -f "$PASSED" ] && [ -f "$RUN/config.json" ]; then  # started here: resume (from step 0 if never checkpointed)

@@ -197,7 +197,8 @@ class RunArgs:
     drain_on_stop: bool = False
     """When --time-budget stops the run, first finish the evaluations still in flight (MJX evaluates each chunk
     while the next chunks train), so every chunk run so far is logged: for a machine whose checkpoint is lost when
-    it goes. It takes one evaluation's time (500 steps of the evaluation envs) past the budget."""
+    it goes. It takes one evaluation's time (500 steps of the evaluation envs), which the budget keeps for it: the
+    run stops that much earlier (as many chunks' time as a chunk's evaluation lags, 10 for the tables)."""
     devices: int = 0
     """Devices the runs are split over: the first N (0 = all). Every device holds the same number of runs, so
     the seeds are padded up to a multiple of N with further seeds, trained and dropped (mjx only)."""

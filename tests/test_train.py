@@ -144,7 +144,9 @@ def test_a_budget_stop_with_drain_on_stop_logs_every_chunk_run_and_resumes_as_un
     monkeypatch.setattr(loop, "time", SlowClock())
     out = str(tmp_path / "drained")
     flags = ["--seeds", "2", "--algo", "dspear", *SMALL, "--checkpoint-every", "5", "--out", out]
-    assert cli.main([*flags, "--time-budget", str(1 / 60), "--drain-on-stop"]) == cli.STOPPED
+    # 45 s holds a 30 s chunk but not a chunk and the drain after it (one chunk's evaluations in flight, lag 1):
+    # the run stops after its first chunk, so that the drain ends inside the budget.
+    assert cli.main([*flags, "--time-budget", str(45 / 60), "--drain-on-stop"]) == cli.STOPPED
     # Chunk 1's evaluation, in flight when the budget stopped the run, was finished and logged.
     assert rows(out) == rows(reference_run)[:2]
     assert rows(out, "eval_episodes.csv") == rows(reference_run, "eval_episodes.csv")[:4]
