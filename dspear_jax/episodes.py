@@ -6,14 +6,15 @@ at most) and the episode of a policy's deterministic action ``act(obs)`` from a 
 
 - on a host env (robosuite, C MuJoCo; also a JAX env stepped one call at a time): ``play`` yields its states as the
   episode goes (``experiments.render`` draws them), ``play_episode`` sums the whole episode (``host_workers``: the
-  host-stepped loop's evaluations, ``experiments.evaluate``'s robosuite and mujoco backends);
+  host-stepped loop's evaluations, ``experiments.evaluate``'s robosuite and mujoco backends), and
+  ``play_lockstep`` sums several side by side on a host batch env (C MuJoCo's), to the same numbers;
 - on a JAX env, inside a computation: ``play_batch`` plays many episodes at once (``experiments.evaluate``'s mjx
   backend), summed step by step by ``count``, which the fused computation's evaluation lanes (``dspear_jax.lanes``,
   many episodes in flight inside a chunk) sum theirs with too.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Iterator, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +79,41 @@ def play_episode(env, act: Callable[[Any], Any], key) -> Played:
     for _, played in play(env, act, key):
         pass
     return played
+
+
+def play_lockstep(batch, acts: Sequence[Callable[[Any], Any]], keys: Sequence) -> list[Played]:
+    """Episodes played side by side on a host batch env (``envs.native.NativeEnv``: ``reset(keys[n]) -> obs[n]``,
+    ``step(actions[n]) -> State`` of the batch, ``horizon``): episode e of ``acts[e]`` from ``keys[e]``, each summed
+    as ``play_episode`` sums it on one env. Each action is ``acts[e]`` of one observation, as ``play_episode``
+    takes it (a policy's matmul of one row rounds otherwise than of many). The sums are ``play_episode``'s where
+    the batch env steps each env as a batch of one does; C MuJoCo's do, but the task's functions, compiled for n
+    envs, may round otherwise than for one (in the last float bit). A step of n envs costs about one env's host
+    calls (benchmarks/NOTES.md §36): what makes evaluation on C MuJoCo cheap."""
+    if len(acts) != len(keys) or not len(keys) or len(keys) != batch.n:
+        raise ValueError(f"play_lockstep: {len(acts)} policies and {len(keys)} keys for a batch of {batch.n} envs; "
+                         "pass one policy and one key per env of the batch")
+    obs = batch.reset(jnp.stack(list(keys)))  # raw or typed keys: the batch env unwraps them
+    played, ended = [Played(np.float32(0), 0, {}) for _ in keys], np.zeros(len(keys), bool)
+    for _ in range(batch.horizon):
+        state = batch.step(np.stack([np.asarray(act(o)) for act, o in zip(acts, obs)]))
+        for e in np.flatnonzero(~ended):
+            played[e] = add(played[e], _row(state, e))
+        ended |= np.asarray(state.done) > 0
+        if ended.all():
+            break
+        obs = state.obs
+    return played
+
+
+class _Row(NamedTuple):
+    """One env's reward and metrics of a batch's State: what ``add`` reads."""
+
+    reward: Any
+    metrics: dict
+
+
+def _row(state, e: int) -> _Row:
+    return _Row(state.reward[e], {name: value[e] for name, value in state.metrics.items()})
 
 
 # ----- JAX envs, many episodes at once inside a computation -----------------------------------------------------

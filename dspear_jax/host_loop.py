@@ -11,7 +11,7 @@ Where the environments run (this process, or worker processes stepping them in p
 Resume: the learner, replay and RNG are checkpointed as for the fused computation, and beside them every training
 env's whole state (``HostEnvs.get_state``), so a resumed run continues the same episodes and logs what an
 uninterrupted run logs. A chunk can also be checkpointed and stopped within: at its safe points (between training
-iterations, between evaluation episodes) ``SafePoints`` asks whether to stop and saves the chunk's ``Progress``
+iterations, between evaluation episodes or a batch env's groups of them) ``SafePoints`` asks whether to stop and saves the chunk's ``Progress``
 (iterations done, their statistics, the action chosen for the next), from which ``HostLoop.chunk`` resumes
 exactly. An evaluation stopped part-way is played again whole (its episodes depend on the policy and key alone).
 """
@@ -195,7 +195,8 @@ class HostLoop:
                  on_episode: Callable[[int, int], None] | None = None, stop: Callable[[], bool] | None = None):
         """Each run's deterministic episodes on the host, from the evaluation keys of the chunk that started at
         ``start_step``: (returns [runs, episodes], per-episode metric means). ``on_episode(episodes played,
-        episodes)`` is heard after each episode; where ``stop()`` turns true between episodes, None."""
+        episodes)`` is heard after each episode; where ``stop()`` turns true between episodes (or groups of them:
+        ``host_workers.episode_groups``), None."""
         trainer = self.trainers[algo]
         tc, cfg, env = trainer.train_config, trainer.learner_config, trainer.env
         actor_params = jax.device_get(runs.learner.actor_params)

@@ -1,19 +1,21 @@
 """Host environments (robosuite) of the host-stepped loop, in this process or spread over worker processes.
 
 This module owns where host envs run, and in which process their deterministic evaluation episodes are played
-(each one as ``dspear_jax.episodes.play_episode`` plays it). Its user opens its envs with ``open_envs(make_env,
+(each one as ``dspear_jax.episodes.play_episode`` plays it; a policy's episodes on envs that batch side by side,
+``episodes.play_lockstep``, to the same sums). Its user opens its envs with ``open_envs(make_env,
 sizes, workers)``: bank b (one algorithm's runs × K training envs, flat, run-major) holds ``sizes[b]`` envs behind
 ``reset``, ``step``, ``evaluate``, ``get_state`` and ``set_state`` (``HostEnvs``, ``LocalEnvs``' methods).
 
 - ``workers`` ≤ 1 (``InProcess``): every env in this process, stepped one after another; or, where ``make_env`` also
   has ``make_batch(n)`` (``envs.native.Factory``), each bank as one batched env stepped in one call
-  (``BatchedEnvs``), evaluated on single envs that ``make_env()`` makes.
+  (``BatchedEnvs``), its evaluation episodes side by side on batches too.
 - ``workers`` = N ≥ 2 (``WorkerPool``): N processes. Worker w owns the w-th contiguous slice of every bank's
-  envs (``np.array_split``; a batch factory's slice as one batch) and one evaluation env. Per step the host
+  envs (``np.array_split``; a batch factory's slice as one batch) and its evaluation envs. Per step the host
   sends each worker its slice of the actions and joins the slices back in order, over one Pipe per worker (a
   step's payload is a few hundred bytes: a round trip costs ~0.1 ms, benchmarks/NOTES.md §12, against ~10–30 ms
   of robosuite). Evaluation episodes go one at a time to whichever worker is free (each holds every run's policy
-  of that evaluation), so the workers stay busy whatever the split and the host hears every finished episode.
+  of that evaluation), so the workers stay busy whatever the split and the host hears every finished episode;
+  where the envs batch, each policy's episodes go as one group.
 
 Workers are started with multiprocessing's "spawn" context, never fork: the host runs JAX, whose threads a
 forked child would inherit in an unknown state. So ``make_env`` travels pickled (a module-level function or
@@ -100,8 +102,9 @@ def _evaluation(results: Sequence) -> Evaluation:
 
 
 class LocalEnvs:
-    """``n`` host envs and an evaluation env (made at its first episode), in this process: the serial path,
-    and each worker's share. ``evaluate`` plays ``episodes`` [(index into ``policies``, reset key)] in order;
+    """``n`` host envs and the evaluation envs (made at their first episodes), in this process: the serial path,
+    and each worker's share. ``evaluate`` plays ``episodes`` [(index into ``policies``, reset key)] in order, one
+    policy's consecutive episodes side by side where ``make_env`` makes batches (``episode_groups``);
     ``on_episode(played, episodes)`` hears each, and where ``stop()`` turns true it starts no further episode and
     returns None (evaluation envs start every episode afresh, so a stopped evaluation is simply played again)."""
 
@@ -110,6 +113,7 @@ class LocalEnvs:
         self.envs = [make_env() for _ in range(n)]
         self.states: list | None = None
         self.eval_env = None
+        self.eval_batches: dict[int, Any] = {}  # batch size -> a batch env of the evaluation's episodes
 
     def reset(self, keys: np.ndarray) -> np.ndarray:
         self.states = [env.reset(key) for env, key in zip(self.envs, keys)]
@@ -119,20 +123,30 @@ class LocalEnvs:
         self.states = [env.step(s, a) for env, s, a in zip(self.envs, self.states, actions)]
         return _stack(self.states)
 
-    def play(self, act, key):
+    def play(self, acts: Sequence[Callable], keys: Sequence) -> list:
+        """Episode e of ``acts[e]`` from ``keys[e]``, each summed (``episodes.Played``): side by side on one batch
+        env where ``make_env`` makes batches (``episodes.play_lockstep``, the same sums), else one after another."""
         from dspear_jax import episodes  # here: it imports JAX, which a worker loads once it is on the CPU
 
+        if batches(self.make_env):
+            if len(keys) not in self.eval_batches:
+                self.eval_batches[len(keys)] = self.make_env.make_batch(len(keys))
+            return episodes.play_lockstep(self.eval_batches[len(keys)], acts, keys)
         if self.eval_env is None:
             self.eval_env = self.make_env()
-        return episodes.play_episode(self.eval_env, act, key)
+        return [episodes.play_episode(self.eval_env, act, key) for act, key in zip(acts, keys)]
 
     def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
-        results = []
-        for i, (p, key) in enumerate(episodes):
-            results.append(self.play(policies[p].act, key))
-            if on_episode:
-                on_episode(i + 1, len(episodes))
-            if stop and stop() and i + 1 < len(episodes):
+        results: list = [None] * len(episodes)
+        played = 0
+        for group in episode_groups(episodes, batches(self.make_env)):
+            sums = self.play([policies[episodes[i][0]].act for i in group], [episodes[i][1] for i in group])
+            for i, summed in zip(group, sums):
+                results[i] = summed
+                played += 1
+                if on_episode:
+                    on_episode(played, len(episodes))
+            if stop and played < len(episodes) and stop():
                 return None
         return _evaluation(results)
 
@@ -151,7 +165,7 @@ class LocalEnvs:
         self.states = [env.set_state(s) if hasattr(env, "set_state") else s for env, s in zip(self.envs, states)]
 
     def close(self) -> None:
-        self.envs, self.states, self.eval_env = [], None, None
+        self.envs, self.states, self.eval_env, self.eval_batches = [], None, None, {}
 
 
 class BatchedEnvs(LocalEnvs):
@@ -179,9 +193,28 @@ class BatchedEnvs(LocalEnvs):
         self.batch = None
 
 
+def batches(make_env: Callable[[], Any]) -> bool:
+    """Whether ``make_env`` also makes batch envs (``make_batch(n)``: ``envs.native.Factory``)."""
+    return hasattr(make_env, "make_batch")
+
+
 def local_envs(make_env: Callable[[], Any], n: int) -> LocalEnvs:
-    """``n`` envs in this process: one batch where ``make_env`` makes batches (``make_batch``), else one by one."""
-    return BatchedEnvs(make_env, n) if n and hasattr(make_env, "make_batch") else LocalEnvs(make_env, n)
+    """``n`` envs in this process: one batch where ``make_env`` makes batches, else one by one."""
+    return BatchedEnvs(make_env, n) if n and batches(make_env) else LocalEnvs(make_env, n)
+
+
+def episode_groups(episodes: Sequence[tuple[int, Any]], together: bool) -> list[list[int]]:
+    """The indices of ``episodes`` [(policy index, key)] in the groups played as one: each run of one policy's
+    consecutive episodes where ``together`` (envs that batch), else each episode alone. A group is never split by
+    the number of workers: a batch env's numbers can differ with its size in the last float bit, so an
+    evaluation's numbers stay those of its episodes, however many processes play them."""
+    groups: list[list[int]] = []
+    for i, (p, _) in enumerate(episodes):
+        if together and groups and episodes[groups[-1][-1]][0] == p:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
 
 
 class _Closing:
@@ -247,8 +280,8 @@ def _serve(conn, recipe: bytes, sizes: list[int]) -> None:
                 reply = banks[bank].set_state(payload)
             elif command == "policies":
                 policies, reply = payload, None
-            else:  # "episode": (policy index, reset key)
-                reply = player.play(policies[payload[0]].act, payload[1])
+            else:  # "episodes": [(policy index, reset key)], played together (LocalEnvs.play)
+                reply = player.play([policies[p].act for p, _ in payload], [key for _, key in payload])
             conn.send(("ok", reply))
     except Exception as err:
         message = (str(err).strip().splitlines() or [""])[0][:300]
@@ -266,7 +299,7 @@ class WorkerPool(_Closing):
     def __init__(self, make_env: Callable[[], Any], sizes: Sequence[int], workers: int):
         if workers < 2:
             raise ValueError(f"WorkerPool: workers must be >= 2 (fewer: InProcess), got {workers}")
-        recipe = picklable(make_env)
+        recipe, self._batches = picklable(make_env), batches(make_env)
         context = multiprocessing.get_context("spawn")
         # bounds[b][w]: worker w's slice of bank b.
         self._bounds = [[(int(ix[0]), int(ix[-1]) + 1) if len(ix) else (0, 0)
@@ -336,22 +369,23 @@ class WorkerPool(_Closing):
         self._scatter(bank, "set_state", list(states))
 
     def evaluate(self, policies, episodes, on_episode=None, stop=None) -> Evaluation | None:
-        """``LocalEnvs.evaluate``'s episodes, each on whichever worker is free; results in ``episodes``' order
-        (None where ``stop()`` turned true: the episodes in play are finished first, so the pipes stay in step)."""
+        """``LocalEnvs.evaluate``'s episodes, each group (``episode_groups``: a policy's episodes side by side where
+        the envs batch, each episode alone otherwise) on whichever worker is free; results in ``episodes``' order
+        (None where ``stop()`` turned true: the groups in play are finished first, so the pipes stay in step)."""
         workers = range(len(self._conns))
         for w in workers:
             self._send(w, ("policies", None, list(policies)))
         for w in workers:
             self._recv(w)
-        queue = list(enumerate(episodes))[::-1]
-        busy: dict[int, int] = {}  # worker -> the episode it plays
+        queue = episode_groups(episodes, self._batches)[::-1]
+        busy: dict[int, list[int]] = {}  # worker -> the episodes it plays
         results: list = [None] * len(episodes)
 
         def hand_out(w):
             if queue and not stopped:
-                i, episode = queue.pop()
-                self._send(w, ("episode", None, episode))
-                busy[w] = i
+                group = queue.pop()
+                self._send(w, ("episodes", None, [episodes[i] for i in group]))
+                busy[w] = group
 
         stopped = False
         for w in workers:
@@ -360,10 +394,11 @@ class WorkerPool(_Closing):
         while busy:
             for conn in multiprocessing.connection.wait([self._conns[w] for w in busy]):
                 w = self._conns.index(conn)
-                results[busy.pop(w)] = self._recv(w)
-                done += 1
-                if on_episode:
-                    on_episode(done, len(episodes))
+                for i, summed in zip(busy.pop(w), self._recv(w)):
+                    results[i] = summed
+                    done += 1
+                    if on_episode:
+                        on_episode(done, len(episodes))
                 stopped = stopped or bool(stop and done < len(episodes) and stop())
                 hand_out(w)
         return None if stopped else _evaluation(results)

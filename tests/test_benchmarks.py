@@ -192,3 +192,13 @@ def test_contacts_counts_penetrating_contacts_per_pair_touching_the_object():
                                   [-1e-3, -2e-4, 5e-3, -1e-3, -1e-3], contacts.OBJECTS["Lift"])
     # the pad's contact with the cube is not penetrating; the pad on the table does not touch the object
     assert counts == {"cube_g0/table_collision": 2}
+
+
+def test_evaluation_times_both_ways_of_playing_the_same_episodes(tmp_path):
+    from benchmarks import evaluation
+
+    out = tmp_path / "evaluation.json"
+    rows = evaluation.main(["--tasks", "Lift", "--episodes", "2", "--horizon", "5", "--out", str(out)])
+    assert [r["way"] for r in rows] == ["one after another", "side by side"]
+    assert rows[0]["env_steps"] == rows[1]["env_steps"] == 10 and rows[1]["speedup"] > 0
+    assert rows[1]["max_relative_return_gap"] < 1e-5 and json.load(open(out))["results"] == rows

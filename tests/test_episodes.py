@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import struct
 
 from dspear_jax import episodes
@@ -92,3 +93,58 @@ def test_a_jax_batch_plays_each_episode_as_the_host_does():
     np.testing.assert_array_equal(ticks.alive_steps, [3.0, 3.0])
     np.testing.assert_array_equal(ticks.alive, [0.0, 0.0])
     np.testing.assert_array_equal(episodes.means(ticks)["m"], [2.0, 2.0])
+
+
+class TickerBatch:
+    """A host batch env of ``n`` tickers: env e's episode is done at step ``keys[e][1] % 4 + 1``, rewards
+    obs-driven actions, then restarts with NaN reward and metric: what ends each episode of a lockstep, and that
+    nothing after its end is counted."""
+
+    horizon = 6
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def reset(self, keys):
+        self.last = np.asarray(keys)[:, 1] % 4 + 1
+        self.t, self.ended = np.zeros(self.n), np.zeros(self.n, bool)
+        return self.t[:, None].astype(np.float32)
+
+    def step(self, actions):
+        self.t += 1
+        done = (self.t >= self.last) & ~self.ended
+        reward = np.where(self.ended, np.nan, actions[:, 0] + self.t).astype(np.float32)
+        metric = np.where(self.ended, np.nan, 2 * self.t).astype(np.float32)
+        self.ended |= done
+        return Tick(obs=self.t[:, None].astype(np.float32), reward=reward, done=done.astype(np.float32),
+                    metrics={"m": metric})
+
+
+class TickerAlone:
+    """One ``TickerBatch`` env behind the State contract that ``play_episode`` steps."""
+
+    horizon = TickerBatch.horizon
+
+    def reset(self, key):
+        self.batch = TickerBatch(1)
+        obs = self.batch.reset(np.asarray(key)[None])
+        return Tick(obs=obs[0], reward=np.float32(0), done=np.float32(0), metrics={})
+
+    def step(self, state, action):
+        out = self.batch.step(np.asarray(action)[None])
+        return Tick(obs=out.obs[0], reward=out.reward[0], done=out.done[0], metrics={"m": out.metrics["m"][0]})
+
+
+def test_a_lockstep_plays_each_episode_as_play_episode_does():
+    """Episodes of their own policies and lengths side by side: each one's sums, steps and dtypes are those of
+    play_episode alone, nothing after its first done counted (the NaNs), and the batch stops once all are done."""
+    keys = [np.array([0, k], np.uint32) for k in (0, 2, 1, 3)]  # done at steps 1, 3, 2, 4
+    acts = [lambda obs, w=w: np.asarray([w * obs[0]], np.float32) for w in (0.5, -1.0, 0.25, 2.0)]
+    batch = TickerBatch(4)
+    together = episodes.play_lockstep(batch, acts, keys)
+    alone = [episodes.play_episode(TickerAlone(), act, key) for act, key in zip(acts, keys)]
+    assert [p.steps for p in together] == [1, 3, 2, 4] and batch.t[0] == 4
+    assert together == alone
+    assert all(p.total.dtype == np.float32 and p.metric_sums["m"].dtype == np.float32 for p in together)
+    with pytest.raises(ValueError, match="one policy and one key per env"):
+        episodes.play_lockstep(TickerBatch(3), acts, keys)

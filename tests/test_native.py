@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import envs
-from dspear_jax import algorithms, host_loop, host_workers, train
+from dspear_jax import algorithms, episodes, host_loop, host_workers, policy, train
 from envs import native, parity
 from envs.base import State
 from envs.mjx_env import EnvConfig
@@ -211,6 +211,29 @@ def test_batched_envs_step_a_batch_and_evaluate_single_envs():
     zero = type("Zero", (), {"act": staticmethod(lambda obs: np.zeros(4, np.float32))})()
     played = bank.evaluate([zero], [(0, np.asarray(jax.random.PRNGKey(1)))])
     assert played.lengths.tolist() == [HORIZON] and set(played.metric_sums) == LIFT_METRICS
+
+
+def test_evaluation_episodes_side_by_side_sum_as_each_alone():
+    """A learned policy's episodes reach the cube by step 60: played side by side (one batch a policy) they sum to
+    play_episode's numbers on one env each (to the last float bits that compiling the task's functions for a batch
+    may change), and to the same numbers in this process and over 2 workers."""
+    factory = native.Factory("Lift", EnvConfig(horizon=60))
+    learned = policy.load("experiments/results/cpu_lift_30k/policies/dspear_seed0.policy")
+    policies = [learned, policy.Policy(learned.actor, learned.hidden, learned.obs_size, learned.action_size,
+                                       jax.tree.map(lambda x: -x, learned.params))]
+    plan = [(p, key) for p in (0, 1) for key in keys(9, 3)]
+    alone = [episodes.play_episode(factory(), policies[p].act, key) for p, key in plan]
+    assert max(p.metric_sums["grasp"] for p in alone) > 0  # the fingers touched the cube
+    played = {}
+    for workers in (0, 2):
+        with host_workers.open_envs(factory, [0], workers) as envs:
+            played[workers] = envs.banks[0].evaluate(policies, plan)
+    np.testing.assert_allclose(played[0].returns, [p.total for p in alone], rtol=1e-5)
+    np.testing.assert_array_equal(played[0].lengths, [p.steps for p in alone])
+    for name in LIFT_METRICS:
+        np.testing.assert_allclose(played[0].metric_sums[name], [p.metric_sums[name] for p in alone], rtol=1e-5)
+    for field in ("returns", "lengths"):
+        np.testing.assert_array_equal(getattr(played[2], field), getattr(played[0], field), err_msg=field)
 
 
 # Door's latch (a spring joint with friction loss and no armature) is where C MuJoCo's and MJX's 5-iteration Newton
