@@ -10,8 +10,9 @@ A results folder holds run directories (the CLI's outputs; checkpoints need not 
 
 Written: ``table.md`` (ours beside the paper's Table III, the robosuite-evaluation column where
 ``experiments.evaluate`` ran, robosuite-benchmark's published SAC, and a bootstrap 95% interval of each
-D-SPEAR − baseline difference over seeds), ``curves.png``, ``ablation.png``, ``envs_per_seed.png``, each run's own
-report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept),
+D-SPEAR − baseline difference over seeds; the K comparison's returns at 25,000 and 50,000 steps with bootstrap
+intervals of their means), ``curves.png``, ``ablation.png``, ``envs_per_seed.png`` (95% bootstrap bands), each run's
+own report, and the block between the GENERATED markers of ``README.md`` (the hand-written reading around it is kept),
 which ends with robosuite-benchmark's SAC returns seed by seed (``experiments.published``'s JSON); it names on
 stderr every file it wrote over.
 """
@@ -37,16 +38,39 @@ README_SKELETON = f"""# Results
 """
 
 
+def _resampled_means(x: np.ndarray, rng: np.random.Generator, resamples: int) -> np.ndarray:
+    return x[rng.integers(0, x.size, (resamples, x.size))].mean(axis=1)
+
+
 def bootstrap_difference(a, b, resamples: int = 10_000, level: float = 0.95, seed: int = 0):
     """(mean(a) − mean(b), low, high): percentile bootstrap interval, seeds resampled within each group."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     if a.size < 2 or b.size < 2:
         raise ValueError(f"a bootstrap interval needs at least 2 seeds per group, got {a.size} and {b.size}")
     rng = np.random.default_rng(seed)
-    means_a = a[rng.integers(0, a.size, (resamples, a.size))].mean(axis=1)
-    means_b = b[rng.integers(0, b.size, (resamples, b.size))].mean(axis=1)
-    low, high = np.quantile(means_a - means_b, [(1 - level) / 2, (1 + level) / 2])
+    differences = _resampled_means(a, rng, resamples) - _resampled_means(b, rng, resamples)
+    low, high = np.quantile(differences, [(1 - level) / 2, (1 + level) / 2])
     return float(a.mean() - b.mean()), float(low), float(high)
+
+
+def bootstrap_mean(a, resamples: int = 10_000, level: float = 0.95, seed: int = 0):
+    """(mean(a), low, high): percentile bootstrap interval of the mean over seeds."""
+    a = np.asarray(a, np.float64)
+    if a.size < 2:
+        raise ValueError(f"a bootstrap interval needs at least 2 seeds, got {a.size}")
+    low, high = np.quantile(_resampled_means(a, np.random.default_rng(seed), resamples),
+                            [(1 - level) / 2, (1 + level) / 2])
+    return float(a.mean()), float(low), float(high)
+
+
+def interval_cell(values) -> str:
+    """"mean ± std [95% bootstrap interval of the mean]" over seeds; the interval only from 2 seeds on."""
+    values = list(values)
+    cell = report.mean_std_cell(values)
+    if len(values) < 2:
+        return cell
+    _, low, high = bootstrap_mean(values)
+    return f"{cell} [{low:.2f}, {high:.2f}]"
 
 
 def run_dirs(folder: str) -> list[str]:
@@ -117,7 +141,7 @@ def published_section(data: dict) -> list[str]:
     return lines
 
 
-K_STEPS = (25_000,)  # the K comparison's steps besides each run's last evaluation
+K_STEPS = (25_000, 50_000)  # the K comparison's steps besides each run's last evaluation
 
 
 def scores_at(episode_rows: list[dict], step: int) -> dict[str, dict[int, float]]:
@@ -209,14 +233,16 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
             at[(algo, k, backend)] = scores
             last_step[(algo, k, backend)] = max(ev.step for ev in last[algo].values())
             episodes_of[(algo, k, backend)] = episodes
-            rows.append(f"| {label} | " + " | ".join(report.mean_std_cell(scores[s].values()) if scores[s] else "–"
+            rows.append(f"| {label} | " + " | ".join(interval_cell(scores[s].values()) if scores[s] else "–"
                                                       for s in K_STEPS) +
-                        f" | {report.mean_std_cell(finals[algo].values())} | "
+                        f" | {interval_cell(finals[algo].values())} | "
                         f"{report.mean_std_cell(mean_over_evaluations(episodes, algo).values())} | "
                         f"{report.evaluation_text({algo: last[algo]})} | {len(finals[algo])} | "
                         f"{' + '.join(wall_clock_text(d) for d in group)} |")
     heads = " | ".join(f"return at {s:,}" for s in K_STEPS)
     lines = ["", "### What K (environments per seed) changes", "",
+             "Returns: mean ± std over seeds [95% bootstrap interval of the mean]; the figure's bands are those "
+             "intervals at each evaluation.", "",
              f"| run | {heads} | final return (each seed's last evaluation) | mean over its evaluations | "
              "last evaluation | seeds | training wall-clock |", "|---" * (6 + len(K_STEPS)) + "|", *rows]
     def compared(when, a, b):
@@ -230,14 +256,19 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
         return (f"{step:,} steps (the shorter run's last evaluation)", scores_at(episodes_of[a], step).get(a[0], {}),
                 scores_at(episodes_of[b], step).get(b[0], {}))
 
+    def repeats_a_step(when, a, b):
+        """Whether ``when`` is "final" and both sides ended at one of K_STEPS, which has its own line."""
+        return when == "final" and last_step[a] == last_step[b] in K_STEPS
+
     differences = []
     for when in (*K_STEPS, "final"):
         for (algo, k, backend) in at:
             smallest = min(kk for a, kk, b in at if a == algo and b == backend)
-            if k != smallest:
+            if k != smallest and not repeats_a_step(when, (algo, k, backend), (algo, smallest, backend)):
                 name, a, b = compared(when, (algo, k, backend), (algo, smallest, backend))
                 differences.append(_difference_line(f"{algo} K={k} − K={smallest} ({backend}), at {name}", a, b))
-            if algo != "dspear" and ("dspear", k, backend) in at:
+            if (algo != "dspear" and ("dspear", k, backend) in at
+                    and not repeats_a_step(when, ("dspear", k, backend), (algo, k, backend))):
                 name, a, b = compared(when, ("dspear", k, backend), (algo, k, backend))
                 differences.append(_difference_line(f"dspear − {algo} at K={k} ({backend}), at {name}", a, b))
     differences = [line for line in differences if line]
@@ -249,7 +280,21 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
     return lines
 
 
+def bootstrap_curve(metric_rows: list[dict], algo: str):
+    """``algo``'s evaluation return over steps: (steps, mean over seeds, low, high), the 95% bootstrap interval of
+    the mean at each step (NaN where fewer than 2 seeds evaluated it)."""
+    per_step: dict[int, list[float]] = {}
+    for r in metric_rows:
+        if r["algo"] == algo:
+            per_step.setdefault(int(r["step"]), []).append(float(r["eval_return"]))
+    steps = sorted(per_step)
+    stats = [bootstrap_mean(per_step[s]) if len(per_step[s]) >= 2 else (np.mean(per_step[s]), np.nan, np.nan)
+             for s in steps]
+    return (np.array(steps), *(np.array(column, np.float64) for column in zip(*stats)))
+
+
 def _plot_labelled(labelled, path: str) -> None:
+    """Each experiment's ``bootstrap_curve``: the mean line, banded by its intervals."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -257,10 +302,11 @@ def _plot_labelled(labelled, path: str) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, _, group, algo in labelled:
-        steps, mean, std = report.curves_by_algo(_rows(group, rundir.METRICS_CSV), "eval_return")[algo]
-        ax.plot(steps, mean, label=label)
-        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
-    ax.set(title="Evaluation return by envs per seed", xlabel="environment steps", ylabel="episode return")
+        steps, means, lows, highs = bootstrap_curve(_rows(group, rundir.METRICS_CSV), algo)
+        (line,) = ax.plot(steps, means, label=label)
+        ax.fill_between(steps, lows, highs, alpha=0.2, color=line.get_color())  # NaN: no band there
+    ax.set(title="Evaluation return by envs per seed (95% bootstrap bands)", xlabel="environment steps",
+           ylabel="episode return")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -35,6 +35,31 @@ def test_bootstrap_interval_covers_the_true_difference_at_its_level():
     assert 0.88 <= covered / 400 <= 0.99
 
 
+def test_bootstrap_interval_of_a_mean_covers_it_at_its_level_and_narrows_with_seeds():
+    rng = np.random.default_rng(1)
+    covered = 0
+    for _ in range(400):
+        mean, lo, hi = paper.bootstrap_mean(rng.normal(200, 20, 10), resamples=2000)
+        assert lo <= mean <= hi
+        covered += lo <= 200 <= hi
+    assert 0.88 <= covered / 400 <= 0.99
+    widths = [np.subtract(*paper.bootstrap_mean(rng.normal(0, 1, n))[2:0:-1]) for n in (5, 500)]
+    assert widths[1] < widths[0] / 5
+    assert paper.interval_cell([1.0]) == "1.00 ± 0.00"  # one seed: no interval
+    with pytest.raises(ValueError, match="at least 2 seeds"):
+        paper.bootstrap_mean([1.0])
+
+
+def test_the_k_curves_band_each_evaluation_by_its_bootstrap_interval():
+    rows = [{"algo": "dspear", "step": str(step), "seed": str(seed), "eval_return": str(value)}
+            for step, values in ((5000, [1.0, 2.0, 6.0]), (10000, [4.0])) for seed, value in enumerate(values)]
+    rows.append({"algo": "sac", "step": "5000", "seed": "0", "eval_return": "99"})
+    steps, means, lows, highs = paper.bootstrap_curve(rows, "dspear")
+    assert steps.tolist() == [5000, 10000] and means.tolist() == [3.0, 4.0]
+    assert (lows[0], highs[0]) == paper.bootstrap_mean([1.0, 2.0, 6.0])[1:]
+    assert np.isnan(lows[1]) and np.isnan(highs[1])  # one seed: no band
+
+
 def test_bootstrap_needs_two_seeds():
     with pytest.raises(ValueError, match="at least 2 seeds"):
         paper.bootstrap_difference([1.0], [2.0, 3.0])
@@ -98,7 +123,8 @@ def test_generate_writes_tables_intervals_figures_and_keeps_the_hand_written_rea
     assert "Lift: dspear − sac = +150.00" in text and "(dspear above sac" in text
     assert "dspear − td3 = +0.00" in text and "not separated from td3" in text
     assert "dspear − no-dual-stream = +110.00" in text
-    assert "| dspear, K=8 (mjx) | – | 310.00 ± 10.80 | 155.50 ± 5.72 | 5 episodes at step 2,000 | 3 | not recorded |" in text
+    assert ("| dspear, K=8 (mjx) | – | – | 310.00 ± 10.80 [300.00, 325.00] | 155.50 ± 5.72 | 5 episodes at step 2,000 "
+            "| 3 | not recorded |") in text
     assert "- dspear K=8 − K=1 (mjx), at last evaluation: +0.00, 95% bootstrap interval" in text
     assert "| Lift | mean ± std over 5 | 198.11 ± 33.91 | 418.39 ± 48.37 | |" in text
     assert "| Door | 83 | 472.55 (248,300) | 0.79 (5,003,300) | `runs/Door-Panda-OSC-POSE-SEED83/" in text
@@ -269,13 +295,15 @@ def test_the_k_section_compares_each_algorithm_to_its_smallest_k_and_dspear_to_s
     text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
     # at 25k each seed's evaluation returned its seed number (0, 1, 2): mean 1
     # mean over its two evaluations: seed i gives (i + its final return) / 2
-    assert ("| dspear, K=100 (mujoco) | 1.00 ± 0.82 | 210.00 ± 8.16 | 105.50 ± 4.49 | 10 episodes at step 50,000 | 3 "
-            "| 15.0 min |") in text
-    assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -100.00, 95% bootstrap interval" in text
-    assert "- sac K=100 − K=1 (mujoco), at last evaluation: -10.00" in text
-    assert "- dspear − sac at K=1 (mujoco), at last evaluation: +150.00" in text
-    assert "- dspear − sac at K=100 (mujoco), at last evaluation: +60.00" in text
+    # cells: mean ± std [95% bootstrap interval of the mean]; 50,000 is also each run's last evaluation
+    assert ("| dspear, K=100 (mujoco) | 1.00 ± 0.82 [0.00, 2.00] | 210.00 ± 8.16 [200.00, 220.00] | 210.00 ± 8.16 "
+            "[200.00, 220.00] | 105.50 ± 4.49 | 10 episodes at step 50,000 | 3 | 15.0 min |") in text
+    assert "- dspear K=100 − K=1 (mujoco), at 50,000 steps: -100.00, 95% bootstrap interval" in text
+    assert "- sac K=100 − K=1 (mujoco), at 50,000 steps: -10.00" in text
+    assert "- dspear − sac at K=1 (mujoco), at 50,000 steps: +150.00" in text
+    assert "- dspear − sac at K=100 (mujoco), at 50,000 steps: +60.00" in text
     assert "- dspear K=100 − K=1 (mujoco), at 25,000 steps: +0.00" in text
+    assert "at last evaluation" not in text  # the runs ended at 50,000, which has its own lines
     assert "sac − dspear" not in text and "K=1 − K=1" not in text
     assert os.path.getsize(tmp_path / "k.png") > 0
 
@@ -291,9 +319,10 @@ def test_the_k_section_takes_runs_of_one_program_over_other_seeds_as_one_experim
               backend="mujoco")
     text = "\n".join(paper.envs_per_seed_section(paper.run_dirs(str(base)), str(tmp_path / "k.png")))
     # one K=1 row over seeds 0-4 (finals 300..340: mean 320), at 25k each seed returned its number (mean 2)
-    assert "| dspear, K=1 (mujoco) | 2.00 ± 1.41 | 320.00 ± 14.14 | 161.00 ± 7.78 | 10 episodes at step 50,000 | 5 |" in text
+    assert ("| dspear, K=1 (mujoco) | 2.00 ± 1.41 [0.80, 3.20] | 320.00 ± 14.14 [308.00, 332.00] | 320.00 ± 14.14 "
+            "[308.00, 332.00] | 161.00 ± 7.78 | 10 episodes at step 50,000 | 5 |") in text
     assert text.count("| dspear, K=1 (mujoco)") == 1
-    assert "- dspear K=100 − K=1 (mujoco), at last evaluation: -110.00, 95% bootstrap interval" in text
+    assert "- dspear K=100 − K=1 (mujoco), at 50,000 steps: -110.00, 95% bootstrap interval" in text
     assert "(3 and 5 seeds)" in text
     write_run(str(base / "k1_again"), "Lift", {"dspear": [1, 2]}, steps=(25_000, 50_000), backend="mujoco",
               first_seed=4)
