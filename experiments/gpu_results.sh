@@ -5,7 +5,8 @@
 #
 # OUT_DIR: a folder for what comes back (call.log, gpu.txt, PROGRAM's small outputs as results.tgz: CSVs, config, tables,
 # figures, policies; never checkpoints; the tar holds one folder named as PROGRAM's last part, which is
-# experiments/results/PROGRAM). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
+# experiments/results/PROGRAM; compile_cache.tgz, JAX's compilation cache, where it packs into 15 MiB: its size is
+# logged either way). PROGRAM: a name of `python -m experiments.programs list` (table/lift, ...).
 # BUNDLE_DIR: a bundle of tools/offline_bundle.py for a machine without the project's packages.
 # Environment: MINUTES (this whole call, default 9), START_MINUTES (start the program after the smoke only with
 # this many minutes of the call left, default 3: its first chunk always runs, so one begun with less would run past
@@ -46,6 +47,14 @@ RUN=$GROUP/$TASK
 SMOKE=$WORK/smoke/$PROGRAM
 # Minutes of this call left, less $1; never 0, which as a --time-budget means no limit.
 minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $started) / 60 - ${1:-0}, 2)))"; }
+# JAX's persistent compilation cache on that machine (dspear_jax/compile_cache.py's folder unless one is chosen)
+CACHE=${JAX_COMPILATION_CACHE_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/dspear_jax/xla}
+cache_back() {  # the cache's size in the log, and the cache itself where it is small enough to come back (15 MiB)
+  [ -d "$CACHE" ] || return 0
+  echo "compile cache: $(du -sm "$CACHE" | cut -f1) MiB, $(find "$CACHE" -type f | wc -l) files ($CACHE)"
+  tar -C "$CACHE" -czf "$OUT_DIR/compile_cache.tgz" . 2>/dev/null
+  [ "$(du -m "$OUT_DIR/compile_cache.tgz" | cut -f1)" -le 15 ] || rm -f "$OUT_DIR/compile_cache.tgz"
+}
 bring_back() {  # the program's small outputs into OUT_DIR (at most a few MB)
   # its one folder is named as the program's last part (lift, lift-dspear): experiments/results/PROGRAM
   [ -d "$RUN" ] && tar -C "$GROUP" --exclude=checkpoint --exclude=tb --transform "s,^$TASK,$(basename "$PROGRAM")," \
@@ -69,7 +78,7 @@ if [ -n "${JOB_MINUTES:-}" ] && [ "${DRY_RUN:-0}" != 1 ]; then
         && python3 -c "import sys; sys.exit($(minutes_left) <= 0.4)"; do sleep 5; done
   sleep 1  # a job that just ended writes its rc
   cp "$JOB/out/call.log" "$OUT_DIR/job.log" 2>/dev/null
-  for f in gpu.txt smoke.tgz; do [ -f "$JOB/out/$f" ] && cp "$JOB/out/$f" "$OUT_DIR/"; done
+  for f in gpu.txt smoke.tgz compile_cache.tgz; do [ -f "$JOB/out/$f" ] && cp "$JOB/out/$f" "$OUT_DIR/"; done
   bring_back
   if [ -f "$JOB/rc" ]; then
     echo "gpu_results $PROGRAM: job finished, exit status $(cat "$JOB/rc") (job.log)"
@@ -137,5 +146,6 @@ if [ "$code" = 0 ] && [ "${EVALUATE:-0}" = 1 ]; then
   code=${PIPESTATUS[0]}
   bring_back
 fi
+cache_back
 echo "gpu_results $PROGRAM: exit status $code after $(( $(date +%s) - started )) s (3: stopped by its budget, call again)"
 exit "$code"
