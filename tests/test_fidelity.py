@@ -22,6 +22,10 @@ LIFT_POLICY = "experiments/results/cpu_lift_30k/policies/dspear_seed0.policy"
 POLICIES = {"Lift": (LIFT_POLICY, "experiments/results/cpu_lift_30k_seed1/policies/dspear_seed1.policy"),
             "Door": ("experiments/results/cpu_door_30k/policies/dspear_seed0.policy",
                      "experiments/results/cpu_door_30k/policies/dspear_seed1.policy")}
+# the other direction: policies trained on C MuJoCo (the K rerun's), their transfer report against robosuite
+NATIVE_TRAINED = {"Lift": (ROOT / "benchmarks/results/fidelity_lift_mujoco_native_trained_cpu.json",
+                           ("experiments/results/envs_per_seed/mujoco_k100/policies/dspear_seed2.policy",
+                            "experiments/results/envs_per_seed/mujoco_k100/policies/sac_seed4.policy"))}
 
 
 def _report(task: str) -> dict:
@@ -142,6 +146,20 @@ def test_a_robosuite_trained_policy_scores_its_return_on_native(native, task, po
     assert verdict["passed"], (verdict, got.summary())
 
 
+def test_a_native_trained_policy_scores_its_native_return_in_robosuite(native):
+    """Trained on C MuJoCo (D-SPEAR seed 2 of the K rerun): its native return at 3 starts is within the gate of its
+    committed robosuite play (the report holds all ten starts and a SAC policy too, both passing)."""
+    path, policies = NATIVE_TRAINED["Lift"]
+    report = json.loads(path.read_text())[0]
+    assert report["passed"] and set(report["gates"]) == {f"transfer:{p}" for p in policies}
+    case, starts = f"transfer:{policies[0]}", [0, 1, 2]
+    pi = _policies("Lift", policies)[0][1]
+    got = _play(native, "Lift", starts, fidelity.learned_act(pi), fidelity.TRANSFER_STEPS)
+    committed = fidelity.recorded(report, case, starts)
+    verdict = fidelity.transfer_gate(committed[0], got, committed[1])
+    assert verdict["passed"], (verdict, got.summary())
+
+
 def _returns(*values) -> fidelity.Play:
     n = len(values)
     return fidelity.Play(np.array(values, float), np.zeros(n, bool), np.zeros(n, int), np.ones(n), np.zeros((n, 53)))
@@ -183,10 +201,10 @@ def test_object_speeds_read_linear_and_angular_motion_from_observations():
 
 
 # ----- every start, live (minutes) ------------------------------------------------------------------------------
-def _policies(task: str) -> list:
+def _policies(task: str, paths=None) -> list:
     from dspear_jax import policy as policy_lib
 
-    return [(path, policy_lib.load(str(ROOT / path))) for path in POLICIES[task]]
+    return [(path, policy_lib.load(str(ROOT / path))) for path in (POLICIES[task] if paths is None else paths)]
 
 
 @pytest.mark.slow
@@ -200,12 +218,15 @@ def test_every_gate_passes_on_every_start(task, backend):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["Lift", "Door"])
-def test_the_committed_robosuite_plays_are_robosuites(task):
+@pytest.mark.parametrize("task, path, paths", [
+    pytest.param("Lift", REPORTS["Lift"], None, id="Lift"), pytest.param("Door", REPORTS["Door"], None, id="Door"),
+    pytest.param("Lift", *NATIVE_TRAINED["Lift"], id="Lift native-trained")])
+def test_the_committed_robosuite_plays_are_robosuites(task, path, paths):
     """The fast tests hold the native backend to committed robosuite plays: robosuite still plays them."""
-    report = json.loads(REPORTS[task].read_text())[0]
+    report = json.loads(path.read_text())[0]
     reference = fidelity.Reference(task)
-    for name, act, steps, kind in fidelity.cases(task, _policies(task)):
+    gates = fidelity.GATES if paths is None else ("transfer",)  # a transfer report: its policies' plays alone
+    for name, act, steps, kind in fidelity.cases(task, _policies(task, paths), gates):
         played = reference.play(range(report["starts"]), act, steps).summary()
         committed = report["gates"][name]["robosuite"]
         np.testing.assert_allclose(played["returns"], committed["returns"], rtol=1e-5)
