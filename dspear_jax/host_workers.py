@@ -146,7 +146,7 @@ class LocalEnvs:
                 played += 1
                 if on_episode:
                     on_episode(played, len(episodes))
-            if stop and played < len(episodes) and stop():
+            if stop and stop() and played < len(episodes):  # polled after every group, the last's too
                 return None
         return _evaluation(results)
 

@@ -68,3 +68,24 @@ def test_no_checkpoint_is_named_in_one_line(tmp_path):
     assert not checkpoint.exists(str(tmp_path / "none"))
     with pytest.raises(FileNotFoundError, match="no checkpoint in"):
         checkpoint.restore(str(tmp_path / "none"), state(0))
+
+
+def test_the_host_dict_is_read_beside_a_save_that_swaps_its_folders_in(tmp_path, monkeypatch):
+    """Another process reads a run's progress while the run saves: the save's complete ``.saving`` folder is found,
+    then swapped in before it is opened (what tests/test_stop_resume.py's polling met on a loaded machine). The read
+    finds the checkpoint again where it moved."""
+    directory = str(tmp_path / "ckpt")
+    checkpoint.save(directory, state(1), {"chunks_done": 1})
+    os.rename(directory, directory + ".saving")  # a save's new checkpoint, complete, not yet swapped in
+    found = checkpoint.latest
+
+    def swapped_after_finding(d):
+        path = found(d)
+        if os.path.exists(directory + ".saving"):
+            os.rename(directory + ".saving", directory)  # the writer's swap, between finding and opening
+        return path
+
+    monkeypatch.setattr(checkpoint, "latest", swapped_after_finding)
+    assert checkpoint.read_host(directory)["chunks_done"] == 1
+    with pytest.raises(FileNotFoundError, match="no checkpoint in"):
+        checkpoint.read_host(str(tmp_path / "none"))
