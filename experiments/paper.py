@@ -282,11 +282,11 @@ def envs_per_seed_section(dirs: list[str], out_png: str) -> list[str]:
 
 def bootstrap_curve(metric_rows: list[dict], algo: str):
     """``algo``'s evaluation return over steps: (steps, mean over seeds, low, high), the 95% bootstrap interval of
-    the mean at each step (NaN where fewer than 2 seeds evaluated it)."""
+    the mean at each step (NaN where fewer than 2 seeds evaluated it; a seed's NaN, no evaluation, is left out)."""
     per_step: dict[int, list[float]] = {}
     for r in metric_rows:
-        if r["algo"] == algo:
-            per_step.setdefault(int(r["step"]), []).append(float(r["eval_return"]))
+        if r["algo"] == algo and not np.isnan(value := float(r["eval_return"])):
+            per_step.setdefault(int(r["step"]), []).append(value)
     steps = sorted(per_step)
     stats = [bootstrap_mean(per_step[s]) if len(per_step[s]) >= 2 else (np.mean(per_step[s]), np.nan, np.nan)
              for s in steps]

@@ -54,6 +54,7 @@ def test_the_k_curves_band_each_evaluation_by_its_bootstrap_interval():
     rows = [{"algo": "dspear", "step": str(step), "seed": str(seed), "eval_return": str(value)}
             for step, values in ((5000, [1.0, 2.0, 6.0]), (10000, [4.0])) for seed, value in enumerate(values)]
     rows.append({"algo": "sac", "step": "5000", "seed": "0", "eval_return": "99"})
+    rows.append({"algo": "dspear", "step": "10000", "seed": "1", "eval_return": "nan"})  # not evaluated: left out
     steps, means, lows, highs = paper.bootstrap_curve(rows, "dspear")
     assert steps.tolist() == [5000, 10000] and means.tolist() == [3.0, 4.0]
     assert (lows[0], highs[0]) == paper.bootstrap_mean([1.0, 2.0, 6.0])[1:]
