@@ -52,7 +52,7 @@ def resumed(saved: RunArgs, given: RunArgs) -> RunArgs:
 
 
 # Physics fields added after runs began recording theirs, with the value such a run simulated under: before
-# ``contact_points`` existed, MJX kept its own contact points.
+# ``contact_points`` existed, MJX kept its own contact points (an MJX field: C MuJoCo's runs are filled with nothing).
 SIMULATED_BEFORE_RECORDED = {"contact_points": "mjx"}
 
 
@@ -62,8 +62,10 @@ def physics_recorded(config: dict) -> PhysicsConfig | None:
     lacks or a value it refuses."""
     if not config.get("physics"):
         return None
+    # C MuJoCo makes its own contact points whatever contact_points says: a native run simulated as today's default
+    before = {} if config.get("backend") == "mujoco" else SIMULATED_BEFORE_RECORDED
     try:
-        return PhysicsConfig(**{**SIMULATED_BEFORE_RECORDED, **config["physics"]})
+        return PhysicsConfig(**{**before, **config["physics"]})
     except TypeError as err:  # a field this version lacks
         raise ValueError(str(err)) from None
 

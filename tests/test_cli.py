@@ -240,9 +240,9 @@ def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_
     under today's defaults resumes silently; a record this version cannot simulate is refused in one line."""
     from envs.scene import PhysicsConfig
 
-    def resumed_with(recorded) -> PhysicsConfig:
+    def resumed_with(recorded, **config) -> PhysicsConfig:
         with open(tmp_path / rundir.CONFIG, "w") as f:
-            json.dump({"args": {}, "physics": recorded}, f)
+            json.dump({"args": {}, "physics": recorded, **config}, f)
         return resume.recorded_physics(run_args.RunArgs(resume=str(tmp_path), backend="mujoco"))
 
     older = dataclasses.asdict(PhysicsConfig(ls_iterations=4, unrolled=True))
@@ -254,6 +254,8 @@ def test_a_resumed_run_simulates_with_the_physics_it_recorded_and_says_so_where_
     before_points = {k: v for k, v in dataclasses.asdict(PhysicsConfig()).items() if k != "contact_points"}
     assert resumed_with(before_points) == PhysicsConfig(contact_points="mjx")  # as MJX simulated before the field
     assert "'contact_points=mjx'" in capsys.readouterr().err
+    # a C MuJoCo run of then: the field is MJX's alone, so it resumes at today's settings, without a note
+    assert resumed_with(before_points, backend="mujoco") == PhysicsConfig() and not capsys.readouterr().err
     with pytest.raises(run_args.UsageError, match="records physics this version cannot simulate"):
         resumed_with({**older, "no_such_setting": 1})
 
