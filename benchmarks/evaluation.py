@@ -42,10 +42,10 @@ def bench(task: str, n_episodes: int, horizon: int) -> list[dict]:
     returns_alone = np.array([p.total for p in alone], np.float64)
     gap = np.max(np.abs(np.array([p.total for p in together]) - returns_alone) / np.maximum(np.abs(returns_alone), 1e-6))
     rows = []
-    for way, timer in (("one after another", alone_timer), ("side by side", together_timer)):
+    for way, timer, played in (("one after another", alone_timer, alone), ("side by side", together_timer, together)):
         rows.append(dict(task=task, way=way, episodes=n_episodes, env_steps=steps, wall_s=timer.wall,
                          cpu_s=timer.cpu, env_steps_per_s=steps / timer.wall, env_steps_per_cpu_s=steps / timer.cpu,
-                         mean_return=float(np.mean([p.total for p in (alone if way[0] == "o" else together)]))))
+                         mean_return=float(np.mean([p.total for p in played]))))
     rows[1]["speedup"] = rows[1]["env_steps_per_s"] / rows[0]["env_steps_per_s"]
     rows[1]["cpu_speedup"] = rows[1]["env_steps_per_cpu_s"] / rows[0]["env_steps_per_cpu_s"]
     rows[1]["max_relative_return_gap"] = float(gap)

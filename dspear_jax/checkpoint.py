@@ -156,10 +156,9 @@ def read_host(directory: str) -> dict:
     """The host-side dict saved with the newest complete checkpoint of ``directory``, also beside a run saving into
     it: a save swaps its folders in, so a checkpoint found a moment ago may have moved by the time it is opened, and
     is then looked for again."""
-    for _ in range(3):
+    for attempt in range(3):
         try:
             return _read_host_file(_latest_or_raise(directory))
         except FileNotFoundError:
-            if not exists(directory):
+            if attempt == 2 or not exists(directory):
                 raise
-    return _read_host_file(_latest_or_raise(directory))

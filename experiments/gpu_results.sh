@@ -51,7 +51,9 @@ minutes_left() { python3 -c "print(max(0.01, round($MINUTES - ($(date +%s) - $st
 CACHE=${JAX_COMPILATION_CACHE_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/dspear_jax/xla}
 cache_back() {  # the cache's size in the log, and the cache itself where it is small enough to come back (15 MiB)
   [ -d "$CACHE" ] || return 0
-  echo "compile cache: $(du -sm "$CACHE" | cut -f1) MiB, $(find "$CACHE" -type f | wc -l) files ($CACHE)"
+  local mib; mib=$(du -sm "$CACHE" | cut -f1)
+  echo "compile cache: $mib MiB, $(find "$CACHE" -type f | wc -l) files ($CACHE)"
+  [ "$mib" -le 60 ] || return 0  # compiled code packs ~2x at best: no tar of a cache that cannot come back
   tar -C "$CACHE" -czf "$OUT_DIR/compile_cache.tgz" . 2>/dev/null
   [ "$(du -m "$OUT_DIR/compile_cache.tgz" | cut -f1)" -le 15 ] || rm -f "$OUT_DIR/compile_cache.tgz"
 }
